@@ -7,6 +7,8 @@
 pub mod eskf;
 pub mod estimator;
 pub mod offline;
+#[cfg(feature = "px4")]
+pub mod px4;
 pub mod registry;
 pub mod thesis;
 #[cfg(feature = "zenoh")]

@@ -1,5 +1,6 @@
 //! Run-time selection of an estimator variant by name: `thesis` (the thesis' 13-state
-//! EKF, [`crate::thesis`]) and `eskf` (the error-state filter, [`crate::eskf`]).
+//! EKF, [`crate::thesis`]), `eskf` (the error-state filter, [`crate::eskf`]) and, with
+//! the cargo feature `px4`, `px4` (PX4 EKF2, `crate::px4`).
 //!
 //! ```
 //! let est = ekf_worker::registry::create("thesis", "thesis-a").unwrap();
@@ -19,7 +20,10 @@ pub struct UnknownVariant {
     pub available: String,
 }
 
+#[cfg(not(feature = "px4"))]
 const VARIANTS: &[&str] = &["thesis", "eskf"];
+#[cfg(feature = "px4")]
+const VARIANTS: &[&str] = &["thesis", "eskf", "px4"];
 
 /// Names of the variants built into this binary.
 pub fn variants() -> &'static [&'static str] {
@@ -31,6 +35,8 @@ pub fn create(variant: &str, id: &str) -> Result<Box<dyn Estimator>, UnknownVari
     match variant {
         "thesis" => Ok(Box::new(crate::thesis::ThesisEkf::new(id))),
         "eskf" => Ok(Box::new(crate::eskf::new(id))),
+        #[cfg(feature = "px4")]
+        "px4" => Ok(Box::new(crate::px4::Px4Ekf::new(id))),
         _ => Err(UnknownVariant {
             name: variant.to_string(),
             available: variants().join(", "),

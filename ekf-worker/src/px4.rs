@@ -1,0 +1,1168 @@
+//! # `px4` — PX4 EKF2 behind the [`Estimator`] interface
+//!
+//! The `px4` variant runs the navigation filter of the PX4 autopilot (EKF2, the
+//! 24-state error-state filter of `src/modules/ekf2/EKF` in PX4-Autopilot) through the
+//! `ekf2` crate, which compiles the vendored C++ sources (cargo feature `px4`; the build
+//! needs `clang` and `libclang-dev`). The filter's equations are PX4's own; this module
+//! only converts our messages into EKF2's samples and EKF2's outputs into a
+//! [`NavState`], and guards the C++ code against input it does not check itself.
+//!
+//! ## Inputs
+//! - **IMU**: EKF2 wants angle and velocity increments over the interval ending at the
+//!   sample time (`imuSample`, `EKF/common.h`). Increments ([`ImuData::Delta`]) are passed
+//!   on; point samples ([`ImuData::Rate`]) are integrated between consecutive samples with
+//!   the trapezoidal rule plus the two-sample coning term `(1/12)(ω₀ × ω₁)Δt²` and the
+//!   rotation term `½ Δθ × Δv` (Savage 1998, *Strapdown inertial navigation integration
+//!   algorithm design*, part 1, the same integration the `eskf` uses). Missing increments
+//!   (an interval longer than 1.5 sample periods) are bridged by holding the last rates.
+//!   Clip flags go to EKF2's per-axis `delta_vel_clipping`.
+//! - **GNSS**: latitude/longitude (degrees), height above the WGS-84 ellipsoid (EKF2's
+//!   `gnssSample::alt` is WGS-84), NED velocity (from ground speed and course with zero
+//!   vertical speed when the receiver gives no NED velocity; a fix with neither is not
+//!   used), accuracies, satellites, PDOP (HDOP if absent), fix type (our codes are PX4's:
+//!   0 none … 6 RTK fixed). Our `t_us` is the fix's time of validity, so EKF2's GNSS
+//!   delay (`EKF2_GPS_DELAY`, 110 ms in PX4) defaults to 0 here.
+//! - **Barometer**: static pressure → ISA pressure altitude
+//!   ([`common::atmosphere::isa_altitude`]); EKF2 estimates the offset to GNSS height
+//!   with its own baro bias estimator.
+//! - **Magnetometer**: µT → gauss (1 G = 100 µT), body FRD as EKF2 expects.
+//!
+//! Times are shifted so that EKF2's clock starts at 10 s at the first IMU sample (EKF2
+//! subtracts sensor delays in signed 64-bit arithmetic and treats time 0 as "never").
+//!
+//! ## Input validation (our side; EKF2 does not check these)
+//! Every sample is checked with [`Validate`] (NaN, ±Inf, absurd values) and rejected
+//! with [`InputError::Invalid`]; a repeated IMU time stamp is [`InputError::Duplicate`];
+//! an IMU sample older than the last one is [`InputError::TimeBackwards`] (a jump back
+//! of more than 1 s, or ten in a row, is a restarted sensor clock: the filter is
+//! re-initialised on the new time line); an aiding sample older than the last one of
+//! its kind is [`InputError::TimeBackwards`]. An IMU gap longer than `imu_gap_reset_s`
+//! re-initialises the filter. Rejections are counted in `rejected_inputs` and raise
+//! [`NavFlags::BAD_INPUT`] for a second; re-initialisations raise
+//! [`NavFlags::REINITIALISED`] and count in `resets.reinit`. If EKF2 ever produced a
+//! non-finite state, the filter is re-initialised and nothing non-finite is output.
+//!
+//! ## Outputs
+//! Attitude, NED velocity, WGS-84 position (EKF2's global position, available once it
+//! has set its origin from GNSS), biases, Earth field and magnetometer bias (gauss →
+//! µT), the baro bias as [`BaroReference::OffsetM`], one-sigma values from EKF2's
+//! variances (roll/pitch σ: EKF2's NED rotation variances resolved into the heading
+//! frame; yaw σ: EKF2's yaw variance), innovation test ratios from EKF2's aid-source
+//! status (`innovation² / (gate² · innovation variance)`, the same definition as ours),
+//! EKF2's reset counters accumulated into ours. Validity comes from EKF2:
+//! `ATTITUDE_VALID` = EKF2 attitude valid, `HEADING_VALID` = yaw alignment complete,
+//! `VELOCITY_VALID` / `POSITION_VALID` = EKF2 local velocity / global horizontal
+//! position valid, `HEIGHT_VALID` = absolute vertical position in EKF2's solution status;
+//! [`SolutionStatus::Invalid`] until EKF2's attitude is valid, `Aligning` until its yaw,
+//! velocity and global position are valid too, `Valid` while GNSS is being fused, and
+//! `Degraded` otherwise.
+
+use common::msg::{
+    BaroReference, BaroSample, ClipFlags, GnssFix, ImuData, ImuSample, MagSample, Name, NavFlags,
+    NavSigma, NavState, ResetCounters, SolutionStatus, TestRatios, Validate,
+};
+use ekf2::types::{
+    BaroSample as PxBaro, GnssSample as PxGnss, ImuSample as PxImu, MagSample as PxMag,
+};
+use ekf2::{
+    BaroControl, ControlStatus, Ekf, GnssControl, MagDeclinationControl, MagFusionType, SolnStatus,
+};
+
+use crate::estimator::{Estimator, InputError, ParamError, ParamValue};
+
+/// EKF2 clock at the first IMU sample, µs.
+const CLOCK_START_US: u64 = 10_000_000;
+/// A jump back of the IMU clock larger than this is a restarted sensor clock, µs.
+const CLOCK_RESTART_US: u64 = 1_000_000;
+/// Window of the "in the last second" flags, µs.
+const RECENT_US: u64 = 1_000_000;
+/// Gauss per microtesla.
+const GAUSS_PER_UT: f64 = 0.01;
+
+/// The `ekf2` handle, owned by exactly one [`Px4Ekf`].
+struct Handle(Ekf<'static>);
+
+// SAFETY: `Ekf` is `!Send` only by the `ekf2` crate's conservative default (a raw
+// pointer marker). The C++ object it points to is owned exclusively by this handle, has
+// no thread affinity (no thread-local storage; the allocator callbacks are Rust's
+// global allocator, which is thread-safe), and is only reached through `&self` /
+// `&mut self` of the single owning `Px4Ekf`, so moving it to another thread is sound.
+// `Handle` stays `!Sync`: it is never shared between threads.
+unsafe impl Send for Handle {}
+
+/// Parameters of the `px4` variant. Field names are the parameter names of
+/// [`Estimator::set_param`]; each maps to the EKF2 parameter named in its doc. Defaults
+/// are PX4's (`EKF/common.h`), except `gnss_delay_s` (0: our GNSS time stamps are times
+/// of validity).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Px4Params {
+    /// Gyro noise, rad/s (`EKF2_GYR_NOISE`).
+    pub gyro_noise: f64,
+    /// Accelerometer noise, m/s² (`EKF2_ACC_NOISE`).
+    pub accel_noise: f64,
+    /// Gyro bias process noise, rad/s² (`EKF2_GYR_B_NOISE`).
+    pub gyro_bias_noise: f64,
+    /// Accelerometer bias process noise, m/s³ (`EKF2_ACC_B_NOISE`).
+    pub accel_bias_noise: f64,
+    /// Lower bound of the GNSS position noise, m (`EKF2_GPS_P_NOISE`).
+    pub gnss_pos_noise: f64,
+    /// Lower bound of the GNSS velocity noise, m/s (`EKF2_GPS_V_NOISE`).
+    pub gnss_vel_noise: f64,
+    /// GNSS position gate, σ (`EKF2_GPS_P_GATE`).
+    pub gnss_pos_gate: f64,
+    /// GNSS velocity gate, σ (`EKF2_GPS_V_GATE`).
+    pub gnss_vel_gate: f64,
+    /// GNSS delay subtracted from the fix time, s (`EKF2_GPS_DELAY`).
+    pub gnss_delay_s: f64,
+    /// Minimum satellites (`EKF2_REQ_NSATS`).
+    pub gnss_min_sats: f64,
+    /// Maximum PDOP (`EKF2_REQ_PDOP`).
+    pub gnss_max_pdop: f64,
+    /// Maximum horizontal accuracy, m (`EKF2_REQ_EPH`).
+    pub gnss_max_hacc: f64,
+    /// Maximum vertical accuracy, m (`EKF2_REQ_EPV`).
+    pub gnss_max_vacc: f64,
+    /// Maximum speed accuracy, m/s (`EKF2_REQ_SACC`).
+    pub gnss_max_sacc: f64,
+    /// GNSS antenna position in body FRD, x, m (`EKF2_GPS_POS_X`).
+    pub antenna_x: f64,
+    /// GNSS antenna position, y, m (`EKF2_GPS_POS_Y`).
+    pub antenna_y: f64,
+    /// GNSS antenna position, z, m (`EKF2_GPS_POS_Z`).
+    pub antenna_z: f64,
+    /// Barometric height noise, m (`EKF2_BARO_NOISE`).
+    pub baro_noise: f64,
+    /// Barometric height gate, σ (`EKF2_BARO_GATE`).
+    pub baro_gate: f64,
+    /// Magnetometer noise, µT (`EKF2_MAG_NOISE`, which is in gauss).
+    pub mag_noise_ut: f64,
+    /// Magnetometer gate, σ (`EKF2_MAG_GATE`).
+    pub mag_gate: f64,
+    /// Heading gate, σ (`EKF2_HDG_GATE`).
+    pub heading_gate: f64,
+    /// Magnetic declination, degrees east, used when `mag_decl_wmm` is off
+    /// (`EKF2_MAG_DECL`).
+    pub mag_declination_deg: f64,
+    /// Inertial dead reckoning after which EKF2 declares position and velocity invalid, s
+    /// (`EKF2_NOAID_TOUT`).
+    pub dead_reckon_timeout_s: f64,
+    /// An IMU gap longer than this re-initialises the filter, s (ours).
+    pub imu_gap_reset_s: f64,
+    /// Speed accuracy assumed when a fix gives none, m/s (ours).
+    pub gnss_default_sacc: f64,
+    /// Fuse GNSS (`EKF2_GPS_CTRL`: horizontal position and velocity, or nothing).
+    pub use_gnss: bool,
+    /// Fuse the barometer (`EKF2_BARO_CTRL`).
+    pub use_baro: bool,
+    /// Fuse the magnetometer (`EKF2_MAG_TYPE` automatic, or none).
+    pub use_mag: bool,
+    /// Take the declination from EKF2's world magnetic model (`EKF2_DECL_TYPE` bits 0
+    /// and 1) instead of `mag_declination_deg`.
+    pub mag_decl_wmm: bool,
+    /// Tell EKF2 the vehicle is a fixed-wing aircraft (`set_is_fixed_wing`).
+    pub fixed_wing: bool,
+}
+
+impl Default for Px4Params {
+    fn default() -> Self {
+        Self {
+            gyro_noise: 1.5e-2,
+            accel_noise: 3.5e-1,
+            gyro_bias_noise: 1.0e-3,
+            accel_bias_noise: 1.0e-2,
+            gnss_pos_noise: 0.5,
+            gnss_vel_noise: 0.5,
+            gnss_pos_gate: 5.0,
+            gnss_vel_gate: 5.0,
+            gnss_delay_s: 0.0,
+            gnss_min_sats: 6.0,
+            gnss_max_pdop: 2.0,
+            gnss_max_hacc: 5.0,
+            gnss_max_vacc: 8.0,
+            gnss_max_sacc: 1.0,
+            antenna_x: 0.0,
+            antenna_y: 0.0,
+            antenna_z: 0.0,
+            baro_noise: 2.0,
+            baro_gate: 5.0,
+            mag_noise_ut: 5.0,
+            mag_gate: 3.0,
+            heading_gate: 2.6,
+            mag_declination_deg: 0.0,
+            dead_reckon_timeout_s: 5.0,
+            imu_gap_reset_s: 0.5,
+            gnss_default_sacc: 0.5,
+            use_gnss: true,
+            use_baro: true,
+            use_mag: true,
+            mag_decl_wmm: true,
+            fixed_wing: false,
+        }
+    }
+}
+
+macro_rules! px4_param_table {
+    ($( $name:ident: $lo:expr, $hi:expr; )* | $( $bname:ident; )*) => {
+        impl Px4Params {
+            /// All parameters as `(name, value)`.
+            pub fn list(&self) -> Vec<(String, ParamValue)> {
+                vec![
+                    $( (stringify!($name).to_string(), ParamValue::F64(self.$name)), )*
+                    $( (stringify!($bname).to_string(), ParamValue::Bool(self.$bname)), )*
+                ]
+            }
+            /// Set one parameter by name, checking type and range.
+            pub fn set(&mut self, name: &str, value: ParamValue) -> Result<(), ParamError> {
+                match name {
+                    $( stringify!($name) => match value {
+                        ParamValue::F64(x) if ($lo..=$hi).contains(&x) => {
+                            self.$name = x;
+                            Ok(())
+                        }
+                        _ => Err(ParamError::Invalid(
+                            name.to_string(),
+                            format!("expected a number in [{}, {}]", $lo, $hi),
+                        )),
+                    }, )*
+                    $( stringify!($bname) => match value {
+                        ParamValue::Bool(b) => {
+                            self.$bname = b;
+                            Ok(())
+                        }
+                        _ => Err(ParamError::Invalid(name.to_string(), "expected a bool".into())),
+                    }, )*
+                    _ => Err(ParamError::Unknown(name.to_string())),
+                }
+            }
+        }
+    };
+}
+
+// Ranges: PX4's parameter metadata (`ekf2_params.c` / `params_*.yaml`) where it gives one.
+px4_param_table! {
+    gyro_noise: 1e-4, 0.1;
+    accel_noise: 1e-2, 1.0;
+    gyro_bias_noise: 0.0, 0.01;
+    accel_bias_noise: 0.0, 0.01;
+    gnss_pos_noise: 0.01, 10.0;
+    gnss_vel_noise: 0.01, 5.0;
+    gnss_pos_gate: 1.0, 100.0;
+    gnss_vel_gate: 1.0, 100.0;
+    gnss_delay_s: 0.0, 0.3;
+    gnss_min_sats: 4.0, 12.0;
+    gnss_max_pdop: 1.5, 5.0;
+    gnss_max_hacc: 2.0, 100.0;
+    gnss_max_vacc: 2.0, 100.0;
+    gnss_max_sacc: 0.5, 10.0;
+    antenna_x: -10.0, 10.0;
+    antenna_y: -10.0, 10.0;
+    antenna_z: -10.0, 10.0;
+    baro_noise: 0.01, 15.0;
+    baro_gate: 1.0, 100.0;
+    mag_noise_ut: 0.1, 100.0;
+    mag_gate: 1.0, 100.0;
+    heading_gate: 1.0, 100.0;
+    mag_declination_deg: -180.0, 180.0;
+    dead_reckon_timeout_s: 0.5, 3600.0;
+    imu_gap_reset_s: 0.02, 10.0;
+    gnss_default_sacc: 0.01, 10.0;
+    |
+    use_gnss;
+    use_baro;
+    use_mag;
+    mag_decl_wmm;
+    fixed_wing;
+}
+
+/// Event counters of the `px4` variant (diagnostics beyond [`NavState`]).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Px4Counters {
+    /// IMU samples rejected (invalid value, duplicate, time backwards).
+    pub imu_rejected: u32,
+    /// IMU intervals longer than 1.5 sample periods bridged.
+    pub imu_gaps: u32,
+    /// GNSS fixes rejected as invalid input or out of time order.
+    pub gnss_rejected: u32,
+    /// GNSS fixes not passed to EKF2 because they carry no velocity at all.
+    pub gnss_no_velocity: u32,
+    /// Barometer samples rejected.
+    pub baro_rejected: u32,
+    /// Magnetometer samples rejected.
+    pub mag_rejected: u32,
+    /// Aiding samples received before the first IMU sample (not used).
+    pub before_first_imu: u32,
+    /// EKF2 update cycles run.
+    pub updates: u64,
+    /// Re-initialisations because EKF2 produced a non-finite state.
+    pub non_finite: u32,
+}
+
+/// Last values of EKF2's 8-bit reset counters, accumulated into [`ResetCounters`].
+#[derive(Debug, Clone, Copy, Default)]
+struct Px4ResetCounts {
+    quat: u8,
+    vel_ne: u8,
+    vel_d: u8,
+    pos_ne: u8,
+    pos_d: u8,
+}
+
+/// PX4 EKF2 as an [`Estimator`]. Construct with [`Px4Ekf::new`] or
+/// [`Px4Ekf::with_params`].
+pub struct Px4Ekf {
+    id: Name,
+    params: Px4Params,
+    /// The filter; `None` before the first IMU sample or if allocation failed.
+    ekf: Option<Handle>,
+    /// Sensor-clock time that maps to [`CLOCK_START_US`].
+    base_us: u64,
+    last_imu_t: Option<u64>,
+    prev_rate: Option<([f64; 3], [f64; 3])>,
+    nominal_dt: f64,
+    backwards_run: u32,
+    last_gnss_t: Option<u64>,
+    last_baro_t: Option<u64>,
+    last_mag_t: Option<u64>,
+    last_rate: [f64; 3],
+    last_force: [f64; 3],
+    px4_resets: Px4ResetCounts,
+    resets: ResetCounters,
+    rejected_inputs: u32,
+    t_bad_input: Option<u64>,
+    t_reinit: Option<u64>,
+    t_clip: Option<u64>,
+    counters: Px4Counters,
+}
+
+impl core::fmt::Debug for Px4Ekf {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("Px4Ekf")
+            .field("id", &self.id)
+            .field("running", &self.ekf.is_some())
+            .field("last_imu_t", &self.last_imu_t)
+            .field("counters", &self.counters)
+            .finish_non_exhaustive()
+    }
+}
+
+fn make_name(s: &str) -> Name {
+    let mut n = Name::new();
+    for c in s.chars() {
+        if n.push(c).is_err() {
+            break;
+        }
+    }
+    n
+}
+
+fn f3(v: [f64; 3]) -> [f32; 3] {
+    [v[0] as f32, v[1] as f32, v[2] as f32]
+}
+
+fn d3(v: [f32; 3]) -> [f64; 3] {
+    [f64::from(v[0]), f64::from(v[1]), f64::from(v[2])]
+}
+
+fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
+}
+
+fn finite(v: &[f32]) -> bool {
+    v.iter().all(|x| x.is_finite())
+}
+
+/// Square root of a variance reported by EKF2 (0 for negative or non-finite values).
+fn sd(var: f32) -> f64 {
+    let v = f64::from(var);
+    if v.is_finite() && v > 0.0 {
+        v.sqrt()
+    } else {
+        0.0
+    }
+}
+
+/// A test ratio if it is finite and the source was updated within the last second
+/// (`timestamp_sample` and `now` on EKF2's clock).
+fn ratio(r: f32, timestamp_sample: u64, now: u64) -> Option<f32> {
+    (r.is_finite()
+        && r >= 0.0
+        && timestamp_sample > 0
+        && now.saturating_sub(timestamp_sample) < RECENT_US)
+        .then_some(r)
+}
+
+impl Px4Ekf {
+    /// A new, uninitialised `px4` estimator with PX4's default parameters.
+    pub fn new(id: &str) -> Self {
+        Self::with_params(id, Px4Params::default())
+    }
+
+    /// A new, uninitialised `px4` estimator with the given parameters.
+    pub fn with_params(id: &str, params: Px4Params) -> Self {
+        Self {
+            id: make_name(id),
+            params,
+            ekf: None,
+            base_us: 0,
+            last_imu_t: None,
+            prev_rate: None,
+            nominal_dt: 0.0,
+            backwards_run: 0,
+            last_gnss_t: None,
+            last_baro_t: None,
+            last_mag_t: None,
+            last_rate: [0.0; 3],
+            last_force: [0.0; 3],
+            px4_resets: Px4ResetCounts::default(),
+            resets: ResetCounters::default(),
+            rejected_inputs: 0,
+            t_bad_input: None,
+            t_reinit: None,
+            t_clip: None,
+            counters: Px4Counters::default(),
+        }
+    }
+
+    /// Current parameters.
+    pub fn parameters(&self) -> &Px4Params {
+        &self.params
+    }
+
+    /// Event counters.
+    pub fn counters(&self) -> &Px4Counters {
+        &self.counters
+    }
+
+    /// True while an EKF2 instance is running (after the first IMU sample).
+    pub fn is_running(&self) -> bool {
+        self.ekf.is_some()
+    }
+
+    /// EKF2's raw control status bits (`filter_control_status_u`), 0 when not running.
+    pub fn control_status_bits(&self) -> u64 {
+        self.ekf.as_ref().map_or(0, |h| h.0.control_status_raw())
+    }
+
+    fn now(&self) -> u64 {
+        self.last_imu_t.unwrap_or(0)
+    }
+
+    fn recent(&self, t: Option<u64>) -> bool {
+        t.is_some_and(|t| self.now().saturating_sub(t) < RECENT_US)
+    }
+
+    fn reject(&mut self, e: InputError) -> Result<(), InputError> {
+        self.rejected_inputs = self.rejected_inputs.saturating_add(1);
+        self.t_bad_input = Some(self.now());
+        Err(e)
+    }
+
+    /// Sensor time → EKF2 time, `None` for a sample from before the EKF2 time line.
+    fn ekf_time(&self, t_us: u64) -> Option<u64> {
+        (t_us + CLOCK_START_US).checked_sub(self.base_us)
+    }
+
+    /// Write every parameter into EKF2.
+    fn apply_params(&mut self) {
+        let p = self.params;
+        let Some(h) = self.ekf.as_mut() else {
+            return;
+        };
+        let ekf = &mut h.0;
+        {
+            let mut m = ekf.params_mut();
+            m.set_gyro_noise(p.gyro_noise as f32);
+            m.set_accel_noise(p.accel_noise as f32);
+            m.set_gyro_bias_noise(p.gyro_bias_noise as f32);
+            m.set_accel_bias_noise(p.accel_bias_noise as f32);
+            m.set_gps_pos_noise(p.gnss_pos_noise as f32);
+            m.set_gps_vel_noise(p.gnss_vel_noise as f32);
+            m.set_gps_pos_gate(p.gnss_pos_gate as f32);
+            m.set_gps_vel_gate(p.gnss_vel_gate as f32);
+            m.set_gps_delay_ms((p.gnss_delay_s * 1000.0) as f32);
+            m.set_required_nsats(p.gnss_min_sats.round() as i32);
+            m.set_required_pdop(p.gnss_max_pdop as f32);
+            m.set_required_eph_m(p.gnss_max_hacc as f32);
+            m.set_required_epv_m(p.gnss_max_vacc as f32);
+            m.set_required_sacc_m_s(p.gnss_max_sacc as f32);
+            m.set_gps_pos_body([p.antenna_x as f32, p.antenna_y as f32, p.antenna_z as f32]);
+            m.set_gps_control(if p.use_gnss {
+                GnssControl::DEFAULT
+            } else {
+                GnssControl::empty()
+            });
+            m.set_baro_noise(p.baro_noise as f32);
+            m.set_baro_innov_gate(p.baro_gate as f32);
+            m.set_baro_control(if p.use_baro {
+                BaroControl::Enabled
+            } else {
+                BaroControl::Disabled
+            });
+            m.set_mag_noise((p.mag_noise_ut * GAUSS_PER_UT) as f32);
+            m.set_mag_innov_gate(p.mag_gate as f32);
+            m.set_heading_innov_gate(p.heading_gate as f32);
+            m.set_mag_declination_deg(p.mag_declination_deg as f32);
+            m.set_mag_decl_type(if p.mag_decl_wmm {
+                MagDeclinationControl::USE_GEO_DECL | MagDeclinationControl::SAVE_GEO_DECL
+            } else {
+                MagDeclinationControl::empty()
+            });
+            m.set_mag_fusion_type(if p.use_mag {
+                MagFusionType::Auto
+            } else {
+                MagFusionType::None
+            });
+            m.set_no_aid_timeout_us((p.dead_reckon_timeout_s * 1e6).round() as i32);
+        }
+        ekf.set_is_fixed_wing(p.fixed_wing);
+        ekf.update_parameters();
+    }
+
+    /// Start a new EKF2 instance whose clock starts at sensor time `t_us`.
+    fn start(&mut self, t_us: u64) {
+        self.ekf = Ekf::new().ok().map(Handle);
+        self.base_us = t_us;
+        self.px4_resets = Px4ResetCounts::default();
+        self.apply_params();
+    }
+
+    /// Drop the filter; the next IMU sample starts a new one. `at_us` is the sensor
+    /// time the re-initialisation is reported at.
+    fn reinit(&mut self, at_us: u64) {
+        if self.ekf.is_some() || self.last_imu_t.is_some() {
+            self.resets.reinit = self.resets.reinit.wrapping_add(1);
+        }
+        self.t_reinit = Some(at_us);
+        self.ekf = None;
+        self.last_imu_t = None;
+        self.prev_rate = None;
+        self.nominal_dt = 0.0;
+        self.backwards_run = 0;
+        self.last_gnss_t = None;
+        self.last_baro_t = None;
+        self.last_mag_t = None;
+    }
+
+    /// Accumulate EKF2's 8-bit reset counters into ours.
+    fn track_resets(&mut self) {
+        let Some(h) = self.ekf.as_ref() else {
+            return;
+        };
+        let e = &h.0;
+        let now = Px4ResetCounts {
+            quat: e.quat_reset_count(),
+            vel_ne: e.vel_ne_reset_count(),
+            vel_d: e.vel_d_reset_count(),
+            pos_ne: e.pos_ne_reset_count(),
+            pos_d: e.pos_d_reset_count(),
+        };
+        let was = self.px4_resets;
+        let add = |c: &mut u16, a: u8, b: u8| *c = c.wrapping_add(u16::from(a.wrapping_sub(b)));
+        add(&mut self.resets.attitude, now.quat, was.quat);
+        add(&mut self.resets.vel_ne, now.vel_ne, was.vel_ne);
+        add(&mut self.resets.vel_d, now.vel_d, was.vel_d);
+        add(&mut self.resets.pos_ne, now.pos_ne, was.pos_ne);
+        add(&mut self.resets.pos_d, now.pos_d, was.pos_d);
+        self.px4_resets = now;
+    }
+
+    /// True if EKF2's state is finite.
+    fn state_finite(&self) -> bool {
+        let Some(h) = self.ekf.as_ref() else {
+            return true;
+        };
+        let e = &h.0;
+        let (lat, lon, alt) = e.lat_lon_alt();
+        finite(&e.quaternion())
+            && finite(&e.velocity_ned())
+            && finite(&e.gyro_bias())
+            && finite(&e.accel_bias())
+            && finite(&e.pos_variance())
+            && finite(&e.vel_variance())
+            && (!e.global_origin_valid() || (lat.is_finite() && lon.is_finite() && alt.is_finite()))
+    }
+
+    /// Check an aiding sample's time: before the first IMU sample it is not used
+    /// (`Ok(None)`), older than the last one of its kind or than the EKF2 time line it is
+    /// rejected, otherwise its EKF2 time is returned.
+    fn aiding_time(&mut self, t_us: u64, last: Option<u64>) -> Result<Option<u64>, InputError> {
+        if let Some(l) = last {
+            if t_us < l {
+                return Err(InputError::TimeBackwards { t_us, last_us: l });
+            }
+        }
+        if self.ekf.is_none() {
+            self.counters.before_first_imu += 1;
+            return Ok(None);
+        }
+        match self.ekf_time(t_us) {
+            Some(t) => Ok(Some(t)),
+            None => Err(InputError::TimeBackwards {
+                t_us,
+                last_us: self.base_us,
+            }),
+        }
+    }
+
+    /// Roll, pitch and yaw one-sigma values (rad) from EKF2's NED rotation variances
+    /// (tilt resolved into the heading frame) and its yaw variance.
+    fn attitude_sigmas(e: &Ekf<'static>, yaw: f64) -> [f64; 3] {
+        let v = d3(e.rot_var_ned());
+        let v = v.map(|x| if x.is_finite() && x > 0.0 { x } else { 0.0 });
+        let (s, c) = yaw.sin_cos();
+        [
+            (c * c * v[0] + s * s * v[1]).sqrt(),
+            (s * s * v[0] + c * c * v[1]).sqrt(),
+            sd(e.yaw_variance()),
+        ]
+    }
+
+    fn build_state(&self) -> NavState {
+        let mut st = NavState {
+            t_us: self.now(),
+            estimator_id: self.id.clone(),
+            variant: make_name("px4"),
+            status: SolutionStatus::Invalid,
+            quat_nb: [1.0, 0.0, 0.0, 0.0],
+            resets: self.resets,
+            rejected_inputs: self.rejected_inputs,
+            ..Default::default()
+        };
+        let mut flags = NavFlags::default();
+        flags.set(NavFlags::BAD_INPUT, self.recent(self.t_bad_input));
+        flags.set(NavFlags::REINITIALISED, self.recent(self.t_reinit));
+        flags.set(NavFlags::IMU_CLIPPING, self.recent(self.t_clip));
+        let Some(h) = self.ekf.as_ref() else {
+            st.flags = flags;
+            return st;
+        };
+        if !self.state_finite() {
+            st.flags = flags;
+            return st;
+        }
+        let e = &h.0;
+        let q = e.quaternion();
+        let mut q = [q[0], q[1], q[2], q[3]].map(f64::from);
+        let n = q.iter().map(|x| x * x).sum::<f64>().sqrt();
+        if n > 0.5 {
+            q.iter_mut().for_each(|x| *x /= n);
+        } else {
+            q = [1.0, 0.0, 0.0, 0.0];
+        }
+        let (roll, pitch, yaw) = common::geo::quat_to_euler(q);
+        let v = d3(e.velocity_ned());
+        let cs = e.control_status();
+        let soln = e.soln_status();
+        let origin = e.global_origin_valid();
+        let (lat, lon, alt) = e.lat_lon_alt();
+        let now_ekf = self.ekf_time(self.now()).unwrap_or(0);
+        let fused_recently = |t: u64| t > 0 && now_ekf.saturating_sub(t) < RECENT_US;
+
+        // Attitude, velocity, position.
+        st.quat_nb = q;
+        st.roll_deg = roll.to_degrees();
+        st.pitch_deg = pitch.to_degrees();
+        st.yaw_deg = common::geo::wrap_360(yaw.to_degrees());
+        st.vel_ned_mps = v;
+        st.vel_body_mps = common::geo::quat_rotate_inv(q, v);
+        if origin {
+            st.lat_deg = lat.clamp(-90.0, 90.0);
+            st.lon_deg = common::geo::wrap_180(lon);
+            st.height_m = f64::from(alt);
+        } else {
+            st.height_m = -f64::from(e.position_ned()[2]);
+            if !st.height_m.is_finite() {
+                st.height_m = 0.0;
+            }
+        }
+        let bg = d3(e.gyro_bias());
+        let ba = d3(e.accel_bias());
+        st.gyro_bias_rad_s = bg;
+        st.accel_bias_mps2 = ba;
+        st.rate_body_rad_s = [0, 1, 2].map(|i| self.last_rate[i] - bg[i]);
+        st.accel_body_mps2 = [0, 1, 2].map(|i| self.last_force[i] - ba[i]);
+        let baro_bias = e.baro_bias_estimator_status();
+        st.baro_ref = if self.params.use_baro && baro_bias.bias.is_finite() {
+            BaroReference::OffsetM(f64::from(baro_bias.bias))
+        } else {
+            BaroReference::None
+        };
+        let mag_on = cs.intersects(ControlStatus::MAG_3D | ControlStatus::MAG_HDG);
+        let me = e.mag_earth_field();
+        let mb = e.mag_bias();
+        if self.params.use_mag && finite(&me) && finite(&mb) {
+            st.mag_earth_ut = Some(d3(me).map(|x| x / GAUSS_PER_UT));
+            st.mag_bias_ut = Some(d3(mb).map(|x| x / GAUSS_PER_UT));
+        }
+
+        // One-sigma values.
+        let pv = e.pos_variance();
+        let vv = e.vel_variance();
+        st.sigma = NavSigma {
+            pos_ned_m: [sd(pv[0]), sd(pv[1]), sd(pv[2])],
+            vel_ned_mps: [sd(vv[0]), sd(vv[1]), sd(vv[2])],
+            att_rad: Self::attitude_sigmas(e, yaw),
+            gyro_bias_rad_s: e.gyro_bias_variance().map(sd),
+            accel_bias_mps2: e.accel_bias_variance().map(sd),
+            baro_ref: sd(baro_bias.bias_var),
+        };
+
+        // Innovation test ratios.
+        let gp = e.aid_src_gnss_pos();
+        let gv = e.aid_src_gnss_vel();
+        let bh = e.aid_src_baro_hgt();
+        let gh = e.aid_src_gnss_hgt();
+        let mg = e.aid_src_mag();
+        let max2 = |r: [f32; 2]| r[0].max(r[1]);
+        let max3 = |r: [f32; 3]| r[0].max(r[1]).max(r[2]);
+        let height = if cs.contains(ControlStatus::BARO_HGT) {
+            ratio(bh.test_ratio, bh.timestamp_sample, now_ekf)
+        } else {
+            ratio(gh.test_ratio, gh.timestamp_sample, now_ekf)
+        };
+        st.test_ratios = TestRatios {
+            gnss_pos: ratio(max2(gp.test_ratio), gp.timestamp_sample, now_ekf),
+            gnss_vel: ratio(max3(gv.test_ratio), gv.timestamp_sample, now_ekf),
+            height,
+            heading: if cs.contains(ControlStatus::MAG_HDG) {
+                let r = e.heading_innov_test_ratio();
+                (r.is_finite() && r >= 0.0).then_some(r)
+            } else {
+                None
+            },
+            mag: ratio(max3(mg.test_ratio), mg.timestamp_sample, now_ekf),
+        };
+
+        // Validity as EKF2 states it.
+        let tilt_ok = e.attitude_valid();
+        let yaw_ok = tilt_ok && e.yaw_align_complete();
+        let vel_ok = tilt_ok && e.local_velocity_valid();
+        let pos_ok = tilt_ok && origin && e.global_position_valid();
+        let hgt_ok = tilt_ok && origin && soln.contains(SolnStatus::POS_VERT_ABS);
+        let gnss_fused = fused_recently(gp.time_last_fuse) || fused_recently(gv.time_last_fuse);
+        let gnss_rejected = (gp.innovation_rejected != 0
+            && ratio(max2(gp.test_ratio), gp.timestamp_sample, now_ekf).is_some())
+            || (gv.innovation_rejected != 0
+                && ratio(max3(gv.test_ratio), gv.timestamp_sample, now_ekf).is_some())
+            || soln.contains(SolnStatus::GPS_GLITCH)
+            || cs.contains(ControlStatus::GNSS_FAULT);
+        flags.set(NavFlags::ATTITUDE_VALID, tilt_ok);
+        flags.set(NavFlags::HEADING_VALID, yaw_ok);
+        flags.set(NavFlags::VELOCITY_VALID, vel_ok);
+        flags.set(NavFlags::POSITION_VALID, pos_ok);
+        flags.set(NavFlags::HEIGHT_VALID, hgt_ok);
+        flags.set(
+            NavFlags::ALIGNED,
+            cs.contains(ControlStatus::TILT_ALIGN | ControlStatus::YAW_ALIGN),
+        );
+        flags.set(NavFlags::GNSS_FUSED, gnss_fused);
+        flags.set(
+            NavFlags::MAG_FUSED,
+            fused_recently(mg.time_last_fuse) || (mag_on && cs.contains(ControlStatus::MAG_HDG)),
+        );
+        flags.set(NavFlags::BARO_FUSED, fused_recently(bh.time_last_fuse));
+        flags.set(
+            NavFlags::HEADING_FROM_GNSS,
+            yaw_ok && !mag_on && cs.intersects(ControlStatus::GNSS_VEL | ControlStatus::GNSS_POS),
+        );
+        flags.set(
+            NavFlags::DEAD_RECKONING,
+            cs.contains(ControlStatus::INERTIAL_DEAD_RECKONING),
+        );
+        flags.set(
+            NavFlags::IMU_CLIPPING,
+            self.recent(self.t_clip)
+                || e.fault_status()
+                    .contains(ekf2::FaultStatus::BAD_ACC_CLIPPING),
+        );
+        flags.set(NavFlags::GNSS_REJECTED, gnss_rejected);
+        flags.set(
+            NavFlags::STATIONARY,
+            cs.contains(ControlStatus::VEHICLE_AT_REST),
+        );
+        st.status = if !tilt_ok {
+            SolutionStatus::Invalid
+        } else if !(yaw_ok && vel_ok && pos_ok) {
+            SolutionStatus::Aligning
+        } else if gnss_fused && !flags.has(NavFlags::DEAD_RECKONING) {
+            SolutionStatus::Valid
+        } else {
+            SolutionStatus::Degraded
+        };
+        st.flags = flags;
+        st
+    }
+}
+
+impl Estimator for Px4Ekf {
+    fn variant(&self) -> &'static str {
+        "px4"
+    }
+
+    fn feed_imu(&mut self, imu: &ImuSample) -> Result<(), InputError> {
+        if let Err(e) = imu.validate() {
+            self.counters.imu_rejected += 1;
+            return self.reject(InputError::Invalid(e.field));
+        }
+        let t = imu.t_us;
+        let mut gap_s = None;
+        if let Some(last) = self.last_imu_t {
+            if t == last {
+                self.counters.imu_rejected += 1;
+                return self.reject(InputError::Duplicate(t));
+            }
+            if t < last {
+                self.backwards_run += 1;
+                self.counters.imu_rejected += 1;
+                let err = InputError::TimeBackwards {
+                    t_us: t,
+                    last_us: last,
+                };
+                if last - t > CLOCK_RESTART_US || self.backwards_run >= 10 {
+                    // The sensor clock restarted: start again on the new time line.
+                    let r = self.reject(err);
+                    self.reinit(t);
+                    self.t_bad_input = Some(t);
+                    return r;
+                }
+                return self.reject(err);
+            }
+            let g = (t - last) as f64 * 1e-6;
+            if g > self.params.imu_gap_reset_s {
+                self.t_bad_input = Some(t);
+                self.reinit(t);
+            } else {
+                gap_s = Some(g);
+            }
+        }
+        self.backwards_run = 0;
+        if imu.clip.gyro() || imu.clip.accel() {
+            self.t_clip = Some(t);
+        }
+        let (w, f) = imu.rate_and_force();
+        self.last_rate = w;
+        self.last_force = f;
+        // The increment over the interval ending at `t`.
+        let inc = match imu.data {
+            ImuData::Rate { .. } => match (gap_s, self.prev_rate) {
+                (Some(dt), Some((w0, f0))) => {
+                    // Trapezoidal rule with the coning term (1/12)(ω₀ × ω₁)Δt² and the
+                    // rotation term ½ Δθ × Δv (Savage 1998, part 1).
+                    let c = cross(w0, w);
+                    let dth: [f64; 3] =
+                        core::array::from_fn(|i| (w0[i] + w[i]) * 0.5 * dt + c[i] * dt * dt / 12.0);
+                    let dv_lin: [f64; 3] = core::array::from_fn(|i| (f0[i] + f[i]) * 0.5 * dt);
+                    let r = cross(dth, dv_lin);
+                    let dv: [f64; 3] = core::array::from_fn(|i| dv_lin[i] + 0.5 * r[i]);
+                    Some((dt, dth, dv))
+                }
+                _ => None,
+            },
+            ImuData::Delta {
+                dt_s,
+                dtheta_rad,
+                dvel_mps,
+            } => {
+                let span = gap_s.unwrap_or(dt_s);
+                // Missing increments: hold the last rates over the gap.
+                let k = if span > 1.5 * dt_s { span / dt_s } else { 1.0 };
+                Some((dt_s * k, dtheta_rad.map(|x| x * k), dvel_mps.map(|x| x * k)))
+            }
+        };
+        self.prev_rate = Some((w, f));
+        if let Some(dt) = gap_s {
+            if self.nominal_dt <= 0.0 {
+                self.nominal_dt = dt;
+            } else if dt > 1.5 * self.nominal_dt {
+                self.counters.imu_gaps += 1;
+            } else {
+                self.nominal_dt += (dt - self.nominal_dt) * 0.01;
+            }
+        }
+        if self.ekf.is_none() {
+            self.start(t);
+        }
+        self.last_imu_t = Some(t);
+        let Some((dt, dth, dv)) = inc else {
+            return Ok(());
+        };
+        let Some(t_ekf) = self.ekf_time(t) else {
+            return Ok(());
+        };
+        let clip = [
+            imu.clip.0 & ClipFlags::ACCEL_X != 0,
+            imu.clip.0 & ClipFlags::ACCEL_Y != 0,
+            imu.clip.0 & ClipFlags::ACCEL_Z != 0,
+        ];
+        let sample = PxImu::with_clipping(t_ekf, f3(dth), f3(dv), dt as f32, dt as f32, clip);
+        if let Some(h) = self.ekf.as_mut() {
+            h.0.set_imu_data(&sample);
+            if h.0.update() {
+                self.counters.updates += 1;
+            }
+        }
+        if !self.state_finite() {
+            self.counters.non_finite += 1;
+            self.reinit(t);
+            return Ok(());
+        }
+        self.track_resets();
+        Ok(())
+    }
+
+    fn feed_gnss(&mut self, fix: &GnssFix) -> Result<(), InputError> {
+        if let Err(e) = fix.validate() {
+            self.counters.gnss_rejected += 1;
+            return self.reject(InputError::Invalid(e.field));
+        }
+        let t = match self.aiding_time(fix.t_us, self.last_gnss_t) {
+            Ok(Some(t)) => t,
+            Ok(None) => return Ok(()),
+            Err(e) => {
+                self.counters.gnss_rejected += 1;
+                return self.reject(e);
+            }
+        };
+        self.last_gnss_t = Some(fix.t_us);
+        let vel = match (fix.vel_ned_mps(), fix.ground_speed_mps, fix.course_deg) {
+            (Some(v), _, _) => v,
+            (None, Some(gs), Some(c)) => {
+                let (s, co) = c.to_radians().sin_cos();
+                [gs * co, gs * s, fix.vel_d_mps.unwrap_or(0.0)]
+            }
+            _ => {
+                self.counters.gnss_no_velocity += 1;
+                return Ok(());
+            }
+        };
+        // Accuracies a receiver did not report: from the DOPs with a 2 m / 3 m
+        // range error, else 5 m / 8 m (the EKF2 requirement limits).
+        let hacc = fix
+            .hacc_m
+            .or(fix.hdop.map(|d| 2.0 * d))
+            .unwrap_or(self.params.gnss_max_hacc);
+        let vacc = fix
+            .vacc_m
+            .or(fix.vdop.map(|d| 3.0 * d))
+            .unwrap_or(self.params.gnss_max_vacc);
+        let sacc = fix.sacc_mps.unwrap_or(self.params.gnss_default_sacc);
+        let pdop = fix.pdop.or(fix.hdop).unwrap_or(0.0);
+        let sample = PxGnss::new(
+            t,
+            fix.lat_deg,
+            fix.lon_deg,
+            fix.height_ellipsoid_m as f32,
+            f3(vel),
+            hacc as f32,
+            vacc as f32,
+            sacc as f32,
+            pdop as f32,
+            fix.fix.code(),
+            fix.num_sv,
+        );
+        if let Some(h) = self.ekf.as_mut() {
+            h.0.set_gps_data(&sample);
+        }
+        Ok(())
+    }
+
+    fn feed_baro(&mut self, baro: &BaroSample) -> Result<(), InputError> {
+        if let Err(e) = baro.validate() {
+            self.counters.baro_rejected += 1;
+            return self.reject(InputError::Invalid(e.field));
+        }
+        let t = match self.aiding_time(baro.t_us, self.last_baro_t) {
+            Ok(Some(t)) => t,
+            Ok(None) => return Ok(()),
+            Err(e) => {
+                self.counters.baro_rejected += 1;
+                return self.reject(e);
+            }
+        };
+        self.last_baro_t = Some(baro.t_us);
+        let h = common::atmosphere::isa_altitude(baro.pressure_pa);
+        if !h.is_finite() {
+            self.counters.baro_rejected += 1;
+            return self.reject(InputError::Invalid("pressure_pa"));
+        }
+        if let Some(e) = self.ekf.as_mut() {
+            e.0.set_baro_data(&PxBaro::new(t, h as f32));
+        }
+        Ok(())
+    }
+
+    fn feed_mag(&mut self, mag: &MagSample) -> Result<(), InputError> {
+        if let Err(e) = mag.validate() {
+            self.counters.mag_rejected += 1;
+            return self.reject(InputError::Invalid(e.field));
+        }
+        let t = match self.aiding_time(mag.t_us, self.last_mag_t) {
+            Ok(Some(t)) => t,
+            Ok(None) => return Ok(()),
+            Err(e) => {
+                self.counters.mag_rejected += 1;
+                return self.reject(e);
+            }
+        };
+        self.last_mag_t = Some(mag.t_us);
+        let m = f3(mag.field_ut.map(|x| x * GAUSS_PER_UT));
+        if let Some(e) = self.ekf.as_mut() {
+            e.0.set_mag_data(&PxMag::new(t, m));
+        }
+        Ok(())
+    }
+
+    fn state(&self) -> NavState {
+        self.build_state()
+    }
+
+    fn reset(&mut self) {
+        let now = self.now();
+        self.reinit(now);
+    }
+
+    fn params(&self) -> Vec<(String, ParamValue)> {
+        self.params.list()
+    }
+
+    fn set_param(&mut self, name: &str, value: ParamValue) -> Result<(), ParamError> {
+        self.params.set(name, value)?;
+        self.apply_params();
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn imu(t_us: u64, w: [f64; 3], f: [f64; 3]) -> ImuSample {
+        ImuSample {
+            t_us,
+            data: ImuData::Rate {
+                gyro_rad_s: w,
+                accel_mps2: f,
+            },
+            temp_c: None,
+            clip: ClipFlags::default(),
+        }
+    }
+
+    #[test]
+    fn defaults_are_px4s() {
+        // Every default except the documented GNSS delay is what EKF2 itself starts with.
+        let e = Ekf::new().unwrap();
+        let p = e.params();
+        let d = Px4Params::default();
+        let close = |a: f64, b: f32| (a - f64::from(b)).abs() <= 1e-6 * a.abs().max(1.0);
+        assert!(close(d.gyro_noise, p.gyro_noise()));
+        assert!(close(d.accel_noise, p.accel_noise()));
+        assert!(close(d.gyro_bias_noise, p.gyro_bias_noise()));
+        assert!(close(d.accel_bias_noise, p.accel_bias_noise()));
+        assert!(close(d.gnss_pos_noise, p.gps_pos_noise()));
+        assert!(close(d.gnss_vel_noise, p.gps_vel_noise()));
+        assert!(close(d.gnss_pos_gate, p.gps_pos_gate()));
+        assert!(close(d.gnss_vel_gate, p.gps_vel_gate()));
+        assert!(close(d.gnss_min_sats, p.required_nsats() as f32));
+        assert!(close(d.gnss_max_pdop, p.required_pdop()));
+        assert!(close(d.gnss_max_hacc, p.required_eph_m()));
+        assert!(close(d.gnss_max_vacc, p.required_epv_m()));
+        assert!(close(d.gnss_max_sacc, p.required_sacc_m_s()));
+        assert!(close(d.baro_noise, p.baro_noise()));
+        assert!(close(d.baro_gate, p.baro_innov_gate()));
+        assert!(close(d.mag_noise_ut * GAUSS_PER_UT, p.mag_noise()));
+        assert!(close(d.mag_gate, p.mag_innov_gate()));
+        assert!(close(d.heading_gate, p.heading_innov_gate()));
+        assert!(close(
+            d.dead_reckon_timeout_s * 1e6,
+            p.no_aid_timeout_us() as f32
+        ));
+        assert_eq!(p.gps_delay_ms(), 110.0);
+        assert_eq!(d.gnss_delay_s, 0.0);
+    }
+
+    #[test]
+    fn params_reach_ekf2() {
+        let mut f = Px4Ekf::new("px4-a");
+        f.feed_imu(&imu(1000, [0.0; 3], [0.0, 0.0, -9.81])).unwrap();
+        f.set_param("gnss_pos_gate", ParamValue::F64(7.5)).unwrap();
+        f.set_param("mag_noise_ut", ParamValue::F64(2.0)).unwrap();
+        let e = &f.ekf.as_ref().unwrap().0;
+        assert_eq!(e.params().gps_pos_gate(), 7.5);
+        assert!((e.params().mag_noise() - 0.02).abs() < 1e-7);
+        assert_eq!(e.params().gps_delay_ms(), 0.0);
+        assert!(matches!(
+            f.set_param("gnss_pos_gate", ParamValue::F64(f64::NAN)),
+            Err(ParamError::Invalid(..))
+        ));
+        assert!(matches!(
+            f.set_param("use_mag", ParamValue::F64(1.0)),
+            Err(ParamError::Invalid(..))
+        ));
+        assert!(matches!(
+            f.set_param("nope", ParamValue::F64(1.0)),
+            Err(ParamError::Unknown(..))
+        ));
+        assert_eq!(f.params().len(), 31);
+    }
+
+    #[test]
+    fn unaligned_state_is_invalid_and_finite() {
+        let f = Px4Ekf::new("px4-a");
+        let s = f.state();
+        assert_eq!(s.status, SolutionStatus::Invalid);
+        assert_eq!(s.variant.as_str(), "px4");
+        assert_eq!(s.estimator_id.as_str(), "px4-a");
+        assert!(s.validate().is_ok());
+    }
+
+    #[test]
+    fn levels_at_rest_and_rejects_bad_imu() {
+        const N: u64 = 2000;
+        let mut f = Px4Ekf::new("px4-a");
+        // At rest with 2° roll: specific force −Rᵀ(0, 0, g) = (0, −g sin φ, −g cos φ), FRD.
+        let phi = 2f64.to_radians();
+        let g = 9.80665;
+        let force = [0.0, -g * phi.sin(), -g * phi.cos()];
+        for k in 1..=N {
+            f.feed_imu(&imu(k * 5000, [0.0; 3], force)).unwrap();
+        }
+        let s = f.state();
+        assert!(s.flags.has(NavFlags::ATTITUDE_VALID), "{:?}", s.flags);
+        assert!((s.roll_deg - 2.0).abs() < 0.2, "roll {}", s.roll_deg);
+        assert!(s.pitch_deg.abs() < 0.2);
+        assert!(s.validate().is_ok());
+        assert!(f.counters().updates > 100);
+        let before = s.rejected_inputs;
+        assert!(matches!(
+            f.feed_imu(&imu(N * 5000 + 5000, [f64::NAN, 0.0, 0.0], force)),
+            Err(InputError::Invalid(_))
+        ));
+        assert!(matches!(
+            f.feed_imu(&imu(N * 5000, [0.0; 3], force)),
+            Err(InputError::Duplicate(_))
+        ));
+        assert!(matches!(
+            f.feed_imu(&imu(N * 5000 - 5000, [0.0; 3], force)),
+            Err(InputError::TimeBackwards { .. })
+        ));
+        let s = f.state();
+        assert_eq!(s.rejected_inputs, before + 3);
+        assert!(s.flags.has(NavFlags::BAD_INPUT));
+        assert!(
+            s.flags.has(NavFlags::ATTITUDE_VALID),
+            "bad input must not reset"
+        );
+        // A long gap re-initialises.
+        f.feed_imu(&imu(N * 5000 + 2_000_000, [0.0; 3], force))
+            .unwrap();
+        let s = f.state();
+        assert_eq!(s.resets.reinit, 1);
+        assert!(s.flags.has(NavFlags::REINITIALISED));
+        assert!(s.validate().is_ok());
+    }
+}
