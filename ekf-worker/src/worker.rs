@@ -18,15 +18,18 @@
 //! | `cmd/<id>/reinit`      | —                                      | `{"ok": true}`: a new instance from the registry with the start-up parameters |
 //! | `cmd/<id>/latest`, `nav/<id>` | —                               | the latest `NavState` as a wire envelope (late subscribers) |
 //!
-//! All estimator work happens on one thread, which owns the estimator: Zenoh callbacks only
-//! queue samples and queries (a full queue drops and counts), so a slow query can never
-//! block the data path and no lock is shared with Zenoh threads.
+//! Samples are processed in the Zenoh callback that delivers them (the estimator sits behind
+//! one mutex, so samples from several links are still handled one at a time, in arrival
+//! order): a sample costs no thread hand-over, which is what dominates the CPU use and the
+//! latency of a worker at IMU rates (a hand-over to an estimator thread cost one futex
+//! wake-up per sample). Queries are queued (a full queue drops and counts) and answered by
+//! the worker's housekeeping thread, which also refreshes the health every 50 ms.
 
 pub mod select;
 
 use std::sync::atomic::Ordering;
 use std::sync::mpsc::{sync_channel, Receiver, RecvTimeoutError, SyncSender, TrySendError};
-use std::sync::Arc;
+use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
 use common::bus::{self, Bus, BusError, NodeCounters, Qos, Received};
@@ -66,7 +69,7 @@ pub struct WorkerConfig {
     pub heartbeat_hz: f64,
     /// Parameters applied at start and after `reinit`.
     pub params: Vec<(String, ParamValue)>,
-    /// Input queue length (samples and queries).
+    /// Length of the queue of queries waiting for the housekeeping thread.
     pub queue: usize,
 }
 
@@ -79,7 +82,7 @@ impl WorkerConfig {
             rate_hz: None,
             heartbeat_hz: 50.0,
             params: Vec::new(),
-            queue: 4096,
+            queue: 256,
         }
     }
 }
@@ -112,7 +115,7 @@ pub struct WorkerStatus {
     pub health: HealthState,
     /// Solutions published.
     pub nav_published: u64,
-    /// Samples dropped because the input queue was full.
+    /// Queries dropped because the query queue was full.
     pub queue_overflows: u64,
     /// IMU stream.
     pub imu: StreamStats,
@@ -167,7 +170,6 @@ enum Input {
     Gnss(u32, GnssFix),
     Baro(u32, BaroSample),
     Mag(u32, MagSample),
-    Query(Query),
 }
 
 /// Parse a JSON parameter value: a number → `F64`, a boolean → `Bool`, or the tagged
@@ -219,12 +221,12 @@ impl Drop for WorkerHandle {
 }
 
 fn enqueue(
-    tx: &SyncSender<Input>,
+    tx: &SyncSender<Query>,
     counters: &NodeCounters,
     overflow: &std::sync::atomic::AtomicU64,
-    i: Input,
+    q: Query,
 ) {
-    match tx.try_send(i) {
+    match tx.try_send(q) {
         Ok(()) => {}
         Err(TrySendError::Full(_)) => {
             overflow.fetch_add(1, Ordering::Relaxed);
@@ -234,8 +236,15 @@ fn enqueue(
     }
 }
 
+/// The core, locked; a panic elsewhere while it was held does not stop the worker (the
+/// core's invariants are re-established by every sample).
+fn lock(core: &Mutex<Core>) -> MutexGuard<'_, Core> {
+    core.lock().unwrap_or_else(|p| p.into_inner())
+}
+
 /// Start a worker on `bus`. Returns once every subscription, queryable, the token and
-/// the heartbeat are declared; the estimator runs on its own thread.
+/// the heartbeat are declared; samples are processed in the Zenoh callbacks, queries on the
+/// worker's housekeeping thread.
 pub async fn run_worker(bus: &Bus, cfg: WorkerConfig) -> Result<WorkerHandle, WorkerError> {
     validate_name(&cfg.id).map_err(|e| WorkerError::Config(format!("--id: {e}")))?;
     if let Some(r) = cfg.rate_hz {
@@ -254,7 +263,7 @@ pub async fn run_worker(bus: &Bus, cfg: WorkerConfig) -> Result<WorkerHandle, Wo
             .map_err(|e| WorkerError::Config(format!("--param {n}: {e}")))?;
     }
     let keys = bus.keys().clone();
-    let (tx, rx) = sync_channel::<Input>(cfg.queue.max(16));
+    let (tx, rx) = sync_channel::<Query>(cfg.queue.max(16));
     let counters = Arc::new(NodeCounters::default());
     let overflow = Arc::new(std::sync::atomic::AtomicU64::new(0));
     let mut keep: Vec<Box<dyn Send>> = Vec::new();
@@ -262,26 +271,42 @@ pub async fn run_worker(bus: &Bus, cfg: WorkerConfig) -> Result<WorkerHandle, Wo
     let nav_pub = bus
         .publisher::<NavState>(&keys.nav(&cfg.id), Qos::NAV)
         .await?;
+    let core = Arc::new(Mutex::new(Core {
+        cfg: cfg.clone(),
+        est,
+        nav_pub,
+        keys: keys.clone(),
+        counters: counters.clone(),
+        overflow: overflow.clone(),
+        started: Instant::now(),
+        last_imu: None,
+        next_out_us: None,
+        latest: None,
+        trackers: [SeqTracker::default(); 4],
+        stats: [StreamStats::default(); 4],
+        bad: Default::default(),
+        nav_published: 0,
+        last_refusal_log: None,
+    }));
 
     macro_rules! sub {
-        ($ty:ty, $topic:expr, $variant:ident) => {{
-            let tx = tx.clone();
+        ($ty:ty, $topic:expr, $variant:ident, $k:expr) => {{
+            let cc = core.clone();
             let c = counters.clone();
-            let o = overflow.clone();
             let (s, stats) = bus
                 .subscribe::<$ty, _>(&keys.raw($topic), move |r: Received<$ty>| {
                     c.msgs_in.fetch_add(1, Ordering::Relaxed);
-                    enqueue(&tx, &c, &o, Input::$variant(r.header.seq, r.msg));
+                    lock(&cc).handle(Input::$variant(r.header.seq, r.msg));
                 })
                 .await?;
             keep.push(Box::new(s));
-            stats
+            lock(&core).bad[$k] = stats;
         }};
     }
-    let imu_stats = sub!(ImuSample, RawTopic::Imu, Imu);
-    let gnss_stats = sub!(GnssFix, RawTopic::Gnss, Gnss);
-    let baro_stats = sub!(BaroSample, RawTopic::Baro, Baro);
-    let mag_stats = sub!(MagSample, RawTopic::Mag, Mag);
+    sub!(ImuSample, RawTopic::Imu, Imu, IMU);
+    sub!(GnssFix, RawTopic::Gnss, Gnss, GNSS);
+    sub!(BaroSample, RawTopic::Baro, Baro, BARO);
+    sub!(MagSample, RawTopic::Mag, Mag, MAG);
 
     for ke in [keys.cmd_all(&cfg.id), keys.nav(&cfg.id)] {
         let tx = tx.clone();
@@ -290,7 +315,7 @@ pub async fn run_worker(bus: &Bus, cfg: WorkerConfig) -> Result<WorkerHandle, Wo
         let q = bus
             .session()
             .declare_queryable(ke)
-            .callback(move |q| enqueue(&tx, &c, &o, Input::Query(q)))
+            .callback(move |q| enqueue(&tx, &c, &o, q))
             .await
             .map_err(|e| BusError::Zenoh(e.to_string()))?;
         keep.push(Box::new(q));
@@ -306,28 +331,11 @@ pub async fn run_worker(bus: &Bus, cfg: WorkerConfig) -> Result<WorkerHandle, Wo
     keep.push(Box::new(token));
 
     let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
-    let mut core = Core {
-        cfg: cfg.clone(),
-        est,
-        nav_pub,
-        keys,
-        counters,
-        overflow,
-        started: Instant::now(),
-        last_imu: None,
-        next_out_us: None,
-        latest: None,
-        trackers: [SeqTracker::default(); 4],
-        stats: [StreamStats::default(); 4],
-        bad: [imu_stats, gnss_stats, baro_stats, mag_stats],
-        nav_published: 0,
-        last_refusal_log: None,
-    };
     let st = stop.clone();
     let thread = std::thread::Builder::new()
         .name(format!("ekf-{}", cfg.id))
-        .spawn(move || core.run(rx, &st))
-        .map_err(|e| WorkerError::Config(format!("cannot start the estimator thread: {e}")))?;
+        .spawn(move || housekeeping(&core, rx, &st))
+        .map_err(|e| WorkerError::Config(format!("cannot start the worker thread: {e}")))?;
     tracing::info!(id = %cfg.id, variant = %cfg.variant, "worker running");
     Ok(WorkerHandle {
         stop,
@@ -359,18 +367,19 @@ struct Core {
     last_refusal_log: Option<Instant>,
 }
 
-impl Core {
-    fn run(&mut self, rx: Receiver<Input>, stop: &std::sync::atomic::AtomicBool) {
-        while !stop.load(Ordering::Relaxed) {
-            match rx.recv_timeout(Duration::from_millis(50)) {
-                Ok(i) => self.handle(i),
-                Err(RecvTimeoutError::Timeout) => {}
-                Err(RecvTimeoutError::Disconnected) => break,
-            }
-            self.update_health();
+/// Answer queued queries and refresh the health until `stop`.
+fn housekeeping(core: &Mutex<Core>, rx: Receiver<Query>, stop: &std::sync::atomic::AtomicBool) {
+    while !stop.load(Ordering::Relaxed) {
+        match rx.recv_timeout(Duration::from_millis(50)) {
+            Ok(q) => lock(core).query(q),
+            Err(RecvTimeoutError::Timeout) => {}
+            Err(RecvTimeoutError::Disconnected) => break,
         }
+        lock(core).update_health();
     }
+}
 
+impl Core {
     fn update_health(&self) {
         let rejected: u64 = self.bad.iter().map(|b| b.rejected()).sum::<u64>()
             + self.stats.iter().map(|s| s.refused).sum::<u64>()
@@ -447,7 +456,6 @@ impl Core {
                     }
                 }
             }
-            Input::Query(q) => self.query(q),
         }
     }
 

@@ -41,6 +41,10 @@ struct Args {
     /// Write the results as JSON.
     #[arg(long, value_name = "FILE")]
     json: Option<std::path::PathBuf>,
+    /// A Zenoh JSON5 configuration used by the bench and every process it starts (e.g.
+    /// to compare transport settings).
+    #[arg(long = "zenoh-config", value_name = "FILE")]
+    zenoh_config: Option<std::path::PathBuf>,
 }
 
 fn cpu_ticks(pid: u32) -> Option<u64> {
@@ -108,14 +112,22 @@ fn main() -> anyhow::Result<()> {
     let bus = rt.block_on(Bus::open(&BusArgs {
         vehicle: vehicle.into(),
         listen: vec![hub.clone()],
+        zenoh_config: a.zenoh_config.clone(),
         ..Default::default()
     }))?;
-    let common_args = ["--vehicle", vehicle, "--connect", &hub];
+    let mut common_args: Vec<String> = ["--vehicle", vehicle, "--connect", &hub]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+    if let Some(z) = &a.zenoh_config {
+        common_args.push("--zenoh-config".into());
+        common_args.push(z.display().to_string());
+    }
     let mut procs = Procs(Vec::new());
     let spawn = |name: &str, args: &[&str]| -> anyhow::Result<(String, Child)> {
         let c = Command::new(&exe)
             .args(args)
-            .args(common_args)
+            .args(&common_args)
             .env("RUST_LOG", "warn")
             .stdin(Stdio::null())
             .stdout(Stdio::null())

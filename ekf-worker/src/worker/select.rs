@@ -16,10 +16,14 @@
 //!
 //! The selector announces itself like any node (`alive/<name>`, `health/<name>` with role
 //! `Selector`).
+//!
+//! Inputs are handled in the Zenoh callback that delivers them (the selector state sits
+//! behind one mutex), so a solution is forwarded to `nav/selected` without a thread
+//! hand-over; the selector's own thread runs the periodic evaluation and answers queries.
 
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{sync_channel, Receiver, RecvTimeoutError, SyncSender, TrySendError};
-use std::sync::Arc;
+use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
 use common::bus::{self, Bus, BusError, NodeCounters, Qos, TypedPublisher};
@@ -77,11 +81,10 @@ pub struct SelectorStatus {
     pub rejected: u64,
 }
 
-enum Event {
-    Nav(Box<NavState>),
-    Hb(Heartbeat),
-    Alive(String, bool),
-    Query(Query),
+enum Event<'a> {
+    Nav(&'a NavState),
+    Hb(&'a Heartbeat),
+    Alive(&'a str, bool),
 }
 
 /// A running selector; stops when dropped.
@@ -100,10 +103,15 @@ impl Drop for SelectorHandle {
     }
 }
 
-fn push(tx: &SyncSender<Event>, over: &AtomicU64, e: Event) {
-    if let Err(TrySendError::Full(_)) = tx.try_send(e) {
+fn push(tx: &SyncSender<Query>, over: &AtomicU64, q: Query) {
+    if let Err(TrySendError::Full(_)) = tx.try_send(q) {
         over.fetch_add(1, Ordering::Relaxed);
     }
+}
+
+/// The core, locked (a panic elsewhere while it was held does not stop the selector).
+fn lock(core: &Mutex<Core>) -> MutexGuard<'_, Core> {
+    core.lock().unwrap_or_else(|p| p.into_inner())
 }
 
 /// Start the selector on `bus`.
@@ -115,35 +123,51 @@ pub async fn run_selector(bus: &Bus, cfg: SelectorConfig) -> Result<SelectorHand
         ));
     }
     let keys = bus.keys().clone();
-    let (tx, rx) = sync_channel::<Event>(8192);
+    let (tx, rx) = sync_channel::<Query>(256);
     let over = Arc::new(AtomicU64::new(0));
     let counters = Arc::new(NodeCounters::default());
     let mut keep: Vec<Box<dyn Send>> = Vec::new();
     let out = bus
         .publisher::<SelectedNav>(&keys.nav_selected(), Qos::NAV)
         .await?;
+    let core = Arc::new(Mutex::new(Core {
+        sel: Selector::new(cfg.policy.clone()),
+        pending_manual: cfg.prefer.clone(),
+        out,
+        keys: keys.clone(),
+        counters: counters.clone(),
+        over: over.clone(),
+        rejected: Default::default(),
+        t0: Instant::now(),
+        published: 0,
+        latest: None,
+        last_logged: None,
+    }));
 
     let k2 = keys.clone();
-    let (t, o, c) = (tx.clone(), over.clone(), counters.clone());
+    let (cc, c) = (core.clone(), counters.clone());
     let (s, nav_stats) = bus
         .subscribe_filtered::<NavState, _, _>(
             &keys.nav_all(),
             move |key| k2.estimator_of(key).is_some(),
             move |r| {
                 c.msgs_in.fetch_add(1, Ordering::Relaxed);
-                push(&t, &o, Event::Nav(Box::new(r.msg)))
+                lock(&cc).handle(Event::Nav(&r.msg));
             },
         )
         .await?;
     keep.push(Box::new(s));
-    let (t, o) = (tx.clone(), over.clone());
+    let cc = core.clone();
     let (s, hb_stats) = bus
-        .subscribe::<Heartbeat, _>(&keys.health_all(), move |r| push(&t, &o, Event::Hb(r.msg)))
+        .subscribe::<Heartbeat, _>(&keys.health_all(), move |r| {
+            lock(&cc).handle(Event::Hb(&r.msg))
+        })
         .await?;
     keep.push(Box::new(s));
-    let (t, o) = (tx.clone(), over.clone());
+    lock(&core).rejected = [nav_stats, hb_stats];
+    let cc = core.clone();
     let s = bus
-        .watch_alive(move |n, a| push(&t, &o, Event::Alive(n.to_string(), a)))
+        .watch_alive(move |n, a| lock(&cc).handle(Event::Alive(n, a)))
         .await?;
     keep.push(Box::new(s));
     for ke in [keys.cmd_all(&cfg.name), keys.nav_selected()] {
@@ -151,7 +175,7 @@ pub async fn run_selector(bus: &Bus, cfg: SelectorConfig) -> Result<SelectorHand
         let q = bus
             .session()
             .declare_queryable(ke)
-            .callback(move |q| push(&t, &o, Event::Query(q)))
+            .callback(move |q| push(&t, &o, q))
             .await
             .map_err(|e| BusError::Zenoh(e.to_string()))?;
         keep.push(Box::new(q));
@@ -170,24 +194,11 @@ pub async fn run_selector(bus: &Bus, cfg: SelectorConfig) -> Result<SelectorHand
     ));
 
     let stop = Arc::new(AtomicBool::new(false));
-    let mut core = Core {
-        sel: Selector::new(cfg.policy.clone()),
-        pending_manual: cfg.prefer.clone(),
-        cfg: cfg.clone(),
-        out,
-        keys,
-        counters,
-        over,
-        rejected: [nav_stats, hb_stats],
-        t0: Instant::now(),
-        published: 0,
-        latest: None,
-        last_logged: None,
-    };
     let st = stop.clone();
+    let tick = cfg.tick;
     let thread = std::thread::Builder::new()
         .name("selector".into())
-        .spawn(move || core.run(rx, &st))
+        .spawn(move || run(&core, rx, tick, &st))
         .map_err(|e| WorkerError::Config(format!("cannot start the selector thread: {e}")))?;
     tracing::info!(name = %cfg.name, "selector running");
     Ok(SelectorHandle {
@@ -197,10 +208,27 @@ pub async fn run_selector(bus: &Bus, cfg: SelectorConfig) -> Result<SelectorHand
     })
 }
 
+/// The selector's thread: queries as they come, the evaluation every `tick`, until `stop`.
+fn run(core: &Mutex<Core>, rx: Receiver<Query>, tick: Duration, stop: &AtomicBool) {
+    let mut next_tick = Instant::now();
+    while !stop.load(Ordering::Relaxed) {
+        let wait = next_tick.saturating_duration_since(Instant::now());
+        match rx.recv_timeout(wait) {
+            Ok(q) => lock(core).answer(&q),
+            Err(RecvTimeoutError::Timeout) => {}
+            Err(RecvTimeoutError::Disconnected) => break,
+        }
+        let now = Instant::now();
+        if now >= next_tick {
+            lock(core).tick();
+            next_tick = now + tick;
+        }
+    }
+}
+
 struct Core {
     sel: Selector,
     pending_manual: Option<String>,
-    cfg: SelectorConfig,
     out: TypedPublisher<SelectedNav>,
     keys: Keys,
     counters: Arc<NodeCounters>,
@@ -217,25 +245,24 @@ impl Core {
         self.t0.elapsed().as_micros() as u64
     }
 
-    fn run(&mut self, rx: Receiver<Event>, stop: &AtomicBool) {
-        let mut next_tick = Instant::now();
-        while !stop.load(Ordering::Relaxed) {
-            let wait = next_tick.saturating_duration_since(Instant::now());
-            match rx.recv_timeout(wait) {
-                Ok(e) => self.handle(e),
-                Err(RecvTimeoutError::Timeout) => {}
-                Err(RecvTimeoutError::Disconnected) => break,
+    /// The periodic evaluation, and the refusal counters for the heartbeat.
+    fn tick(&mut self) {
+        let o = self.sel.tick(self.now_us());
+        self.emit(o);
+        let rej = self.rejected.iter().map(|r| r.rejected()).sum::<u64>()
+            + self.over.load(Ordering::Relaxed);
+        self.counters.msgs_rejected.store(rej, Ordering::Relaxed);
+    }
+
+    fn answer(&mut self, q: &Query) {
+        let o = match self.query(q) {
+            Ok(o) => o,
+            Err(msg) => {
+                let _ = bus::reply_error(q, &msg);
+                None
             }
-            let now = Instant::now();
-            if now >= next_tick {
-                let o = self.sel.tick(self.now_us());
-                self.emit(o);
-                next_tick = now + self.cfg.tick;
-                let rej = self.rejected.iter().map(|r| r.rejected()).sum::<u64>()
-                    + self.over.load(Ordering::Relaxed);
-                self.counters.msgs_rejected.store(rej, Ordering::Relaxed);
-            }
-        }
+        };
+        self.emit(o);
     }
 
     fn emit(&mut self, o: Option<SelectedNav>) {
@@ -258,11 +285,11 @@ impl Core {
         }
     }
 
-    fn handle(&mut self, e: Event) {
+    fn handle(&mut self, e: Event<'_>) {
         let now = self.now_us();
         let o = match e {
             Event::Nav(n) => {
-                let o = self.sel.on_nav(now, &n);
+                let o = self.sel.on_nav(now, n);
                 if let Some(m) = self.pending_manual.clone() {
                     if n.estimator_id.as_str() == m && self.sel.set_manual(now, Some(&m)).is_ok() {
                         self.pending_manual = None;
@@ -270,18 +297,8 @@ impl Core {
                 }
                 o
             }
-            Event::Hb(h) => self.sel.on_heartbeat(now, &h),
-            Event::Alive(n, a) => self.sel.on_liveliness(now, &n, a),
-            Event::Query(q) => {
-                let r = self.query(&q);
-                match r {
-                    Ok(o) => o,
-                    Err(msg) => {
-                        let _ = bus::reply_error(&q, &msg);
-                        None
-                    }
-                }
-            }
+            Event::Hb(h) => self.sel.on_heartbeat(now, h),
+            Event::Alive(n, a) => self.sel.on_liveliness(now, n, a),
         };
         self.emit(o);
     }
