@@ -34,8 +34,8 @@ use nalgebra::{SMatrix, SVector, Vector3};
 
 use crate::estimator::{Estimator, InputError, ParamError, ParamValue};
 use model::{
-    baro_model, dcm_bn, f_cont, h_vel_ned, jacobian_a, noise_input, p0_from, vel_ned, wrap_pi,
-    StateMat, StateVec, I_ATT, I_BIAS, I_P0, I_POS, I_VEL, I_YAW, NW, NX,
+    baro_model, dcm_bn, h_vel_ned, p0_from, vel_ned, wrap_pi, Linearisation, StateMat, StateVec,
+    A_COL0, I_ATT, I_BIAS, I_P0, I_POS, I_VEL, I_YAW, NA, NX,
 };
 
 /// Tuning and behaviour of the thesis filter. Noise densities are continuous-time
@@ -378,54 +378,139 @@ impl ThesisEkf {
         }
     }
 
-    fn q_diag(&self) -> SVector<f64, NW> {
-        let (a, w, b, p0) = (
+    /// `(q_a, q_ω, q_b, q_p0)`: the diagonal of the thesis' `Q` (ch. 5.1, I-4).
+    fn q_diag(&self) -> (f64, f64, f64, f64) {
+        (
             self.prm.sigma_accel.powi(2),
             self.prm.sigma_gyro.powi(2),
             self.prm.sigma_gyro_bias.powi(2),
             self.prm.sigma_p0.powi(2),
-        );
-        SVector::<f64, NW>::from_column_slice(&[a, a, a, w, w, w, b, b, b, p0])
+        )
     }
 
     /// One Euler time step of length `ts` with the held input `u_{k−1}`.
+    ///
+    /// The covariance step is (9) with (30)–(32) exactly, evaluated by blocks: `F_k = I + Φ`
+    /// with `Φ = A T_s` non-zero only in rows 0–8 × columns 3–11 ([`model::Linearisation`]),
+    /// so `F P Fᵀ` is two sparse 9-row products instead of two dense 13 × 13 ones, and
+    /// `G Q Gᵀ` is formed once from the blocks of `G` (see `EQUATIONS-thesis.md`,
+    /// "Evaluation"). No allocation.
     fn predict(&mut self, ts: f64, f_b: &Vector3<f64>, w_b: &Vector3<f64>) {
-        let x = self.x;
-        // (25) at x_{k−1}, u_{k−1}.
-        let xdot = f_cont(&x, f_b, w_b, self.g);
-        // (30): F_k = ∂f_k/∂x with f_k = x + f T_s (28)  →  F_k = I + A T_s.
-        let fk = StateMat::identity() + jacobian_a(&x, w_b, self.g) * ts;
-        // (31): G_k = ∂(x + f)/∂u, extended to the random-walk channels (I-4).
-        let gk = noise_input(&x);
-        let q = self.q_diag();
-        let mut gq = gk;
-        for (j, qj) in q.iter().enumerate() {
-            gq.column_mut(j).scale_mut(*qj);
+        // (25), (30), (31) at x_{k−1}, u_{k−1}.
+        let lin = Linearisation::new(&self.x, f_b, w_b, self.g);
+        // (30): F_k = ∂f_k/∂x with f_k = x + f T_s (28)  →  F_k = I + A T_s = I + Φ.
+        let phi = lin.a * ts;
+        // (31)–(32): W = G_k Q G_kᵀ, once per step.
+        let (qa, qw, qb, qp0) = self.q_diag();
+        let w = lin.gqgt(qa, qw, qb, qp0);
+        // (28)–(29): x_k = x_{k−1} + f(x_{k−1}, u_{k−1}) T_s (the bias and p₀ rows of f
+        // are zero).
+        for i in 0..NA {
+            self.x[i] += lin.xdot[i] * ts;
         }
-        let gqg: StateMat = gq * gk.transpose();
-        // (32): Q_k = ½ T_s (F_k G_k Q G_kᵀ + G_k Q G_kᵀ F_kᵀ).
-        let qk = (fk * gqg + gqg * fk.transpose()) * (0.5 * ts);
-        // (28)–(29): x_k = x_{k−1} + f(x_{k−1}, u_{k−1}) T_s.
-        self.x = x + xdot * ts;
         // (9): P_k⁻ = F P Fᵀ + Q_k.
-        self.p = fk * self.p * fk.transpose() + qk;
+        // M = F P: rows 0–8 of P gain Φ P[3..12, :].
+        let p = &mut self.p;
+        for j in 0..NX {
+            phi_mul_add_col(&phi, p.column_mut(j).as_mut_slice());
+        }
+        let m = *p;
+        // F P Fᵀ = M Fᵀ = F Mᵀ (it is symmetric and P = Pᵀ): rows 0–8 of Mᵀ gain
+        // Φ Mᵀ[3..12, :]; of those only columns 0–8 need the product, columns 9–12 are
+        // M[0..9, 9..13] (F's rows 9–12 are those of I).
+        m.transpose_to(p);
+        for j in 0..NA {
+            phi_mul_add_col(&phi, p.column_mut(j).as_mut_slice());
+        }
+        for j in NA..NX {
+            p.fixed_view_mut::<NA, 1>(0, j)
+                .copy_from(&m.fixed_view::<NA, 1>(0, j));
+        }
+        // (32): Q_k = ½ T_s (F W + W Fᵀ) = T_s W + ½ T_s (Φ W + (Φ W)ᵀ), with Φ W padded
+        // to rows 0–8. W is zero outside rows/columns 3–12; its velocity and attitude
+        // columns are non-zero only in the velocity and attitude rows, its bias columns
+        // only on the diagonal, and W[3..12, 12] = 0.
+        let half = 0.5 * ts;
+        for j in 0..6 {
+            // Column I_VEL + j of W, rows 3–8.
+            let s = if j < 3 {
+                let (vv, va) = (&w.vv, &w.va);
+                [
+                    vv[(0, j)],
+                    vv[(1, j)],
+                    vv[(2, j)],
+                    va[(j, 0)],
+                    va[(j, 1)],
+                    va[(j, 2)],
+                ]
+            } else {
+                let (va, aa, c) = (&w.va, &w.aa, j - 3);
+                [
+                    va[(0, c)],
+                    va[(1, c)],
+                    va[(2, c)],
+                    aa[(0, c)],
+                    aa[(1, c)],
+                    aa[(2, c)],
+                ]
+            };
+            let n = phi_mul_va(&phi, &s);
+            let c = A_COL0 + j;
+            for (i, ni) in n.iter().enumerate() {
+                let v = half * ni;
+                p[(i, c)] += v;
+                p[(c, i)] += v;
+            }
+        }
+        for k in 6..NA {
+            // Column I_BIAS + (k − 6) of W is q_b e: Φ W's column is q_b Φ[:, k], which
+            // is non-zero in the velocity and attitude rows only.
+            let c = A_COL0 + k;
+            for i in I_VEL..NA {
+                let v = half * (phi[(i, k)] * w.q_b);
+                p[(i, c)] += v;
+                p[(c, i)] += v;
+            }
+        }
+        for j in 0..3 {
+            for i in 0..3 {
+                p[(I_VEL + i, I_VEL + j)] += ts * w.vv[(i, j)];
+                p[(I_VEL + i, I_ATT + j)] += ts * w.va[(i, j)];
+                p[(I_ATT + i, I_VEL + j)] += ts * w.va[(j, i)];
+                p[(I_ATT + i, I_ATT + j)] += ts * w.aa[(i, j)];
+            }
+            p[(I_BIAS + j, I_BIAS + j)] += ts * w.q_b;
+        }
+        p[(I_P0, I_P0)] += ts * w.q_p0;
         self.tidy();
     }
 
-    /// Keep angles wrapped and `P` symmetric.
+    /// Keep angles wrapped and `P` symmetric (in place: each pair `(i, j)`, `(j, i)` gets
+    /// their mean).
     fn tidy(&mut self) {
         self.x[I_ATT] = wrap_pi(self.x[I_ATT]);
         self.x[I_YAW] = wrap_pi(self.x[I_YAW]);
-        self.p = (self.p + self.p.transpose()) * 0.5;
+        let p = &mut self.p;
+        for j in 0..NX {
+            for i in 0..j {
+                let m = (p[(i, j)] + p[(j, i)]) * 0.5;
+                p[(i, j)] = m;
+                p[(j, i)] = m;
+            }
+        }
     }
 
     /// Divergence check: finite, inside physical bounds, away from the Euler-angle
     /// singularity at θ = ±90° (interpretation I-14).
     fn healthy(&self) -> bool {
+        // Not short-circuiting, so that the checks over P vectorise.
+        fn all_finite(s: &[f64]) -> bool {
+            s.iter().fold(true, |ok, v| ok & v.is_finite())
+        }
         let x = &self.x;
         let d = self.p.diagonal();
-        x.iter().all(|v| v.is_finite())
-            && self.p.iter().all(|v| v.is_finite())
+        all_finite(x.as_slice())
+            && all_finite(self.p.as_slice())
             && d.iter().all(|v| *v >= 0.0)
             && x.fixed_rows::<3>(I_POS).amax() < 1.0e7
             && x.fixed_rows::<3>(I_VEL).amax() < 1.0e3
@@ -440,15 +525,19 @@ impl ThesisEkf {
     /// Data step (10)–(12) for one measurement group with diagonal `R`.
     ///
     /// Returns the group's test ratio `max_i ν_i² / (gate² S_ii)`.
-    /// `P` is updated in Joseph form, algebraically equal to (12) (interpretation I-8).
+    /// `P` is updated in Joseph form, algebraically equal to (12) (interpretation I-8),
+    /// evaluated as `P − K Bᵀ − B Kᵀ + K S Kᵀ` with `B = P Hᵀ` (the exact expansion of
+    /// `(I − KH) P (I − KH)ᵀ + K R Kᵀ` for any gain `K`, also the one with the ψ row
+    /// zeroed): rank-M products instead of two dense 13 × 13 ones. No allocation.
     fn fuse<const M: usize>(
         &mut self,
         nu: SVector<f64, M>,
         h: SMatrix<f64, M, NX>,
         r: SVector<f64, M>,
     ) -> Fusion {
-        let ph: SMatrix<f64, NX, M> = self.p * h.transpose();
-        let mut s: SMatrix<f64, M, M> = h * ph;
+        // B = P Hᵀ; S = H P Hᵀ + R.
+        let b: SMatrix<f64, NX, M> = self.p * h.transpose();
+        let mut s: SMatrix<f64, M, M> = h * b;
         for i in 0..M {
             s[(i, i)] += r[i];
         }
@@ -479,20 +568,19 @@ impl ThesisEkf {
             };
         };
         // (10): K = P Hᵀ (H P Hᵀ + R)⁻¹, computed as Kᵀ = S⁻¹ (P Hᵀ)ᵀ.
-        let mut k: SMatrix<f64, NX, M> = chol.solve(&ph.transpose()).transpose();
+        let mut k: SMatrix<f64, NX, M> = chol.solve(&b.transpose()).transpose();
         if !self.heading_aligned {
             // Yaw is not observable before the course alignment (I-6).
             k.row_mut(I_YAW).fill(0.0);
         }
         // (11): x̂ = x̂⁻ + K (z − h(x̂⁻)).
         self.x += k * nu;
-        // (12) in Joseph form.
-        let ikh = StateMat::identity() - k * h;
-        let mut krk = k;
-        for j in 0..M {
-            krk.column_mut(j).scale_mut(r[j]);
+        // (12) in Joseph form, expanded: P + (K S − B) Kᵀ − K Bᵀ.
+        let d: SMatrix<f64, NX, M> = k * s - b;
+        for c in 0..M {
+            self.p.ger(1.0, &d.column(c), &k.column(c), 1.0);
+            self.p.ger(-1.0, &k.column(c), &b.column(c), 1.0);
         }
-        self.p = ikh * self.p * ikh.transpose() + krk * k.transpose();
         self.tidy();
         Fusion {
             ratio: ratio32,
@@ -847,6 +935,71 @@ fn course_and_speed(fix: &GnssFix) -> (Option<f64>, f64) {
     (course, speed)
 }
 
+/// `Φ s` for `Φ = A T_s` (the 9 × 9 non-zero block of `A`, [`model::Linearisation::a`])
+/// and `s` = rows 3–11 of a vector, skipping the blocks of `A` that are zero for every
+/// state ([`model::A_NONZERO_ROWS`]: column k of Φ is non-zero only in those rows).
+#[inline(always)]
+fn phi_mul(phi: &SMatrix<f64, NA, NA>, s: &[f64; NA]) -> [f64; NA] {
+    let a = phi.as_slice();
+    let mut out = [0.0; NA];
+    // Velocity columns: position and velocity rows.
+    for k in 0..3 {
+        for i in 0..6 {
+            out[i] += a[k * NA + i] * s[k];
+        }
+    }
+    // Roll and pitch columns: all rows.
+    for k in 3..5 {
+        for i in 0..NA {
+            out[i] += a[k * NA + i] * s[k];
+        }
+    }
+    // Yaw column: position rows.
+    for i in 0..3 {
+        out[i] += a[5 * NA + i] * s[5];
+    }
+    // Gyro-bias columns: velocity and attitude rows.
+    for k in 6..NA {
+        for i in 3..NA {
+            out[i] += a[k * NA + i] * s[k];
+        }
+    }
+    out
+}
+
+/// `Φ s` for a vector that is zero outside the velocity and attitude rows (3–8): only
+/// the first six columns of Φ contribute ([`phi_mul`] with `s[6..9] = 0`).
+#[inline(always)]
+fn phi_mul_va(phi: &SMatrix<f64, NA, NA>, s: &[f64; 6]) -> [f64; NA] {
+    let a = phi.as_slice();
+    let mut out = [0.0; NA];
+    for k in 0..3 {
+        for i in 0..6 {
+            out[i] += a[k * NA + i] * s[k];
+        }
+    }
+    for k in 3..5 {
+        for i in 0..NA {
+            out[i] += a[k * NA + i] * s[k];
+        }
+    }
+    for i in 0..3 {
+        out[i] += a[5 * NA + i] * s[5];
+    }
+    out
+}
+
+/// One column `c` of a 13-row matrix ← `F_k c`: `c[0..9] += Φ c[3..12]`.
+#[inline(always)]
+fn phi_mul_add_col(phi: &SMatrix<f64, NA, NA>, c: &mut [f64]) {
+    let mut s = [0.0; NA];
+    s.copy_from_slice(&c[A_COL0..A_COL0 + NA]);
+    let n = phi_mul(phi, &s);
+    for (ci, ni) in c[..NA].iter_mut().zip(n.iter()) {
+        *ci += ni;
+    }
+}
+
 impl Estimator for ThesisEkf {
     fn variant(&self) -> &'static str {
         "thesis"
@@ -1109,6 +1262,159 @@ impl Estimator for ThesisEkf {
                 Ok(())
             }
             _ => invalid("wrong type"),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    //! The block-sparse evaluation of the time and data steps against the dense
+    //! evaluation of the printed equations (9), (10)–(12), (28)–(32).
+    use super::*;
+    use model::{f_cont, jacobian_a, noise_input, NW};
+    use nalgebra::SMatrix;
+
+    /// (28)–(32) and (9) with dense 13 × 13 matrices, as printed.
+    fn dense_predict(
+        x: &StateVec,
+        p: &StateMat,
+        ts: f64,
+        f_b: &Vector3<f64>,
+        w_b: &Vector3<f64>,
+        g: f64,
+        q: &SVector<f64, NW>,
+    ) -> (StateVec, StateMat) {
+        let xdot = f_cont(x, f_b, w_b, g);
+        let fk = StateMat::identity() + jacobian_a(x, w_b, g) * ts;
+        let gk = noise_input(x);
+        let gqg = gk * SMatrix::<f64, NW, NW>::from_diagonal(q) * gk.transpose();
+        let qk = (fk * gqg + gqg * fk.transpose()) * (0.5 * ts);
+        let mut xn = x + xdot * ts;
+        xn[I_ATT] = wrap_pi(xn[I_ATT]);
+        xn[I_YAW] = wrap_pi(xn[I_YAW]);
+        let pn = fk * p * fk.transpose() + qk;
+        (xn, (pn + pn.transpose()) * 0.5)
+    }
+
+    /// (10)–(12) with the dense Joseph form.
+    fn dense_fuse<const M: usize>(
+        x: &StateVec,
+        p: &StateMat,
+        nu: &SVector<f64, M>,
+        h: &SMatrix<f64, M, NX>,
+        r: &SVector<f64, M>,
+        zero_yaw_gain: bool,
+    ) -> (StateVec, StateMat) {
+        let s = h * p * h.transpose() + SMatrix::<f64, M, M>::from_diagonal(r);
+        let mut k = p * h.transpose() * s.try_inverse().unwrap();
+        if zero_yaw_gain {
+            k.row_mut(I_YAW).fill(0.0);
+        }
+        let xn = x + k * nu;
+        let ikh = StateMat::identity() - k * h;
+        let pn =
+            ikh * p * ikh.transpose() + k * SMatrix::<f64, M, M>::from_diagonal(r) * k.transpose();
+        (xn, (pn + pn.transpose()) * 0.5)
+    }
+
+    fn flying_filter(aligned: bool) -> ThesisEkf {
+        let mut e = ThesisEkf::new("t");
+        e.running = true;
+        e.heading_aligned = aligned;
+        e.g = 9.81;
+        let x = [
+            120.0, -40.0, -300.0, 48.0, 1.5, -0.7, 0.35, -0.12, 2.0, 0.004, -0.007, 0.002,
+            101_000.0,
+        ];
+        e.x = StateVec::from_column_slice(&x);
+        // A full, well-conditioned covariance: L Lᵀ + diagonal, all entries non-zero.
+        let l = StateMat::from_fn(|i, j| {
+            let v = ((i * 7 + j * 3) % 11) as f64 / 11.0 - 0.45;
+            v * 10f64.powf(-(((i + j) % 4) as f64))
+        });
+        let d = StateVec::from_column_slice(&[
+            4.0, 4.0, 9.0, 0.3, 0.3, 0.3, 1e-3, 1e-3, 3e-3, 1e-6, 1e-6, 1e-6, 400.0,
+        ]);
+        let p = l * l.transpose() + StateMat::from_diagonal(&d);
+        e.p = (p + p.transpose()) * 0.5;
+        e
+    }
+
+    fn rel_diff(a: &StateMat, b: &StateMat) -> f64 {
+        let mut m = 0.0f64;
+        for i in 0..NX {
+            for j in 0..NX {
+                let scale = (a[(i, i)] * a[(j, j)]).sqrt().max(1e-300);
+                m = m.max((a[(i, j)] - b[(i, j)]).abs() / scale);
+            }
+        }
+        m
+    }
+
+    #[test]
+    fn sparse_time_step_equals_the_dense_equations() {
+        let mut e = flying_filter(true);
+        let (qa, qw, qb, qp) = e.q_diag();
+        let q = SVector::<f64, NW>::from_column_slice(&[qa, qa, qa, qw, qw, qw, qb, qb, qb, qp]);
+        let (mut x, mut p) = (e.x, e.p);
+        let mut worst = (0.0f64, 0.0f64);
+        for k in 0..2000 {
+            let t = k as f64 * 0.005;
+            let f = Vector3::new(
+                0.3 * t.sin(),
+                -0.8 + 0.1 * t.cos(),
+                -9.6 + 0.2 * (2.0 * t).sin(),
+            );
+            let w = Vector3::new(0.2 * (0.7 * t).sin(), 0.05, 0.12 * t.cos());
+            e.predict(0.005, &f, &w);
+            (x, p) = dense_predict(&x, &p, 0.005, &f, &w, e.g, &q);
+            let dx = (0..NX)
+                .map(|i| (e.x[i] - x[i]).abs() / x[i].abs().max(1.0))
+                .fold(0.0, f64::max);
+            worst = (worst.0.max(dx), worst.1.max(rel_diff(&e.p, &p)));
+        }
+        // The same equations, so only rounding separates them.
+        assert!(worst.0 < 1e-12 && worst.1 < 1e-11, "{worst:?}");
+        // P stays exactly symmetric.
+        assert_eq!(e.p, e.p.transpose());
+        // And the filter really moved (the comparison is not vacuous).
+        assert!((e.x[I_POS] - 120.0).abs() > 100.0);
+    }
+
+    #[test]
+    fn expanded_joseph_update_equals_the_dense_joseph_form() {
+        for aligned in [true, false] {
+            // A 3-row group (the GNSS velocity) and a 1-row group (the barometer).
+            let mut e = flying_filter(aligned);
+            let h = h_vel_ned(&e.x);
+            let nu = SVector::<f64, 3>::new(0.4, -0.3, 0.2);
+            let r = SVector::<f64, 3>::new(0.04, 0.04, 0.09);
+            let (x_ref, p_ref) = dense_fuse(&e.x, &e.p, &nu, &h, &r, !aligned);
+            let fu = e.fuse(nu, h, r);
+            assert!(fu.applied);
+            let dx = (0..NX)
+                .map(|i| (e.x[i] - x_ref[i]).abs() / x_ref[i].abs().max(1.0))
+                .fold(0.0, f64::max);
+            assert!(dx < 1e-13, "aligned {aligned}: x {dx}");
+            assert!(rel_diff(&e.p, &p_ref) < 1e-12, "aligned {aligned}");
+            assert_eq!(e.p, e.p.transpose());
+
+            let mut h1 = SMatrix::<f64, 1, NX>::zeros();
+            h1[(0, I_POS + 2)] = 11.6;
+            h1[(0, I_P0)] = 0.95;
+            let nu1 = SVector::<f64, 1>::new(25.0);
+            let r1 = SVector::<f64, 1>::new(225.0);
+            let (x_ref, p_ref) = dense_fuse(&e.x, &e.p, &nu1, &h1, &r1, !aligned);
+            e.fuse(nu1, h1, r1);
+            let dx = (0..NX)
+                .map(|i| (e.x[i] - x_ref[i]).abs() / x_ref[i].abs().max(1.0))
+                .fold(0.0, f64::max);
+            assert!(dx < 1e-13, "aligned {aligned}: baro x {dx}");
+            assert!(rel_diff(&e.p, &p_ref) < 1e-12, "aligned {aligned}: baro");
+            if !aligned {
+                // The zeroed ψ gain leaves ψ untouched.
+                assert_eq!(e.x[I_YAW], 2.0);
+            }
         }
     }
 }

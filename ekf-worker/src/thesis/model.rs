@@ -41,65 +41,140 @@ pub type StateMat = SMatrix<f64, NX, NX>;
 /// Noise input matrix `G` extended to the bias and `p_0` random walks.
 pub type NoiseMat = SMatrix<f64, NX, NW>;
 
+/// Sines and cosines of the three Euler angles, evaluated once per step and shared by
+/// `f`, `A`, `G` and the measurement Jacobians (the same values the angle-based functions
+/// below compute).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EulerTrig {
+    /// sin φ, cos φ.
+    pub sf: f64,
+    /// cos φ.
+    pub cf: f64,
+    /// sin θ.
+    pub st: f64,
+    /// cos θ.
+    pub ct: f64,
+    /// sin ψ.
+    pub sp: f64,
+    /// cos ψ.
+    pub cp: f64,
+}
+
+impl EulerTrig {
+    /// The sines and cosines of roll `phi`, pitch `theta` and yaw `psi` (rad).
+    pub fn new(phi: f64, theta: f64, psi: f64) -> Self {
+        let (sf, cf) = phi.sin_cos();
+        let (st, ct) = theta.sin_cos();
+        let (sp, cp) = psi.sin_cos();
+        Self {
+            sf,
+            cf,
+            st,
+            ct,
+            sp,
+            cp,
+        }
+    }
+
+    /// Of the attitude states of `x`.
+    pub fn of_state(x: &StateVec) -> Self {
+        Self::new(x[I_ATT], x[I_ATT + 1], x[I_ATT + 2])
+    }
+
+    /// `C_bⁿ` (thesis (25), (26)); see [`dcm_bn`].
+    pub fn dcm_bn(&self) -> Matrix3<f64> {
+        let Self {
+            sf,
+            cf,
+            st,
+            ct,
+            sp,
+            cp,
+        } = *self;
+        Matrix3::new(
+            ct * cp,
+            sf * st * cp - cf * sp,
+            cf * st * cp + sf * sp,
+            ct * sp,
+            sf * st * sp + cf * cp,
+            cf * st * sp - sf * cp,
+            -st,
+            sf * ct,
+            cf * ct,
+        )
+    }
+
+    /// `∂C_bⁿ/∂φ`, `∂C_bⁿ/∂θ`, `∂C_bⁿ/∂ψ`; see [`dcm_bn_partials`].
+    pub fn dcm_bn_partials(&self) -> [Matrix3<f64>; 3] {
+        let Self {
+            sf,
+            cf,
+            st,
+            ct,
+            sp,
+            cp,
+        } = *self;
+        let d_phi = Matrix3::new(
+            0.0,
+            cf * st * cp + sf * sp,
+            -sf * st * cp + cf * sp,
+            0.0,
+            cf * st * sp - sf * cp,
+            -sf * st * sp - cf * cp,
+            0.0,
+            cf * ct,
+            -sf * ct,
+        );
+        let d_theta = Matrix3::new(
+            -st * cp,
+            sf * ct * cp,
+            cf * ct * cp,
+            -st * sp,
+            sf * ct * sp,
+            cf * ct * sp,
+            -ct,
+            -sf * st,
+            -cf * st,
+        );
+        let d_psi = Matrix3::new(
+            -ct * sp,
+            -sf * st * sp - cf * cp,
+            -cf * st * sp + sf * cp,
+            ct * cp,
+            sf * st * cp - cf * sp,
+            cf * st * cp + sf * sp,
+            0.0,
+            0.0,
+            0.0,
+        );
+        [d_phi, d_theta, d_psi]
+    }
+
+    /// `E(φ, θ)`; see [`euler_rate_matrix`].
+    pub fn euler_rate_matrix(&self) -> Matrix3<f64> {
+        let Self { sf, cf, st, ct, .. } = *self;
+        let tt = st / ct;
+        let sec = 1.0 / ct;
+        Matrix3::new(1.0, sf * tt, cf * tt, 0.0, cf, -sf, 0.0, sf * sec, cf * sec)
+    }
+
+    /// `C_nᵇ [0, 0, g]ᵀ`; see [`gravity_body`].
+    pub fn gravity_body(&self, g: f64) -> Vector3<f64> {
+        let Self { sf, cf, st, ct, .. } = *self;
+        Vector3::new(-st * g, sf * ct * g, cf * ct * g)
+    }
+}
+
 /// Direction cosine matrix `C_bⁿ` (body FRD → NED) of the Z-Y-X Euler angles
 /// (yaw ψ, pitch θ, roll φ); `C_nᵇ` is its transpose (thesis (25), (26)).
 pub fn dcm_bn(phi: f64, theta: f64, psi: f64) -> Matrix3<f64> {
-    let (sf, cf) = phi.sin_cos();
-    let (st, ct) = theta.sin_cos();
-    let (sp, cp) = psi.sin_cos();
-    Matrix3::new(
-        ct * cp,
-        sf * st * cp - cf * sp,
-        cf * st * cp + sf * sp,
-        ct * sp,
-        sf * st * sp + cf * cp,
-        cf * st * sp - sf * cp,
-        -st,
-        sf * ct,
-        cf * ct,
-    )
+    EulerTrig::new(phi, theta, psi).dcm_bn()
 }
 
 /// Partial derivatives `∂C_bⁿ/∂φ`, `∂C_bⁿ/∂θ`, `∂C_bⁿ/∂ψ` (used for the analytic
 /// Jacobians (30) and (33)).
 pub fn dcm_bn_partials(phi: f64, theta: f64, psi: f64) -> [Matrix3<f64>; 3] {
-    let (sf, cf) = phi.sin_cos();
-    let (st, ct) = theta.sin_cos();
-    let (sp, cp) = psi.sin_cos();
-    let d_phi = Matrix3::new(
-        0.0,
-        cf * st * cp + sf * sp,
-        -sf * st * cp + cf * sp,
-        0.0,
-        cf * st * sp - sf * cp,
-        -sf * st * sp - cf * cp,
-        0.0,
-        cf * ct,
-        -sf * ct,
-    );
-    let d_theta = Matrix3::new(
-        -st * cp,
-        sf * ct * cp,
-        cf * ct * cp,
-        -st * sp,
-        sf * ct * sp,
-        cf * ct * sp,
-        -ct,
-        -sf * st,
-        -cf * st,
-    );
-    let d_psi = Matrix3::new(
-        -ct * sp,
-        -sf * st * sp - cf * cp,
-        -cf * st * sp + sf * cp,
-        ct * cp,
-        sf * st * cp - cf * sp,
-        cf * st * cp + sf * sp,
-        0.0,
-        0.0,
-        0.0,
-    );
-    [d_phi, d_theta, d_psi]
+    EulerTrig::new(phi, theta, psi).dcm_bn_partials()
 }
 
 /// Euler-angle kinematic matrix `E(φ, θ)` of thesis (25), third block row:
@@ -108,11 +183,7 @@ pub fn dcm_bn_partials(phi: f64, theta: f64, psi: f64) -> [Matrix3<f64>; 3] {
 /// The printed matrix has `cos(θ) tan(θ)` and `cos(θ) sec(θ)` in its last column; the
 /// kinematics require `cos(φ) tan(θ)` and `cos(φ) sec(θ)` (see `EQUATIONS-thesis.md`, I-2).
 pub fn euler_rate_matrix(phi: f64, theta: f64) -> Matrix3<f64> {
-    let (sf, cf) = phi.sin_cos();
-    let (st, ct) = theta.sin_cos();
-    let tt = st / ct;
-    let sec = 1.0 / ct;
-    Matrix3::new(1.0, sf * tt, cf * tt, 0.0, cf, -sf, 0.0, sf * sec, cf * sec)
+    EulerTrig::new(phi, theta, 0.0).euler_rate_matrix()
 }
 
 /// Skew-symmetric matrix `[a]×` with `[a]× b = a × b` (thesis (27)).
@@ -122,9 +193,7 @@ pub fn skew(a: &Vector3<f64>) -> Matrix3<f64> {
 
 /// Gravity expressed in the body frame, `C_nᵇ [0, 0, g]ᵀ` (thesis (25)).
 pub fn gravity_body(phi: f64, theta: f64, g: f64) -> Vector3<f64> {
-    let (sf, cf) = phi.sin_cos();
-    let (st, ct) = theta.sin_cos();
-    Vector3::new(-st * g, sf * ct * g, cf * ct * g)
+    EulerTrig::new(phi, theta, 0.0).gravity_body(g)
 }
 
 fn vel(x: &StateVec) -> Vector3<f64> {
@@ -134,73 +203,176 @@ fn bias(x: &StateVec) -> Vector3<f64> {
     Vector3::new(x[I_BIAS], x[I_BIAS + 1], x[I_BIAS + 2])
 }
 
-/// The system function `f(x, u)` of thesis (25), i.e. the state derivative.
+/// Number of rows of `A` (and of `F_k − I`) that are not zero: position, velocity,
+/// attitude (the bias and `p₀` rows of `f` are zero, I-3).
+pub const NA: usize = 9;
+/// First column of the non-zero block of `A`: `f` depends on velocity, attitude and gyro
+/// bias (columns 3–11), not on position or `p₀`.
+pub const A_COL0: usize = I_VEL;
+/// Rows of column `A_COL0 + k` of `A` that can be non-zero (the rest are zero for every
+/// state): velocity columns reach position and velocity rows, roll and pitch all nine,
+/// yaw only the position rows, the bias columns the velocity and attitude rows. Checked
+/// in the tests against the full matrix.
+pub const A_NONZERO_ROWS: [core::ops::Range<usize>; NA] =
+    [0..6, 0..6, 0..6, 0..9, 0..9, 0..3, 3..9, 3..9, 3..9];
+
+/// The system function, its Jacobians and the noise input of thesis (25), (30), (31) at
+/// one state and input, computed together from one evaluation of the trigonometric
+/// functions and stored by their non-zero blocks only.
 ///
-/// - `ṗ = C_bⁿ v_b`
-/// - `v̇_b = f_b + v_b × (ω − b_g) + C_nᵇ [0, 0, g]ᵀ` — the `v_b × (ω − b_g)` term is the
-///   centrifugal compensation of thesis (27); the sign of the gravity term follows the
-///   specific-force convention of this project (interpretation I-1);
-/// - `[φ̇, θ̇, ψ̇] = E(φ, θ)(ω − b_g)`;
-/// - `ḃ_g = 0`, `ṗ₀ = 0` (interpretation I-3).
+/// - `A = ∂f/∂x` is zero outside rows 0–8 × columns 3–11; [`Linearisation::a`] is that
+///   9 × 9 block (`A[i, A_COL0 + j] = a[(i, j)]`).
+/// - `G` of (31) (extended, I-4) is `∂v̇/∂f = I`, `∂v̇/∂ω = [v]×`,
+///   `∂(φ̇, θ̇, ψ̇)/∂ω = E`, plus unit columns on the bias and `p₀` rows:
+///   [`Linearisation::skew_v`] and [`Linearisation::e`] are its only non-constant blocks.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Linearisation {
+    /// `f(x, u)` for the position, velocity and attitude rows (the other rows are zero).
+    pub xdot: SVector<f64, NA>,
+    /// `A[0..9, 3..12]`.
+    pub a: SMatrix<f64, NA, NA>,
+    /// `[v_b]×` (`∂v̇/∂ω`).
+    pub skew_v: Matrix3<f64>,
+    /// `E(φ, θ)` (`∂(φ̇, θ̇, ψ̇)/∂ω`).
+    pub e: Matrix3<f64>,
+}
+
+impl Linearisation {
+    /// `f` (25), `A` (30) and `G` (31) at state `x` with specific force `f_b` (m/s²) and
+    /// rate `w_b` (rad/s), local gravity `g` (m/s²).
+    ///
+    /// - `ṗ = C_bⁿ v_b`
+    /// - `v̇_b = f_b + v_b × (ω − b_g) + C_nᵇ [0, 0, g]ᵀ` — the `v_b × (ω − b_g)` term is the
+    ///   centrifugal compensation of thesis (27); the sign of the gravity term follows the
+    ///   specific-force convention of this project (interpretation I-1);
+    /// - `[φ̇, θ̇, ψ̇] = E(φ, θ)(ω − b_g)`;
+    /// - `ḃ_g = 0`, `ṗ₀ = 0` (interpretation I-3).
+    ///
+    /// Jacobian blocks (`w = ω − b_g`): `∂ṗ/∂v = C_bⁿ`, `∂ṗ/∂(φ,θ,ψ) = (∂C_bⁿ/∂·) v`;
+    /// `∂v̇/∂v = −[w]×`, `∂v̇/∂b = −[v]×`, `∂v̇/∂(φ, θ)` from the gravity term; the Euler
+    /// rows `∂(E w)/∂(φ, θ)` and `∂(E w)/∂b = −E`.
+    pub fn new(x: &StateVec, f_b: &Vector3<f64>, w_b: &Vector3<f64>, g: f64) -> Self {
+        let tr = EulerTrig::of_state(x);
+        let v = vel(x);
+        let w = w_b - bias(x);
+        let c = tr.dcm_bn();
+        let e = tr.euler_rate_matrix();
+        let skew_v = skew(&v);
+
+        let mut xdot = SVector::<f64, NA>::zeros();
+        xdot.fixed_rows_mut::<3>(I_POS).copy_from(&(c * v));
+        xdot.fixed_rows_mut::<3>(I_VEL)
+            .copy_from(&(f_b + v.cross(&w) + tr.gravity_body(g)));
+        xdot.fixed_rows_mut::<3>(I_ATT).copy_from(&(e * w));
+
+        // Block columns of `a`: velocity 0–2, attitude 3–5, bias 6–8 (state index − 3).
+        const V: usize = I_VEL - A_COL0;
+        const T: usize = I_ATT - A_COL0;
+        const B: usize = I_BIAS - A_COL0;
+        let [c_phi, c_theta, c_psi] = tr.dcm_bn_partials();
+        let mut a = SMatrix::<f64, NA, NA>::zeros();
+
+        // ṗ = C v: ∂/∂v = C; ∂/∂(φ, θ, ψ) = (∂C/∂·) v.
+        a.fixed_view_mut::<3, 3>(I_POS, V).copy_from(&c);
+        a.fixed_view_mut::<3, 1>(I_POS, T).copy_from(&(c_phi * v));
+        a.fixed_view_mut::<3, 1>(I_POS, T + 1)
+            .copy_from(&(c_theta * v));
+        a.fixed_view_mut::<3, 1>(I_POS, T + 2)
+            .copy_from(&(c_psi * v));
+
+        // v̇ = f + v × (ω − b) + C_nᵇ g:
+        // ∂(v × w)/∂v = −[w]×, ∂(v × w)/∂b = −[v]×.
+        a.fixed_view_mut::<3, 3>(I_VEL, V).copy_from(&(-skew(&w)));
+        a.fixed_view_mut::<3, 3>(I_VEL, B).copy_from(&(-skew_v));
+        let EulerTrig { sf, cf, st, ct, .. } = tr;
+        a.fixed_view_mut::<3, 1>(I_VEL, T)
+            .copy_from(&Vector3::new(0.0, cf * ct * g, -sf * ct * g));
+        a.fixed_view_mut::<3, 1>(I_VEL, T + 1)
+            .copy_from(&Vector3::new(-ct * g, -sf * st * g, -cf * st * g));
+
+        // Euler kinematics: ∂(E w)/∂(φ, θ), ∂(E w)/∂b = −E.
+        let tt = st / ct;
+        let sec = 1.0 / ct;
+        let a1 = cf * w.y - sf * w.z; // ∂(sφ w_y + cφ w_z)/∂φ
+        let a2 = sf * w.y + cf * w.z;
+        a[(I_ATT, T)] = a1 * tt;
+        a[(I_ATT, T + 1)] = a2 * sec * sec;
+        a[(I_ATT + 1, T)] = -a2;
+        a[(I_ATT + 2, T)] = a1 * sec;
+        a[(I_ATT + 2, T + 1)] = a2 * st * sec * sec;
+        a.fixed_view_mut::<3, 3>(I_ATT, B).copy_from(&(-e));
+        Self { xdot, a, skew_v, e }
+    }
+
+    /// `G Q Gᵀ` for the diagonal `Q = diag(q_a I₃, q_ω I₃, q_b I₃, q_p0)` (ch. 5.1, I-4),
+    /// from the blocks of `G`: `[q_a I + q_ω [v]×[v]×ᵀ, q_ω [v]× Eᵀ; q_ω E [v]×ᵀ,
+    /// q_ω E Eᵀ]` on the velocity/attitude rows, `q_b I` on the bias rows, `q_p0` on `p₀`
+    /// (rows and columns 0–2, position, are zero).
+    pub fn gqgt(&self, q_a: f64, q_w: f64, q_b: f64, q_p0: f64) -> NoiseCov {
+        let sv = &self.skew_v;
+        let e = &self.e;
+        let mut vv = sv * sv.transpose() * q_w;
+        for i in 0..3 {
+            vv[(i, i)] += q_a;
+        }
+        NoiseCov {
+            vv,
+            va: sv * e.transpose() * q_w,
+            aa: e * e.transpose() * q_w,
+            q_b,
+            q_p0,
+        }
+    }
+}
+
+/// `W = G Q Gᵀ` by its non-zero blocks ([`Linearisation::gqgt`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct NoiseCov {
+    /// Velocity × velocity block.
+    pub vv: Matrix3<f64>,
+    /// Velocity × attitude block (the attitude × velocity block is its transpose).
+    pub va: Matrix3<f64>,
+    /// Attitude × attitude block.
+    pub aa: Matrix3<f64>,
+    /// Each gyro-bias diagonal element.
+    pub q_b: f64,
+    /// The `p₀` diagonal element.
+    pub q_p0: f64,
+}
+
+impl NoiseCov {
+    /// The full 13 × 13 matrix.
+    pub fn to_matrix(&self) -> StateMat {
+        let mut w = StateMat::zeros();
+        w.fixed_view_mut::<3, 3>(I_VEL, I_VEL).copy_from(&self.vv);
+        w.fixed_view_mut::<3, 3>(I_VEL, I_ATT).copy_from(&self.va);
+        w.fixed_view_mut::<3, 3>(I_ATT, I_VEL)
+            .copy_from(&self.va.transpose());
+        w.fixed_view_mut::<3, 3>(I_ATT, I_ATT).copy_from(&self.aa);
+        for i in 0..3 {
+            w[(I_BIAS + i, I_BIAS + i)] = self.q_b;
+        }
+        w[(I_P0, I_P0)] = self.q_p0;
+        w
+    }
+}
+
+/// The system function `f(x, u)` of thesis (25), i.e. the state derivative (see
+/// [`Linearisation::new`] for the equations).
 pub fn f_cont(x: &StateVec, f_b: &Vector3<f64>, w_b: &Vector3<f64>, g: f64) -> StateVec {
-    let (phi, theta, psi) = (x[I_ATT], x[I_ATT + 1], x[I_ATT + 2]);
-    let c = dcm_bn(phi, theta, psi);
-    let v = vel(x);
-    let w = w_b - bias(x);
-    let p_dot = c * v;
-    let v_dot = f_b + v.cross(&w) + gravity_body(phi, theta, g);
-    let a_dot = euler_rate_matrix(phi, theta) * w;
+    let l = Linearisation::new(x, f_b, w_b, g);
     let mut d = StateVec::zeros();
-    d.fixed_rows_mut::<3>(I_POS).copy_from(&p_dot);
-    d.fixed_rows_mut::<3>(I_VEL).copy_from(&v_dot);
-    d.fixed_rows_mut::<3>(I_ATT).copy_from(&a_dot);
+    d.fixed_rows_mut::<NA>(0).copy_from(&l.xdot);
     d
 }
 
 /// The continuous Jacobian `A = ∂f/∂x` (so that `F_k = I + A T_s`, thesis (30) applied
-/// to (28)).
+/// to (28)), as a full 13 × 13 matrix (the filter uses the non-zero block
+/// [`Linearisation::a`]).
 pub fn jacobian_a(x: &StateVec, w_b: &Vector3<f64>, g: f64) -> StateMat {
-    let (phi, theta, psi) = (x[I_ATT], x[I_ATT + 1], x[I_ATT + 2]);
-    let v = vel(x);
-    let w = w_b - bias(x);
-    let [c_phi, c_theta, c_psi] = dcm_bn_partials(phi, theta, psi);
-    let c = dcm_bn(phi, theta, psi);
+    let l = Linearisation::new(x, &Vector3::zeros(), w_b, g);
     let mut a = StateMat::zeros();
-
-    // ṗ = C v: ∂/∂v = C; ∂/∂(φ, θ, ψ) = (∂C/∂·) v.
-    a.fixed_view_mut::<3, 3>(I_POS, I_VEL).copy_from(&c);
-    a.fixed_view_mut::<3, 1>(I_POS, I_ATT)
-        .copy_from(&(c_phi * v));
-    a.fixed_view_mut::<3, 1>(I_POS, I_ATT + 1)
-        .copy_from(&(c_theta * v));
-    a.fixed_view_mut::<3, 1>(I_POS, I_ATT + 2)
-        .copy_from(&(c_psi * v));
-
-    // v̇ = f + v × (ω − b) + C_nᵇ g:
-    // ∂(v × w)/∂v = −[w]×, ∂(v × w)/∂b = −[v]×.
-    a.fixed_view_mut::<3, 3>(I_VEL, I_VEL)
-        .copy_from(&(-skew(&w)));
-    a.fixed_view_mut::<3, 3>(I_VEL, I_BIAS)
-        .copy_from(&(-skew(&v)));
-    let (sf, cf) = phi.sin_cos();
-    let (st, ct) = theta.sin_cos();
-    a.fixed_view_mut::<3, 1>(I_VEL, I_ATT)
-        .copy_from(&Vector3::new(0.0, cf * ct * g, -sf * ct * g));
-    a.fixed_view_mut::<3, 1>(I_VEL, I_ATT + 1)
-        .copy_from(&Vector3::new(-ct * g, -sf * st * g, -cf * st * g));
-
-    // Euler kinematics: ∂(E w)/∂(φ, θ), ∂(E w)/∂b = −E.
-    let tt = st / ct;
-    let sec = 1.0 / ct;
-    let a1 = cf * w.y - sf * w.z; // ∂(sφ w_y + cφ w_z)/∂φ
-    let a2 = sf * w.y + cf * w.z;
-    a[(I_ATT, I_ATT)] = a1 * tt;
-    a[(I_ATT, I_ATT + 1)] = a2 * sec * sec;
-    a[(I_ATT + 1, I_ATT)] = -a2;
-    a[(I_ATT + 2, I_ATT)] = a1 * sec;
-    a[(I_ATT + 2, I_ATT + 1)] = a2 * st * sec * sec;
-    a.fixed_view_mut::<3, 3>(I_ATT, I_BIAS)
-        .copy_from(&(-euler_rate_matrix(phi, theta)));
+    a.fixed_view_mut::<NA, NA>(0, A_COL0).copy_from(&l.a);
     a
 }
 
@@ -260,12 +432,11 @@ pub fn baro_altitude(p_h: f64, p0: f64) -> f64 {
 /// (the "transformation matrix C_bⁿ inserted into H_k" of chapter 5.2.1, plus the
 /// attitude dependence).
 pub fn h_vel_ned(x: &StateVec) -> SMatrix<f64, 3, NX> {
-    let (phi, theta, psi) = (x[I_ATT], x[I_ATT + 1], x[I_ATT + 2]);
+    let tr = EulerTrig::of_state(x);
     let v = vel(x);
-    let [c_phi, c_theta, c_psi] = dcm_bn_partials(phi, theta, psi);
+    let [c_phi, c_theta, c_psi] = tr.dcm_bn_partials();
     let mut h = SMatrix::<f64, 3, NX>::zeros();
-    h.fixed_view_mut::<3, 3>(0, I_VEL)
-        .copy_from(&dcm_bn(phi, theta, psi));
+    h.fixed_view_mut::<3, 3>(0, I_VEL).copy_from(&tr.dcm_bn());
     h.fixed_view_mut::<3, 1>(0, I_ATT).copy_from(&(c_phi * v));
     h.fixed_view_mut::<3, 1>(0, I_ATT + 1)
         .copy_from(&(c_theta * v));
@@ -276,7 +447,7 @@ pub fn h_vel_ned(x: &StateVec) -> SMatrix<f64, 3, NX> {
 
 /// NED velocity of a state, `C_bⁿ v_b` (thesis (26)).
 pub fn vel_ned(x: &StateVec) -> Vector3<f64> {
-    dcm_bn(x[I_ATT], x[I_ATT + 1], x[I_ATT + 2]) * vel(x)
+    EulerTrig::of_state(x).dcm_bn() * vel(x)
 }
 
 pub use common::geo::wrap_pi;
@@ -383,6 +554,36 @@ mod tests {
                 assert!((h[(i, j)] - col[i]).abs() < 1e-6, "H[{i},{j}]");
             }
         }
+    }
+
+    #[test]
+    fn linearisation_blocks_match_the_full_matrices() {
+        let x = sample_state();
+        let f = Vector3::new(0.5, 1.0, -9.0);
+        let w = Vector3::new(0.1, -0.2, 0.3);
+        let l = Linearisation::new(&x, &f, &w, 9.81);
+        let a = jacobian_a(&x, &w, 9.81);
+        // A is zero outside rows 0–8 × columns 3–11 and, inside, outside the pattern the
+        // filter's sparse products rely on (`A_NONZERO_ROWS`).
+        for i in 0..NX {
+            for j in 0..NX {
+                let inside = i < NA
+                    && (A_COL0..A_COL0 + NA).contains(&j)
+                    && A_NONZERO_ROWS[j - A_COL0].contains(&i);
+                if !inside {
+                    assert_eq!(a[(i, j)], 0.0, "A[{i},{j}]");
+                }
+            }
+        }
+        let gm = noise_input(&x);
+        assert_eq!(l.skew_v, gm.fixed_view::<3, 3>(I_VEL, 3).into_owned());
+        assert_eq!(l.e, gm.fixed_view::<3, 3>(I_ATT, 3).into_owned());
+        let (qa, qw, qb, qp) = (0.09, 4e-6, 4e-10, 1.0);
+        let q = SVector::<f64, NW>::from_column_slice(&[qa, qa, qa, qw, qw, qw, qb, qb, qb, qp]);
+        let dense = gm * SMatrix::<f64, NW, NW>::from_diagonal(&q) * gm.transpose();
+        let w_blk = l.gqgt(qa, qw, qb, qp).to_matrix();
+        assert!((dense - w_blk).amax() < 1e-15 * dense.amax(), "G Q Gᵀ");
+        assert_eq!(w_blk, w_blk.transpose());
     }
 
     #[test]
