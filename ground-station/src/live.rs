@@ -91,6 +91,7 @@ pub async fn record<W: std::io::Write + std::io::Seek + Send + 'static>(
         })
         .await
         .map_err(|e| LiveError::Zenoh(e.to_string()))?;
+    tracing::info!("subscribed to {key_expr}");
     let t0 = Instant::now();
     while !stop.load(Ordering::Relaxed) && duration.is_none_or(|d| t0.elapsed() < d) {
         tokio::time::sleep(Duration::from_millis(50)).await;
@@ -162,4 +163,90 @@ pub async fn play(
         }
     }
     Ok(n)
+}
+
+/// The subscriptions that keep a [`crate::monitor::MonitorState`] up to date; dropping
+/// it ends them.
+pub struct Watch {
+    _keep: std::sync::Mutex<Vec<Box<dyn Send>>>,
+    rejects: Vec<Arc<common::bus::RejectStats>>,
+}
+
+impl Watch {
+    /// Payloads refused by the subscriptions (bad schema, corrupt, NaN).
+    pub fn rejected(&self) -> u64 {
+        self.rejects.iter().map(|r| r.rejected()).sum()
+    }
+}
+
+/// Subscribe to heartbeats, every `nav/<id>`, `nav/selected`, `raw/gnss` and the
+/// liveliness tokens, feeding `state` (the monitors' data model). Only subscribes: it
+/// declares no publisher, queryable or token (read-only).
+pub async fn watch(
+    bus: &common::bus::Bus,
+    state: Arc<std::sync::Mutex<crate::monitor::MonitorState>>,
+) -> Result<Watch, common::bus::BusError> {
+    use common::msg::{GnssFix, Heartbeat, NavState, SelectedNav};
+    let keys = bus.keys().clone();
+    let mut keep: Vec<Box<dyn Send>> = Vec::new();
+    let mut rejects = Vec::new();
+    let s = state.clone();
+    let (h, st) = bus
+        .subscribe::<Heartbeat, _>(&keys.health_all(), move |r| {
+            if let Ok(mut g) = s.lock() {
+                g.on_heartbeat(r.header.seq, r.msg, r.at);
+            }
+        })
+        .await?;
+    keep.push(Box::new(h));
+    rejects.push(st);
+    let s = state.clone();
+    let k2 = keys.clone();
+    let (n, st) = bus
+        .subscribe_filtered::<NavState, _, _>(
+            &keys.nav_all(),
+            move |k| k2.estimator_of(k).is_some(),
+            move |r| {
+                let id = r.msg.estimator_id.as_str().to_string();
+                if let Ok(mut g) = s.lock() {
+                    g.on_nav(&id, r.header.seq, r.msg, r.at);
+                }
+            },
+        )
+        .await?;
+    keep.push(Box::new(n));
+    rejects.push(st);
+    let s = state.clone();
+    let (n, st) = bus
+        .subscribe::<SelectedNav, _>(&keys.nav_selected(), move |r| {
+            if let Ok(mut g) = s.lock() {
+                g.on_selected(r.header.seq, r.msg, r.at);
+            }
+        })
+        .await?;
+    keep.push(Box::new(n));
+    rejects.push(st);
+    let s = state.clone();
+    let (n, st) = bus
+        .subscribe::<GnssFix, _>(&keys.raw(common::keys::RawTopic::Gnss), move |r| {
+            if let Ok(mut g) = s.lock() {
+                g.on_gnss(r.header.seq, r.msg, r.at);
+            }
+        })
+        .await?;
+    keep.push(Box::new(n));
+    rejects.push(st);
+    let s = state.clone();
+    let alive = bus
+        .watch_alive(move |node, up| {
+            if let Ok(mut g) = s.lock() {
+                g.on_alive(node, up);
+            }
+        })
+        .await?;
+    keep.push(Box::new(alive));
+    Ok(Watch {
+        _keep: std::sync::Mutex::new(keep),
+        rejects,
+    })
 }

@@ -28,6 +28,9 @@ enum Cmd {
         /// Summary JSON written by `ekf-worker replay --summary-json`.
         #[arg(long)]
         summary: Option<PathBuf>,
+        /// MCAP recording of the flight (`record`): its `raw/vibration` metrics are plotted.
+        #[arg(long)]
+        recording: Option<PathBuf>,
         /// Output HTML file.
         #[arg(long)]
         out: PathBuf,
@@ -59,12 +62,25 @@ enum Cmd {
         #[command(flatten)]
         bus: BusOpts,
     },
-    /// Serve the live monitor web page (read-only) from the bus's state.
+    /// Serve the live monitor web page from the bus's state (read-only unless unlocked
+    /// with the command code). Connect it as a client of the ground router:
+    /// `--mode client --connect tcp/127.0.0.1:7447` (deploy/zenoh/ground-client.json5).
     #[cfg(feature = "zenoh")]
     Monitor {
         /// HTTP address to serve the page on.
         #[arg(long, default_value = "127.0.0.1:8080")]
         http: String,
+        #[command(flatten)]
+        commands: CommandOpts,
+        #[command(flatten)]
+        bus: BusOpts,
+    },
+    /// Terminal monitor: nodes, estimators, attitude, GNSS, links, live over Zenoh
+    /// (read-only unless unlocked with the command code: key `u`).
+    #[cfg(feature = "zenoh")]
+    Tui {
+        #[command(flatten)]
+        commands: CommandOpts,
         #[command(flatten)]
         bus: BusOpts,
     },
@@ -136,10 +152,18 @@ fn cmd_ulog(input: PathBuf, out: PathBuf) -> anyhow::Result<()> {
     let mut topics: Vec<_> = imp.counts.iter().collect();
     topics.sort();
     eprintln!(
-        "wrote {}: {} records ({refused} refused); topics read: {:?}",
+        "wrote {}: {} records ({refused} refused); topics read: {:?}{}",
         out.display(),
         imp.records.len() - refused,
-        topics
+        topics,
+        if imp.superseded.is_empty() {
+            String::new()
+        } else {
+            format!(
+                "; not used (a preferred topic is present): {:?}",
+                imp.superseded
+            )
+        }
     );
     Ok(())
 }
@@ -210,77 +234,52 @@ fn cmd_record(
 }
 
 #[cfg(feature = "zenoh")]
-fn cmd_monitor(http: String, bus: BusOpts) -> anyhow::Result<()> {
-    use common::msg::{GnssFix, Heartbeat, NavState, SelectedNav};
-    use ground_station::monitor::{serve, MonitorState};
+fn cmd_monitor(http: String, commands: CommandOpts, bus: BusOpts) -> anyhow::Result<()> {
+    use ground_station::command::{self, CommandGate};
+    use ground_station::monitor::{serve_with_commands, MonitorState};
     use std::sync::{Arc, Mutex};
     let rt = tokio::runtime::Runtime::new()?;
     let stop = stop_on_ctrl_c(&rt);
+    let handle = rt.handle().clone();
     rt.block_on(async move {
-        let b = common::bus::Bus::open(&bus.bus).await?;
+        let b = Arc::new(common::bus::Bus::open(&bus.bus).await?);
         let state = Arc::new(Mutex::new(MonitorState::default()));
-        let keys = b.keys().clone();
-        let s = state.clone();
-        let (_h, hst) = b
-            .subscribe::<Heartbeat, _>(&keys.health_all(), move |r| {
-                if let Ok(mut g) = s.lock() {
-                    g.on_heartbeat(r.header.seq, r.msg, r.at);
-                }
-            })
-            .await?;
-        let s = state.clone();
-        let k2 = keys.clone();
-        let (_n, nst) = b
-            .subscribe_filtered::<NavState, _, _>(
-                &keys.nav_all(),
-                move |k| k2.estimator_of(k).is_some(),
-                move |r| {
-                    let id = r.msg.estimator_id.as_str().to_string();
-                    if let Ok(mut g) = s.lock() {
-                        g.on_nav(&id, r.header.seq, r.msg, r.at);
+        let watch = Arc::new(ground_station::live::watch(&b, state.clone()).await?);
+        let gate = Arc::new(Mutex::new(CommandGate::new(commands.command_code)));
+        let enabled = gate.lock().map(|g| g.enabled()).unwrap_or(false);
+        let timeout = std::time::Duration::from_millis(commands.command_timeout_ms);
+        let (b2, g2) = (b.clone(), gate.clone());
+        let dispatch: Arc<command::Dispatch> = Arc::new(move |c: &command::Command| {
+            handle.block_on(command::send(&b2, &g2, c, timeout))
+        });
+        let (s, g3, w) = (state.clone(), gate.clone(), watch.clone());
+        let srv = serve_with_commands(
+            &http,
+            move || {
+                let now = std::time::Instant::now();
+                let mut v = match s.lock() {
+                    Ok(mut g) => {
+                        g.rejected = w.rejected();
+                        g.snapshot(now)
                     }
-                },
-            )
-            .await?;
-        let s = state.clone();
-        let (_s, sst) = b
-            .subscribe::<SelectedNav, _>(&keys.nav_selected(), move |r| {
-                if let Ok(mut g) = s.lock() {
-                    g.on_selected(r.header.seq, r.msg, r.at);
+                    Err(_) => serde_json::json!({"error": "state unavailable"}),
+                };
+                if let Ok(g) = g3.lock() {
+                    v["commands"] = g.to_json(now);
                 }
-            })
-            .await?;
-        let s = state.clone();
-        let (_g, gst) = b
-            .subscribe::<GnssFix, _>(&keys.raw(common::keys::RawTopic::Gnss), move |r| {
-                if let Ok(mut g) = s.lock() {
-                    g.on_gnss(r.header.seq, r.msg, r.at);
-                }
-            })
-            .await?;
-        let s = state.clone();
-        let _alive = b
-            .watch_alive(move |node, alive| {
-                if let Ok(mut g) = s.lock() {
-                    g.on_alive(node, alive);
-                }
-            })
-            .await?;
-        let s = state.clone();
-        let srv = serve(&http, move || {
-            let rejected = hst.rejected() + nst.rejected() + sst.rejected() + gst.rejected();
-            match s.lock() {
-                Ok(mut g) => {
-                    g.rejected = rejected;
-                    g.snapshot(std::time::Instant::now())
-                }
-                Err(_) => serde_json::json!({"error": "state unavailable"}),
-            }
-        })
+                v
+            },
+            command::routes(gate.clone(), dispatch),
+        )
         .with_context(|| format!("cannot listen on {http}"))?;
         eprintln!(
-            "monitor on http://{}/ (read-only; Ctrl-C to stop)",
-            srv.addr
+            "monitor on http://{}/ ({}; Ctrl-C to stop)",
+            srv.addr,
+            if enabled {
+                "read-only until unlocked with the command code"
+            } else {
+                "read-only: no command code"
+            }
         );
         while !stop.load(std::sync::atomic::Ordering::Relaxed) {
             tokio::time::sleep(std::time::Duration::from_millis(100)).await;
@@ -288,6 +287,107 @@ fn cmd_monitor(http: String, bus: BusOpts) -> anyhow::Result<()> {
         drop(srv);
         anyhow::Ok(())
     })
+}
+
+#[cfg(feature = "zenoh")]
+fn cmd_tui(commands: CommandOpts, bus: BusOpts) -> anyhow::Result<()> {
+    use ground_station::command::{self, CommandGate};
+    use ground_station::monitor::MonitorState;
+    use ground_station::tui::{self, Action, Key, View};
+    use ratatui::crossterm::event::{self, Event, KeyCode, KeyEventKind};
+    use std::sync::{Arc, Mutex};
+    use std::time::{Duration, Instant};
+    let rt = tokio::runtime::Runtime::new()?;
+    let vehicle = bus.bus.vehicle.clone();
+    let b = Arc::new(rt.block_on(common::bus::Bus::open(&bus.bus))?);
+    let state = Arc::new(Mutex::new(MonitorState::default()));
+    let watch = rt.block_on(ground_station::live::watch(&b, state.clone()))?;
+    let gate = Arc::new(Mutex::new(CommandGate::new(commands.command_code)));
+    let timeout = Duration::from_millis(commands.command_timeout_ms);
+    let message = Arc::new(Mutex::new(String::new()));
+    let mut view = View {
+        vehicle,
+        ..Default::default()
+    };
+    let mut term = ratatui::try_init().context("cannot open the terminal")?;
+    let result = (|| -> anyhow::Result<()> {
+        loop {
+            let now = Instant::now();
+            let snap = {
+                let mut g = state
+                    .lock()
+                    .map_err(|_| anyhow::anyhow!("state poisoned"))?;
+                g.rejected = watch.rejected();
+                g.snapshot(now)
+            };
+            let gj = gate
+                .lock()
+                .map_err(|_| anyhow::anyhow!("gate poisoned"))?
+                .to_json(now);
+            if let Ok(m) = message.lock() {
+                view.message = m.clone();
+            }
+            term.draw(|f| tui::draw(f, &snap, &gj, &view))?;
+            if !event::poll(Duration::from_millis(250))? {
+                continue;
+            }
+            let Event::Key(k) = event::read()? else {
+                continue;
+            };
+            if k.kind != KeyEventKind::Press {
+                continue;
+            }
+            let key = match k.code {
+                KeyCode::Char(c) => Key::Char(c),
+                KeyCode::Enter => Key::Enter,
+                KeyCode::Esc => Key::Esc,
+                KeyCode::Backspace => Key::Backspace,
+                KeyCode::Up => Key::Up,
+                KeyCode::Down => Key::Down,
+                _ => continue,
+            };
+            let set = |m: String| {
+                if let Ok(mut g) = message.lock() {
+                    *g = m;
+                }
+            };
+            match view.on_key(key, &tui::estimator_ids(&snap)) {
+                Action::None => {}
+                Action::Quit => return Ok(()),
+                Action::Lock => {
+                    if let Ok(mut g) = gate.lock() {
+                        g.lock();
+                    }
+                    set("commands locked".into());
+                }
+                Action::Unlock(code) => {
+                    let r = gate
+                        .lock()
+                        .map_err(|_| anyhow::anyhow!("gate poisoned"))?
+                        .unlock(&code, Instant::now());
+                    set(match r {
+                        Ok(()) => "commands unlocked".into(),
+                        Err(e) => e.to_string(),
+                    });
+                }
+                Action::Send(cmd) => {
+                    set(format!("{} …", cmd.describe()));
+                    let (b, g, m) = (b.clone(), gate.clone(), message.clone());
+                    rt.spawn(async move {
+                        let r = command::send(&b, &g, &cmd, timeout).await;
+                        if let Ok(mut mm) = m.lock() {
+                            *mm = match r {
+                                Ok(v) => format!("{}: {v}", cmd.describe()),
+                                Err(e) => format!("{}: {e}", cmd.describe()),
+                            };
+                        }
+                    });
+                }
+            }
+        }
+    })();
+    ratatui::restore();
+    result
 }
 
 #[cfg(feature = "zenoh")]
@@ -311,6 +411,18 @@ fn cmd_play(input: PathBuf, speed: f64, bus: BusOpts) -> anyhow::Result<()> {
 
 #[derive(clap::Args)]
 #[cfg(feature = "zenoh")]
+struct CommandOpts {
+    /// Code that unlocks the commands (estimator selection, worker reset); without it the
+    /// monitor stays read-only. Prefer the environment variable (not shown by `ps`).
+    #[arg(long, env = "UAVNAV_COMMAND_CODE", hide_env_values = true)]
+    command_code: Option<String>,
+    /// Reply timeout of a command, ms.
+    #[arg(long, default_value_t = 2000)]
+    command_timeout_ms: u64,
+}
+
+#[derive(clap::Args)]
+#[cfg(feature = "zenoh")]
 struct BusOpts {
     #[command(flatten)]
     bus: common::bus::BusArgs,
@@ -326,10 +438,38 @@ fn cmd_report(
     input: PathBuf,
     replay: Option<PathBuf>,
     summary: Option<PathBuf>,
+    recording: Option<PathBuf>,
     out: PathBuf,
 ) -> anyhow::Result<()> {
     let t = Instant::now();
     let mut problems = Vec::new();
+    let vibration = match &recording {
+        Some(p) => {
+            let bytes = std::fs::read(p).with_context(|| format!("cannot read {}", p.display()))?;
+            let (msgs, err) = ground_station::mcap_io::read_recording(&bytes);
+            if let Some(e) = err {
+                let m = format!(
+                    "{}: {e} after {} messages; using the messages before the damage",
+                    p.display(),
+                    msgs.len()
+                );
+                eprintln!("warning: {m}");
+                problems.push(m);
+            }
+            let (v, bad) = ground_station::mcap_io::vibration(&msgs);
+            if bad > 0 {
+                problems.push(format!(
+                    "{}: {bad} raw/vibration samples did not decode",
+                    p.display()
+                ));
+            }
+            if v.is_empty() {
+                eprintln!("note: {} has no raw/vibration samples", p.display());
+            }
+            v
+        }
+        None => Vec::new(),
+    };
     let name = input.display().to_string();
     let (nav, e) = report::NavTable::read(open(&input)?, &name);
     if let Some(e) = e {
@@ -376,6 +516,7 @@ fn cmd_report(
         reference,
         summary,
         problems,
+        vibration,
     });
     std::fs::write(&out, &html).with_context(|| format!("cannot write {}", out.display()))?;
     eprintln!(
@@ -388,20 +529,28 @@ fn cmd_report(
 }
 
 fn main() -> anyhow::Result<()> {
-    tracing_subscriber::fmt()
-        .with_writer(std::io::stderr)
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
-        )
-        .init();
     let cli = Cli::parse();
+    let filter =
+        tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into());
+    #[cfg(feature = "zenoh")]
+    let on_screen = !matches!(cli.cmd, Cmd::Tui { .. });
+    #[cfg(not(feature = "zenoh"))]
+    let on_screen = true;
+    if on_screen {
+        tracing_subscriber::fmt()
+            .with_writer(std::io::stderr)
+            .with_env_filter(filter)
+            .init();
+    }
+    // The terminal monitor owns the screen: no log lines on it.
     match cli.cmd {
         Cmd::Report {
             input,
             replay,
             summary,
+            recording,
             out,
-        } => cmd_report(input, replay, summary, out),
+        } => cmd_report(input, replay, summary, recording, out),
         #[cfg(feature = "zenoh")]
         Cmd::Record {
             keys,
@@ -412,7 +561,13 @@ fn main() -> anyhow::Result<()> {
         #[cfg(feature = "zenoh")]
         Cmd::Play { input, speed, bus } => cmd_play(input, speed, bus),
         #[cfg(feature = "zenoh")]
-        Cmd::Monitor { http, bus } => cmd_monitor(http, bus),
+        Cmd::Monitor {
+            http,
+            commands,
+            bus,
+        } => cmd_monitor(http, commands, bus),
+        #[cfg(feature = "zenoh")]
+        Cmd::Tui { commands, bus } => cmd_tui(commands, bus),
         Cmd::UlogToReplay { input, out } => cmd_ulog(input, out),
         Cmd::McapToReplay {
             input,

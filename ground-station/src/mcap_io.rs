@@ -290,6 +290,20 @@ pub fn to_records(
     (recs, st)
 }
 
+/// The `raw/vibration` samples of a recording, in recorded order; undecodable ones are
+/// counted in the second value.
+pub fn vibration(msgs: &[Recorded]) -> (Vec<common::msg::VibrationMetrics>, usize) {
+    let mut out = Vec::new();
+    let mut bad = 0;
+    for m in msgs.iter().filter(|m| m.topic.ends_with("/raw/vibration")) {
+        match wire::decode::<common::msg::VibrationMetrics>(&m.data) {
+            Ok((_, v)) => out.push(v),
+            Err(_) => bad += 1,
+        }
+    }
+    (out, bad)
+}
+
 /// Write replay CSV v1 from recorded samples (see [`to_records`]). Records the writer
 /// refuses (non-finite values) are counted as undecodable.
 pub fn write_replay<W: Write>(

@@ -1,11 +1,14 @@
-//! Live monitor: state aggregation from bus messages, and a small read-only HTTP/1.1
-//! server for one HTML page (inline JS and canvas, no external resources) that polls
-//! `/api/state` twice a second.
+//! Live monitor: state aggregation from bus messages, and a small HTTP/1.1 server for
+//! one HTML page (inline JS and canvas, no external resources) that polls `/api/state`
+//! twice a second.
 //!
 //! The server is a hand-written HTTP/1.1 handler on `std::net` (one thread per
-//! connection, `GET` only, `Connection: close`): two routes do not justify a web
-//! framework, and it works without the `zenoh` feature, so the page can be tested with
-//! a fed state.
+//! connection, `Connection: close`): a few routes do not justify a web framework, and it
+//! works without the `zenoh` feature, so the page can be tested with a fed state.
+//! [`serve`] is read-only (`GET` only); [`serve_with_commands`] also passes `POST`
+//! requests (`/api/unlock`, `/api/lock`, `/api/cmd`, JSON bodies up to
+//! [`MAX_BODY`] bytes) to a handler, which puts them through a
+//! [`crate::command::CommandGate`].
 //!
 //! Latency: the nodes' sensor clocks are not synchronised with the ground station, so the
 //! monitor reports the **age** of the last message (time since it arrived) and the rate,
@@ -181,7 +184,8 @@ impl MonitorState {
                     "msgs_rejected": n.hb.as_ref().map(|h| h.msgs_rejected),
                     "link": n.hb.as_ref().and_then(|h| h.link).map(|l| json!({
                         "frames_ok": l.frames_ok, "checksum_errors": l.checksum_errors,
-                        "lost_frames": l.lost_frames, "reconnects": l.reconnects})),
+                        "lost_frames": l.lost_frames, "reconnects": l.reconnects,
+                        "bytes": l.bytes, "resyncs": l.resyncs})),
                     "heartbeat": n.stats.to_json(now),
                 })
             })
@@ -206,6 +210,7 @@ impl MonitorState {
             "estimators": ests,
             "selected": self.selected.as_ref().map(|s| {
                 let mut v = nav_json(&s.nav);
+                v["id"] = json!(s.nav.estimator_id.as_str());
                 v["switches"] = json!(s.switches);
                 v["reason"] = json!(format!("{:?}", s.reason));
                 v["manual"] = json!(s.manual);
@@ -262,8 +267,34 @@ impl Drop for Server {
     }
 }
 
-/// Serve `GET /` (the page) and `GET /api/state` (`state()` as JSON) on `addr`.
+/// Largest `POST` body accepted, bytes.
+pub const MAX_BODY: usize = 4096;
+
+/// Handler of `POST` requests: `(path, body)` → (HTTP status code, JSON reply).
+pub type PostHandler = dyn Fn(&str, &[u8]) -> (u16, Value) + Send + Sync;
+
+/// Serve `GET /` (the page) and `GET /api/state` (`state()` as JSON) on `addr`;
+/// every other method is refused (read-only).
 pub fn serve<F>(addr: &str, state: F) -> std::io::Result<Server>
+where
+    F: Fn() -> Value + Send + Sync + 'static,
+{
+    serve_inner(addr, state, None)
+}
+
+/// [`serve`], and `POST` requests handed to `post` (which decides what is allowed).
+pub fn serve_with_commands<F>(
+    addr: &str,
+    state: F,
+    post: Arc<PostHandler>,
+) -> std::io::Result<Server>
+where
+    F: Fn() -> Value + Send + Sync + 'static,
+{
+    serve_inner(addr, state, Some(post))
+}
+
+fn serve_inner<F>(addr: &str, state: F, post: Option<Arc<PostHandler>>) -> std::io::Result<Server>
 where
     F: Fn() -> Value + Send + Sync + 'static,
 {
@@ -281,10 +312,11 @@ where
                 }
                 let Ok(c) = conn else { continue };
                 let state = state.clone();
+                let post = post.clone();
                 let _ = std::thread::Builder::new()
                     .name("monitor-conn".into())
                     .spawn(move || {
-                        if let Err(e) = handle(c, &*state) {
+                        if let Err(e) = handle(c, &*state, post.as_deref()) {
                             tracing::debug!("http connection: {e}");
                         }
                     });
@@ -297,23 +329,58 @@ where
     })
 }
 
-fn handle(mut c: TcpStream, state: &dyn Fn() -> Value) -> std::io::Result<()> {
+fn status_text(code: u16) -> &'static str {
+    match code {
+        200 => "200 OK",
+        400 => "400 Bad Request",
+        403 => "403 Forbidden",
+        404 => "404 Not Found",
+        413 => "413 Payload Too Large",
+        429 => "429 Too Many Requests",
+        502 => "502 Bad Gateway",
+        _ => "500 Internal Server Error",
+    }
+}
+
+fn handle(
+    mut c: TcpStream,
+    state: &dyn Fn() -> Value,
+    post: Option<&PostHandler>,
+) -> std::io::Result<()> {
     c.set_read_timeout(Some(Duration::from_secs(5)))?;
     let mut r = BufReader::new(c.try_clone()?);
     let mut line = String::new();
     r.read_line(&mut line)?;
-    // Skip the headers (bounded).
+    // Headers (bounded); only Content-Length is used.
     let mut h = String::new();
+    let mut content_length = 0usize;
     for _ in 0..100 {
         h.clear();
         if r.read_line(&mut h)? == 0 || h == "\r\n" || h == "\n" {
             break;
         }
+        if let Some((k, v)) = h.split_once(':') {
+            if k.trim().eq_ignore_ascii_case("content-length") {
+                content_length = v.trim().parse().unwrap_or(usize::MAX);
+            }
+        }
     }
     let mut parts = line.split_whitespace();
     let method = parts.next().unwrap_or("");
     let path = parts.next().unwrap_or("");
-    let (status, ctype, body) = if method != "GET" {
+    let (status, ctype, body) = if method == "POST" && post.is_some() {
+        let (code, v) = if content_length > MAX_BODY {
+            (413, json!({"ok": false, "error": "body too large"}))
+        } else {
+            let mut b = vec![0u8; content_length];
+            std::io::Read::read_exact(&mut r, &mut b)?;
+            match post {
+                Some(p) => p(path, &b),
+                None => (500, json!({})),
+            }
+        };
+        (status_text(code), "application/json", v.to_string())
+    } else if method != "GET" {
         (
             "405 Method Not Allowed",
             "text/plain",

@@ -507,6 +507,8 @@ pub struct ReportInput {
     pub summary: Option<serde_json::Value>,
     /// Problems found while reading (shown at the top of the report).
     pub problems: Vec<String>,
+    /// Vibration metrics (`raw/vibration` of a recording), sensor clock.
+    pub vibration: Vec<common::msg::VibrationMetrics>,
 }
 
 /// Read the summary JSON.
@@ -822,6 +824,72 @@ pub fn render(input: &ReportInput) -> String {
     c.hlines.push(1.0);
     charts.push(("Test ratios".into(), c));
 
+    // Vibration (from a recording's raw/vibration).
+    let vib = &input.vibration;
+    if !vib.is_empty() {
+        let tv: Vec<f64> = vib.iter().map(|v| (v.t_us as f64 - t0) / 1e6).collect();
+        let per_axis =
+            |title: &str, unit: &str, f: &dyn Fn(&common::msg::VibrationMetrics) -> [f64; 3]| {
+                let mut c = decorate(Chart::new(title, "time (s)", unit));
+                c.height = 220.0;
+                for (k, axis) in ["x (forward)", "y (right)", "z (down)"].iter().enumerate() {
+                    c.series.push(Series::new(
+                        axis,
+                        C3[k],
+                        tv.iter().zip(vib).map(|(t, v)| (*t, f(v)[k])).collect(),
+                    ));
+                }
+                c
+            };
+        charts.push((
+            "Vibration accel".into(),
+            per_axis(
+                "Vibration: accelerometer RMS (high-passed), body axes",
+                "m/s²",
+                &|v| v.accel_rms_mps2,
+            ),
+        ));
+        charts.push((
+            "Vibration gyro".into(),
+            per_axis(
+                "Vibration: gyro RMS (high-passed), body axes",
+                "rad/s",
+                &|v| v.gyro_rms_rad_s,
+            ),
+        ));
+        let mut c = decorate(Chart::new(
+            "Vibration: peak |specific force| per window, and clipping events",
+            "time (s)",
+            "m/s² · count",
+        ));
+        c.height = 220.0;
+        c.series.push(Series::new(
+            "peak |f| (m/s²)",
+            C3[0],
+            tv.iter()
+                .zip(vib)
+                .map(|(t, v)| (*t, v.accel_peak_mps2))
+                .collect(),
+        ));
+        c.series.push(Series::new(
+            "accel clips (count)",
+            C3[1],
+            tv.iter()
+                .zip(vib)
+                .map(|(t, v)| (*t, f64::from(v.accel_clip_count)))
+                .collect(),
+        ));
+        c.series.push(Series::new(
+            "gyro clips (count)",
+            C3[2],
+            tv.iter()
+                .zip(vib)
+                .map(|(t, v)| (*t, f64::from(v.gyro_clip_count)))
+                .collect(),
+        ));
+        charts.push(("Vibration peak".into(), c));
+    }
+
     // --- HTML ---
     let mut h = String::new();
     let title = format!("Flight report — {}", input.nav_file);
@@ -914,6 +982,46 @@ table.kv td{{text-align:left}}.warn{{background:#fff3cd;border:1px solid #e0b000
         .and_then(|v| v.as_f64())
     {
         kv("heading aligned after", format!("{t:.1} s"));
+    }
+    // Test ratios: how often each aiding source was at or beyond its gate.
+    for (col, n) in [
+        ("tr_gnss_pos", "GNSS position"),
+        ("tr_gnss_vel", "GNSS velocity"),
+        ("tr_height", "height"),
+        ("tr_heading", "heading"),
+        ("tr_mag", "magnetometer"),
+    ] {
+        let v: Vec<f64> = nav.col(col).into_iter().flatten().collect();
+        if !v.is_empty() {
+            let over = v.iter().filter(|x| **x > 1.0).count();
+            let max = v.iter().copied().fold(0.0, f64::max);
+            kv(
+                &format!("test ratio {n}"),
+                format!(
+                    "max {max:.2}, above 1 (rejected) in {:.1} % of {} epochs",
+                    100.0 * over as f64 / v.len() as f64,
+                    v.len()
+                ),
+            );
+        }
+    }
+    if !input.vibration.is_empty() {
+        let vib = &input.vibration;
+        let max_rms = vib
+            .iter()
+            .map(|v| v.accel_rms_mps2.iter().copied().fold(0.0, f64::max))
+            .fold(0.0, f64::max);
+        let peak = vib.iter().map(|v| v.accel_peak_mps2).fold(0.0, f64::max);
+        let last = vib[vib.len() - 1];
+        kv(
+            "vibration (recording)",
+            format!(
+                "{} windows; accel RMS max {max_rms:.2} m/s², peak |f| {peak:.1} m/s²; clipping events accel {} / gyro {}",
+                vib.len(),
+                last.accel_clip_count,
+                last.gyro_clip_count
+            ),
+        );
     }
     h.push_str("</table>");
     if let Some(e) = &errors {
@@ -1160,7 +1268,23 @@ mod tests {
             reference: Some(r),
             summary: None,
             problems: vec!["r: line 99: broken".into()],
+            vibration: (0..5u64)
+                .map(|i| common::msg::VibrationMetrics {
+                    t_us: i * 100_000,
+                    accel_rms_mps2: [0.5, 0.25 * i as f64, 1.75],
+                    gyro_rms_rad_s: [0.01, 0.02, 0.03],
+                    accel_peak_mps2: 14.5,
+                    accel_clip_count: 2,
+                    gyro_clip_count: 0,
+                })
+                .collect(),
         });
+        assert!(html.contains("Vibration: accelerometer RMS (high-passed), body axes"));
+        assert!(html.contains("Vibration: gyro RMS"));
+        assert!(html.contains(
+            "5 windows; accel RMS max 1.75 m/s², peak |f| 14.5 m/s²; clipping events accel 2 / gyro 0"
+        ));
+        assert!(html.contains("test ratio GNSS position"));
         assert!(html.contains("estimate − reference"));
         assert!(!html.contains("estimate − truth"));
         assert!(html.contains("→ eskf"));

@@ -14,7 +14,11 @@
 //! `alt_ellipsoid` / `alt` mm or `altitude_*_m`, `vel_*_m_s`, `eph`, `epv`,
 //! `s_variance_m_s`, `fix_type`, `satellites_used`) → `gnss`; `vehicle_attitude.q`
 //! (→ Euler ZYX) and `vehicle_global_position` (`lat`, `lon`, `alt_ellipsoid`) → `truth`
-//! rows, described as "PX4 onboard estimate (not ground truth)".
+//! rows, described as "PX4 onboard estimate (not ground truth)". When a log has both
+//! topics for one sensor (newer PX4 logs `vehicle_gps_position` and `sensor_gps`,
+//! `vehicle_magnetometer` and `sensor_mag`, …) only the first named is used, so no
+//! sample is imported twice. A data message may omit the trailing `_padding` bytes of
+//! its format (PX4 does so; [`import`] accepts the shorter message).
 //!
 //! A truncated or damaged file yields every record before the damage and an error naming
 //! the byte offset.
@@ -119,6 +123,10 @@ impl Prim {
 struct Layout {
     fields: HashMap<String, (usize, Prim)>,
     size: usize,
+    /// Bytes up to the end of the last field that is not `_padding`: PX4 omits trailing
+    /// padding of a top-level message on the wire (pyulog strips it the same way), so a
+    /// data message may be this short.
+    used: usize,
     timestamp: Option<(usize, Prim)>,
 }
 
@@ -160,16 +168,18 @@ fn layout_of(
                 None => fname.to_string(),
             };
             if let Some(p) = Prim::parse(base) {
-                if !fname.starts_with("_padding") {
-                    l.fields.insert(path, (l.size, p));
-                }
                 l.size += p.size();
+                if !fname.starts_with("_padding") {
+                    l.fields.insert(path, (l.size - p.size(), p));
+                    l.used = l.size;
+                }
             } else {
                 let sub = layout_of(base, formats, cache, depth + 1)?;
                 for (k, (o, p)) in &sub.fields {
                     l.fields.insert(format!("{path}.{k}"), (l.size + o, *p));
                 }
                 l.size += sub.size;
+                l.used = l.size;
             }
         }
     }
@@ -191,6 +201,25 @@ pub struct UlogImport {
     pub params: usize,
     /// Data messages read per topic.
     pub counts: HashMap<String, usize>,
+    /// Topics read but not used because a preferred topic for the same sensor is in the
+    /// log (e.g. `sensor_gps` beside `vehicle_gps_position`), so no sample is imported
+    /// twice.
+    pub superseded: Vec<String>,
+}
+
+/// (sensor group, preference: 0 = best) of a topic that becomes records.
+fn preference(topic: &str) -> (u8, u8) {
+    match topic {
+        "sensor_combined" => (0, 0),
+        "vehicle_magnetometer" => (1, 0),
+        "sensor_mag" => (1, 1),
+        "vehicle_air_data" => (2, 0),
+        "sensor_baro" => (2, 1),
+        "vehicle_gps_position" => (3, 0),
+        "sensor_gps" => (3, 1),
+        "vehicle_attitude" => (4, 0),
+        _ => (5, 0),
+    }
 }
 
 struct Sub {
@@ -201,7 +230,32 @@ struct Sub {
 /// Parse a ULog file. Returns what was read, and the error that stopped reading, if any.
 pub fn import(b: &[u8]) -> (UlogImport, Option<UlogError>) {
     let mut out = UlogImport::default();
-    let err = parse(b, &mut out);
+    let mut from: Vec<(u8, u8)> = Vec::new();
+    let err = parse(b, &mut out, &mut from);
+    // Of the topics carrying the same sensor, keep the preferred one present.
+    let mut best: HashMap<u8, u8> = HashMap::new();
+    for (g, r) in &from {
+        let e = best.entry(*g).or_insert(*r);
+        *e = (*e).min(*r);
+    }
+    let mut superseded: Vec<String> = out
+        .counts
+        .keys()
+        .filter(|t| {
+            let (g, r) = preference(t);
+            best.get(&g).is_some_and(|b| *b < r)
+        })
+        .cloned()
+        .collect();
+    superseded.sort();
+    out.superseded = superseded;
+    let recs = std::mem::take(&mut out.records);
+    out.records = recs
+        .into_iter()
+        .zip(&from)
+        .filter(|(_, (g, r))| best.get(g) == Some(r))
+        .map(|(x, _)| x)
+        .collect();
     out.records.sort_by_key(|r| r.t_us());
     out.meta.source.push(format!(
         "PX4 ULog import: {}",
@@ -222,7 +276,7 @@ pub fn import(b: &[u8]) -> (UlogImport, Option<UlogError>) {
     (out, err.err())
 }
 
-fn parse(b: &[u8], out: &mut UlogImport) -> Result<(), UlogError> {
+fn parse(b: &[u8], out: &mut UlogImport, from: &mut Vec<(u8, u8)>) -> Result<(), UlogError> {
     if b.len() < 16 {
         if b.len() >= 7 && b[..7] != MAGIC {
             return Err(UlogError::Magic);
@@ -334,17 +388,18 @@ fn parse(b: &[u8], out: &mut UlogImport) -> Result<(), UlogError> {
                     continue;
                 };
                 let data = &body[2..];
-                if data.len() < sub.layout.size {
+                if data.len() < sub.layout.used {
                     return Err(bad(format!(
                         "`{}` data of {} bytes, format needs {}",
                         sub.topic,
                         data.len(),
-                        sub.layout.size
+                        sub.layout.used
                     )));
                 }
                 *out.counts.entry(sub.topic.clone()).or_default() += 1;
                 if let Some(r) = decode(&sub.topic, &sub.layout, data) {
                     out.records.push(r);
+                    from.push(preference(&sub.topic));
                 }
             }
             _ => {}
