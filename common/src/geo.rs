@@ -1,4 +1,5 @@
-//! WGS-84 geodesy: LLH ↔ ECEF ↔ local NED, normal gravity, Earth radii, attitude helpers.
+//! WGS-84 geodesy: LLH ↔ ECEF ↔ local NED (tangent and curvilinear), normal gravity, Earth
+//! radii, Earth and transport rate, attitude helpers.
 //!
 //! Sources:
 //! - NIMA TR8350.2, *Department of Defense World Geodetic System 1984*, 3rd ed. (2000):
@@ -6,6 +7,9 @@
 //!   expansion (Eq. 4-3).
 //! - J. Zhu, "Conversion of Earth-centered Earth-fixed coordinates to geodetic
 //!   coordinates", IEEE Trans. AES 30(3), 1994 (closed-form ECEF → LLH; the Heikkinen form).
+//! - P. D. Groves, *Principles of GNSS, Inertial, and Multisensor Integrated Navigation
+//!   Systems*, 2nd ed., 2013: Earth rate (eq. 5.41), transport rate (eq. 5.44), curvilinear
+//!   position (eqs. 2.119, 5.56).
 //! - Euler angles are the aerospace Z-Y-X sequence (yaw ψ, pitch θ, roll φ), quaternion
 //!   `[w, x, y, z]` rotating body FRD vectors into NED (Titterton & Weston, *Strapdown
 //!   Inertial Navigation Technology*, 2nd ed., §3.6).
@@ -111,6 +115,120 @@ pub fn normal_gravity(lat_rad: f64, h_m: f64) -> f64 {
     let g0 = GAMMA_EQUATOR * (1.0 + SOMIGLIANA_K * s2) / sqrt(1.0 - WGS84_E2 * s2);
     g0 * (1.0 - 2.0 / WGS84_A * (1.0 + WGS84_F + WGS84_M - 2.0 * WGS84_F * s2) * h_m
         + 3.0 / (WGS84_A * WGS84_A) * h_m * h_m)
+}
+
+/// Earth rotation rate resolved in local NED at geodetic latitude `lat_rad`, rad/s:
+/// `ω_ie^n = ω_ie [cos φ, 0, −sin φ]` (Groves 2013, *Principles of GNSS, Inertial, and
+/// Multisensor Integrated Navigation Systems*, 2nd ed., eq. 5.41).
+pub fn earth_rate_ned(lat_rad: f64) -> [f64; 3] {
+    [
+        EARTH_RATE_RAD_S * cos(lat_rad),
+        0.0,
+        -EARTH_RATE_RAD_S * sin(lat_rad),
+    ]
+}
+
+/// Transport rate of the local NED frame over the ellipsoid at latitude `lat_rad`,
+/// ellipsoidal height `h_m` and NED velocity `v_ned_mps`, rad/s:
+/// `ω_en^n = [v_E/(R_E+h), −v_N/(R_N+h), −v_E tan φ/(R_E+h)]` with `R_N` the meridian
+/// and `R_E` the prime-vertical radius (Groves 2013, eq. 5.44).
+pub fn transport_rate_ned(lat_rad: f64, h_m: f64, v_ned_mps: [f64; 3]) -> [f64; 3] {
+    let re = prime_vertical_radius(lat_rad) + h_m;
+    let rn = meridian_radius(lat_rad) + h_m;
+    [
+        v_ned_mps[1] / re,
+        -v_ned_mps[0] / rn,
+        -v_ned_mps[1] * libm::tan(lat_rad) / re,
+    ]
+}
+
+/// Curvilinear local NED coordinates about an origin, the position frame of a
+/// local-level navigation filter: `N = Δφ (R_N + h₀)`, `E = Δλ (R_E + h₀) cos φ₀`,
+/// `D = −Δh` (Groves 2013, eq. 2.119, with the radii frozen at the origin). Unlike
+/// [`LocalNed`] (a tangent plane) the down axis follows the local vertical everywhere,
+/// so gravity stays along D; the forward and inverse maps are exact inverses of each
+/// other and only the metric is approximated (scale error below 0.1 % within 10 km —
+/// [`CurvilinearNed::ne_scale`] gives the exact scale for position integration).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct CurvilinearNed {
+    lat0_rad: f64,
+    lon0_rad: f64,
+    h0_m: f64,
+    /// R_N(φ₀) + h₀, m.
+    rn: f64,
+    /// (R_E(φ₀) + h₀) cos φ₀, m (at least 1 m, so the poles do not divide by zero).
+    re_cos: f64,
+}
+
+impl CurvilinearNed {
+    /// Frame with origin at (`lat_deg`, `lon_deg`, ellipsoidal `h_m`).
+    pub fn new(lat_deg: f64, lon_deg: f64, h_m: f64) -> Self {
+        let lat = deg2rad(lat_deg);
+        let re_cos = (prime_vertical_radius(lat) + h_m) * cos(lat);
+        Self {
+            lat0_rad: lat,
+            lon0_rad: deg2rad(lon_deg),
+            h0_m: h_m,
+            rn: meridian_radius(lat) + h_m,
+            re_cos: if re_cos > 1.0 { re_cos } else { 1.0 },
+        }
+    }
+    /// Origin latitude, rad.
+    pub fn lat0_rad(&self) -> f64 {
+        self.lat0_rad
+    }
+    /// Origin longitude, rad.
+    pub fn lon0_rad(&self) -> f64 {
+        self.lon0_rad
+    }
+    /// Origin ellipsoidal height, m.
+    pub fn h0_m(&self) -> f64 {
+        self.h0_m
+    }
+    /// LLH (degrees, m) → curvilinear NED (m); the longitude difference is wrapped.
+    pub fn to_ned(&self, lat_deg: f64, lon_deg: f64, h_m: f64) -> [f64; 3] {
+        use core::f64::consts::{PI, TAU};
+        let mut dlon = deg2rad(lon_deg) - self.lon0_rad;
+        if dlon > PI {
+            dlon -= TAU;
+        } else if dlon < -PI {
+            dlon += TAU;
+        }
+        [
+            (deg2rad(lat_deg) - self.lat0_rad) * self.rn,
+            dlon * self.re_cos,
+            -(h_m - self.h0_m),
+        ]
+    }
+    /// Curvilinear NED (m) → (lat_deg, lon_deg in (−180, 180], h_m).
+    pub fn to_llh(&self, ned: [f64; 3]) -> (f64, f64, f64) {
+        let lat = rad2deg(self.lat0_rad + ned[0] / self.rn).clamp(-90.0, 90.0);
+        let mut lon = rad2deg(self.lon0_rad + ned[1] / self.re_cos);
+        if lon > 180.0 {
+            lon -= 360.0;
+        } else if lon < -180.0 {
+            lon += 360.0;
+        }
+        (lat, lon, self.h0_m - ned[2])
+    }
+    /// Geodetic latitude at a local north coordinate, rad.
+    pub fn lat_at(&self, north_m: f64) -> f64 {
+        self.lat0_rad + north_m / self.rn
+    }
+    /// Local N and E coordinate change per metre travelled north and east at a local
+    /// position (the curvilinear position rate of Groves 2013, eq. 5.56,
+    /// `φ̇ = v_N/(R_N + h)`, `λ̇ = v_E/((R_E + h) cos φ)`, in the origin's scaled metres).
+    pub fn ne_scale(&self, ned: [f64; 3]) -> (f64, f64) {
+        let lat = self.lat_at(ned[0]);
+        let h = self.h0_m - ned[2];
+        let s = sin(lat);
+        let d = 1.0 - WGS84_E2 * s * s;
+        let sd = sqrt(d);
+        let rn = WGS84_A * (1.0 - WGS84_E2) / (d * sd) + h;
+        let re_cos = (WGS84_A / sd + h) * cos(lat);
+        let re_cos = if re_cos > 1.0 { re_cos } else { 1.0 };
+        (self.rn / rn, self.re_cos / re_cos)
+    }
 }
 
 /// Geodetic (latitude rad, longitude rad, height m) to ECEF, m.
@@ -358,6 +476,56 @@ mod tests {
         let back = f.to_ned(la, lo, h);
         assert!(close(back[0], 1234.5, 1e-6) && close(back[1], -987.6, 1e-6));
         assert!(close(back[2], -55.0, 1e-6));
+    }
+
+    #[test]
+    fn earth_and_transport_rate() {
+        let w = earth_rate_ned(deg2rad(50.0));
+        assert!(close(w[0], 7.292_115e-5 * 0.642_787_609_686_539_3, 1e-15));
+        assert!(w[1] == 0.0 && close(w[2], -7.292_115e-5 * 0.766_044_443_118_978, 1e-15));
+        // Eastward 100 m/s at 50° N, h = 0: ω_N = v_E/(R_E), ω_D = −v_E tan φ / R_E.
+        let lat = deg2rad(50.0);
+        let t = transport_rate_ned(lat, 0.0, [0.0, 100.0, 0.0]);
+        let re = prime_vertical_radius(lat);
+        assert!(close(t[0], 100.0 / re, 1e-18) && t[1] == 0.0);
+        assert!(close(t[2], -100.0 * libm::tan(lat) / re, 1e-18));
+        let t = transport_rate_ned(lat, 1000.0, [50.0, 0.0, 0.0]);
+        assert!(close(t[1], -50.0 / (meridian_radius(lat) + 1000.0), 1e-18));
+    }
+
+    #[test]
+    fn curvilinear_ned() {
+        let o = CurvilinearNed::new(50.0, 14.0, 400.0);
+        let p = o.to_ned(50.01, 14.02, 450.0);
+        // 0.01° of latitude ≈ 1112 m, 0.02° of longitude at 50° ≈ 1433 m.
+        assert!(
+            close(p[0], 1112.0, 5.0) && close(p[1], 1433.0, 5.0),
+            "{p:?}"
+        );
+        assert!(close(p[2], -50.0, 1e-9));
+        let (la, lo, h) = o.to_llh(p);
+        assert!(close(la, 50.01, 1e-12) && close(lo, 14.02, 1e-12) && close(h, 450.0, 1e-9));
+        // Near the origin the metric agrees with the exact tangent frame.
+        let t = LocalNed::new(50.0, 14.0, 400.0).to_ned(50.001, 14.001, 400.0);
+        let c = o.to_ned(50.001, 14.001, 400.0);
+        assert!(
+            close(t[0], c[0], 0.01) && close(t[1], c[1], 0.01),
+            "{t:?} {c:?}"
+        );
+        // Scale is 1 at the origin and drops with height (larger radius).
+        let (sn, se) = o.ne_scale([0.0, 0.0, 0.0]);
+        assert!(close(sn, 1.0, 1e-12) && close(se, 1.0, 1e-12));
+        let (sn, _) = o.ne_scale([0.0, 0.0, -1000.0]);
+        assert!(close(
+            sn,
+            1.0 - 1000.0 / (meridian_radius(deg2rad(50.0)) + 400.0),
+            1e-9
+        ));
+        // Longitude wraps across the antimeridian.
+        let o = CurvilinearNed::new(0.0, 179.999, 0.0);
+        let p = o.to_ned(0.0, -179.999, 0.0);
+        assert!(p[1] > 0.0 && p[1] < 300.0, "{p:?}");
+        assert!(close(o.to_llh(p).1, -179.999, 1e-9));
     }
 
     #[test]

@@ -16,9 +16,11 @@
 //! integration, or increments) are accumulated to `filter_dt_s`; the covariance and the
 //! measurement fusion run on a **delayed horizon** `fusion_delay_s` behind the newest
 //! IMU sample, where buffered measurements are fused at their time of validity; the
-//! output at the current time is the delayed state re-propagated through the buffered
-//! IMU increments after every correction, and propagated with each new IMU sample in
-//! between (an exact output predictor instead of PX4's complementary one).
+//! output at the current time is a nominal state propagated with every IMU sample, to
+//! which each correction of the delayed state is carried forward by the error-state
+//! transition of the buffered increments (no covariance, a few additions per increment),
+//! and which is re-propagated exactly from the delayed state every second and after
+//! every reset (instead of PX4's complementary output filter; `EQUATIONS.md` §6).
 //!
 //! Every aiding source has a normalised innovation test ratio and gate; GNSS has
 //! quality checks (fix, satellites, DOP, accuracies, a settling time) and frozen-fix
@@ -26,11 +28,11 @@
 //! re-initialise with [`NavFlags::REINITIALISED`]; the covariance is updated in Joseph
 //! form and kept symmetric and bounded.
 //!
-//! The filter is allocation-free per step (nalgebra static matrices, fixed ring buffers).
+//! The filter is allocation-free per step (nalgebra static matrices, fixed ring buffers;
+//! checked by a counting global allocator in `tests/eskf_alloc.rs`).
 
 mod baro;
 mod fuse;
-mod geo;
 mod gnss;
 mod mag;
 mod params;
@@ -46,8 +48,8 @@ use common::msg::{
 use nalgebra::{Matrix3, UnitQuaternion, Vector3};
 
 use crate::estimator::{Estimator, InputError, ParamError, ParamValue};
+use common::geo::{self, CurvilinearNed as Origin};
 use fuse::{Cov, ErrVec, BA, BG, BH, BM, GP, MN, N, POS, TH, VEL};
-use geo::Origin;
 use ring::Ring;
 
 /// Standard gravity, m/s² (used only for alignment plausibility checks).
@@ -56,6 +58,54 @@ const G0: f64 = 9.806_65;
 const IMU_BUF: usize = 128;
 /// Window of the "in the last second" flags, µs.
 const RECENT_US: u64 = 1_000_000;
+/// Period of the exact re-propagation of the output state from the delayed state, µs
+/// (between two, corrections reach the output by linear error propagation, §6 of
+/// `EQUATIONS.md`).
+const REBUILD_US: u64 = 1_000_000;
+/// Distance the position may move before the gravity / Earth-rate geometry of [`Env`] is
+/// evaluated again, m (normal gravity changes 3·10⁻⁶ m/s² per metre of height).
+const ENV_MOVE_M: f64 = 1.0;
+
+/// Lower and upper variance bounds per error state (PX4 EKF2 style limits), in the
+/// order of `fuse`'s indices.
+const VAR_BOUNDS: [(f64, f64); N] = {
+    let mut b = [(0.0, 0.0); N];
+    let mut i = 0;
+    while i < N {
+        b[i] = if i < VEL {
+            (1e-10, 4.0)
+        } else if i < POS {
+            (1e-8, 1e4)
+        } else if i < BG {
+            (1e-6, 1e10)
+        } else if i < BA {
+            (1e-16, 0.01)
+        } else if i < BH {
+            (1e-12, 4.0)
+        } else {
+            (1e-6, 1e4)
+        };
+        i += 1;
+    }
+    b
+};
+
+/// Exponential map of a rotation vector to a unit quaternion, `q{θ} = [cos ½|θ|,
+/// sin(½|θ|) θ/|θ|]` (Solà 2017 eq. 101). Below |θ| = 0.1 rad — every IMU increment —
+/// by the Taylor series of cos x and sin x / x in x = ½|θ| to x⁶ (truncation < 10⁻¹⁵,
+/// no trigonometric call); above by `from_scaled_axis`.
+#[inline]
+pub(crate) fn quat_exp(v: &Vector3<f64>) -> UnitQuaternion<f64> {
+    let t2 = v.norm_squared();
+    if t2 < 0.01 {
+        let x2 = 0.25 * t2;
+        let c = 1.0 - x2 * (0.5 - x2 * (1.0 / 24.0 - x2 * (1.0 / 720.0)));
+        let s = 0.5 * (1.0 - x2 * (1.0 / 6.0 - x2 * (1.0 / 120.0 - x2 * (1.0 / 5040.0))));
+        UnitQuaternion::new_unchecked(nalgebra::Quaternion::new(c, s * v.x, s * v.y, s * v.z))
+    } else {
+        UnitQuaternion::from_scaled_axis(*v)
+    }
+}
 
 /// Skew-symmetric (cross-product) matrix `[v]×` (Solà 2017, eq. 6 ff., §1.2.2).
 #[inline]
@@ -152,6 +202,10 @@ struct DelayedImu {
     clip_accel: bool,
     /// Last raw angular rate in the interval, rad/s (lever-arm velocity).
     rate: Vector3<f64>,
+    /// `R Δt` of the output state at the interval start (output correction, §6).
+    r_dt: Matrix3<f64>,
+    /// NED velocity increment `R (Δv − b_a Δt)` of the output state (output correction).
+    dvn: Vector3<f64>,
 }
 
 impl Default for DelayedImu {
@@ -164,6 +218,8 @@ impl Default for DelayedImu {
             clip_gyro: false,
             clip_accel: false,
             rate: Vector3::zeros(),
+            r_dt: Matrix3::zeros(),
+            dvn: Vector3::zeros(),
         }
     }
 }
@@ -179,6 +235,10 @@ struct Accum {
     clip_accel: bool,
     t_end: u64,
     rate: Vector3<f64>,
+    /// Output attitude (body → NED) at the interval start.
+    r0: Matrix3<f64>,
+    /// Sum of the output's NED velocity increments over the interval.
+    dvn: Vector3<f64>,
 }
 
 impl Default for Accum {
@@ -191,8 +251,22 @@ impl Default for Accum {
             clip_accel: false,
             t_end: 0,
             rate: Vector3::zeros(),
+            r0: Matrix3::identity(),
+            dvn: Vector3::zeros(),
         }
     }
+}
+
+/// Corrections injected into the delayed state since the output was last corrected:
+/// attitude (NED), velocity, position, gyro and accelerometer bias errors.
+#[derive(Debug, Clone, Copy, Default)]
+struct PendingCorrection {
+    any: bool,
+    th: Vector3<f64>,
+    v: Vector3<f64>,
+    p: Vector3<f64>,
+    bg: Vector3<f64>,
+    ba: Vector3<f64>,
 }
 
 /// A buffered GNSS fix.
@@ -245,6 +319,14 @@ struct Env {
     w_cor: Vector3<f64>,
     /// Local-coordinate metres per metre travelled, north and east.
     ne_scale: (f64, f64),
+    /// Position at which the geometry below was evaluated (NaN: evaluate again).
+    at_p: Vector3<f64>,
+    /// Earth rate ω_ie in NED at `at_p`.
+    w_ie: Vector3<f64>,
+    /// 1/(R_E + h), 1/(R_N + h), tan φ at `at_p` (transport rate, Groves eq. 5.44).
+    inv_re: f64,
+    inv_rn: f64,
+    tan_lat: f64,
 }
 
 impl Default for Env {
@@ -254,6 +336,11 @@ impl Default for Env {
             w_in: Vector3::zeros(),
             w_cor: Vector3::zeros(),
             ne_scale: (1.0, 1.0),
+            at_p: Vector3::repeat(f64::NAN),
+            w_ie: Vector3::zeros(),
+            inv_re: 0.0,
+            inv_rn: 0.0,
+            tan_lat: 0.0,
         }
     }
 }
@@ -401,6 +488,9 @@ pub struct Eskf {
     baro_buf: Ring<BaroMeas, 96>,
     mag_buf: Ring<MagMeas, 96>,
     dirty: bool,
+    pending: PendingCorrection,
+    last_rebuild_us: u64,
+    gm_decay: (f64, f64),
     // --- output predictor at the current time
     out: Nominal,
     out_t_us: u64,
@@ -489,6 +579,9 @@ impl Eskf {
             baro_buf: Ring::default(),
             mag_buf: Ring::default(),
             dirty: false,
+            pending: PendingCorrection::default(),
+            last_rebuild_us: 0,
+            gm_decay: (f64::NAN, 1.0),
             out: Nominal::default(),
             out_t_us: 0,
             out_rate: Vector3::zeros(),
@@ -673,7 +766,7 @@ impl Eskf {
         if stationary {
             let r = self.x.q.to_rotation_matrix().into_inner();
             let w_ie = if self.origin_set && self.params.earth_rate {
-                r.transpose() * geo::earth_rate_ned(self.origin.lat_at(&self.x.p))
+                r.transpose() * Vector3::from(geo::earth_rate_ned(self.origin.lat_at(self.x.p.x)))
             } else {
                 Vector3::zeros()
             };
@@ -706,32 +799,52 @@ impl Eskf {
     // Prediction
     // -----------------------------------------------------------------------------------
 
+    /// Gravity, Earth rate, transport rate and the curvilinear scale at the current
+    /// position and velocity. The position-dependent geometry (trigonometry of the
+    /// latitude, radii, normal gravity) is evaluated again only after the position moved
+    /// [`ENV_MOVE_M`] or the origin changed; the velocity-dependent transport rate every
+    /// call.
     fn update_env(&mut self) {
-        let (lat, h) = if self.origin_set {
-            (self.origin.lat_at(&self.x.p), self.origin.h_m - self.x.p.z)
-        } else {
-            (0.0, self.origin.h_m - self.x.p.z)
-        };
-        let g = if self.origin_set {
-            geo::normal_gravity(lat, h)
-        } else {
-            // Latitude unknown: mid-latitude normal gravity at this height.
-            geo::normal_gravity(45f64.to_radians(), h)
-        };
-        self.env.g_n = Vector3::new(0.0, 0.0, g);
-        self.env.ne_scale = if self.origin_set {
-            self.origin.ne_scale(&self.x.p)
-        } else {
-            (1.0, 1.0)
-        };
+        let e = &mut self.env;
+        // NaN (never evaluated) compares false: evaluate.
+        let near = (self.x.p - e.at_p).norm_squared() < ENV_MOVE_M * ENV_MOVE_M;
+        if !near {
+            let (lat, h) = if self.origin_set {
+                (
+                    self.origin.lat_at(self.x.p.x),
+                    self.origin.h0_m() - self.x.p.z,
+                )
+            } else {
+                (0.0, self.origin.h0_m() - self.x.p.z)
+            };
+            let g = if self.origin_set {
+                geo::normal_gravity(lat, h)
+            } else {
+                // Latitude unknown: mid-latitude normal gravity at this height.
+                geo::normal_gravity(45f64.to_radians(), h)
+            };
+            e.g_n = Vector3::new(0.0, 0.0, g);
+            e.ne_scale = if self.origin_set {
+                self.origin.ne_scale(self.x.p.into())
+            } else {
+                (1.0, 1.0)
+            };
+            e.w_ie = Vector3::from(geo::earth_rate_ned(lat));
+            e.inv_re = 1.0 / (geo::prime_vertical_radius(lat) + h);
+            e.inv_rn = 1.0 / (geo::meridian_radius(lat) + h);
+            e.tan_lat = lat.tan();
+            e.at_p = self.x.p;
+        }
         if self.params.earth_rate && self.origin_set {
-            let w_ie = geo::earth_rate_ned(lat);
-            let w_en = geo::transport_rate_ned(lat, h, &self.x.v);
-            self.env.w_in = w_ie + w_en;
-            self.env.w_cor = 2.0 * w_ie + w_en;
+            // Transport rate, Groves 2013 eq. 5.44 (`common::geo::transport_rate_ned`
+            // with the radii of `at_p`).
+            let v = &self.x.v;
+            let w_en = Vector3::new(v.y * e.inv_re, -v.x * e.inv_rn, -v.y * e.tan_lat * e.inv_re);
+            e.w_in = e.w_ie + w_en;
+            e.w_cor = 2.0 * e.w_ie + w_en;
         } else {
-            self.env.w_in = Vector3::zeros();
-            self.env.w_cor = Vector3::zeros();
+            e.w_in = Vector3::zeros();
+            e.w_cor = Vector3::zeros();
         }
     }
 
@@ -753,9 +866,12 @@ impl Eskf {
         dvel: &Vector3<f64>,
     ) -> Vector3<f64> {
         let dv_n = st.q * (dvel - ba * dt);
-        let w_in_b = st.q.inverse_transform_vector(&env.w_in);
-        let dth = dtheta - (bg + w_in_b) * dt;
-        st.q *= UnitQuaternion::from_scaled_axis(dth);
+        let dth = if env.w_in == Vector3::zeros() {
+            dtheta - bg * dt
+        } else {
+            dtheta - (bg + st.q.inverse_transform_vector(&env.w_in)) * dt
+        };
+        st.q *= quat_exp(&dth);
         let v_new = st.v + dv_n + (env.g_n - env.w_cor.cross(&st.v)) * dt;
         let dp = (st.v + v_new) * (0.5 * dt);
         st.p += Vector3::new(dp.x * env.ne_scale.0, dp.y * env.ne_scale.1, dp.z);
@@ -777,31 +893,8 @@ impl Eskf {
 
         // F P Fᵀ exploiting the sparsity of F = I + A (only θ, v, p rows/cols change),
         // in place: row deltas from the old P, then column deltas from F P.
-        let a_thbg = -r * dt;
-        let a_vth = -skew(&dv_n);
-        let a_vba = -r * dt;
-        {
-            let p = &mut self.p;
-            let d_th = a_thbg * p.fixed_rows::<3>(BG);
-            let d_v = a_vth * p.fixed_rows::<3>(TH) + a_vba * p.fixed_rows::<3>(BA);
-            let d_p = p.fixed_rows::<3>(VEL) * dt;
-            let mut blk = p.fixed_rows_mut::<3>(TH);
-            blk += &d_th;
-            let mut blk = p.fixed_rows_mut::<3>(VEL);
-            blk += &d_v;
-            let mut blk = p.fixed_rows_mut::<3>(POS);
-            blk += &d_p;
-            let d_th = p.fixed_columns::<3>(BG) * a_thbg.transpose();
-            let d_v = p.fixed_columns::<3>(TH) * a_vth.transpose()
-                + p.fixed_columns::<3>(BA) * a_vba.transpose();
-            let d_p = p.fixed_columns::<3>(VEL) * dt;
-            let mut blk = p.fixed_columns_mut::<3>(TH);
-            blk += &d_th;
-            let mut blk = p.fixed_columns_mut::<3>(VEL);
-            blk += &d_v;
-            let mut blk = p.fixed_columns_mut::<3>(POS);
-            blk += &d_p;
-        }
+        // A_θ,bg = A_v,ba = −R Δt, A_v,θ = −[Δv_n]×, A_p,v = Δt I.
+        fuse::predict_covariance(&mut self.p, &(-r * dt), &(-skew(&dv_n)), dt);
         let pn = &mut self.p;
         // Process noise (Solà 2017 §5.4.3, Q_i = σ² Δt I per noise group; the global
         // attitude error receives R σ_g² Δt I Rᵀ = σ_g² Δt I).
@@ -820,30 +913,33 @@ impl Eskf {
         let q_v = (pr.accel_noise * ak).powi(2) * dt;
         let q_bg = pr.gyro_bias_rw.powi(2) * dt;
         let q_ba = pr.accel_bias_rw.powi(2) * dt;
+        let q_mn = pr.mag_earth_rw.powi(2) * dt;
+        let q_bm = pr.mag_bias_rw.powi(2) * dt;
         for i in 0..3 {
             pn[(TH + i, TH + i)] += q_th;
             pn[(VEL + i, VEL + i)] += q_v;
             pn[(BG + i, BG + i)] += q_bg;
             pn[(BA + i, BA + i)] += q_ba;
-            pn[(MN + i, MN + i)] += pr.mag_earth_rw.powi(2) * dt;
-            pn[(BM + i, BM + i)] += pr.mag_bias_rw.powi(2) * dt;
+            pn[(MN + i, MN + i)] += q_mn;
+            pn[(BM + i, BM + i)] += q_bm;
         }
         pn[(BH, BH)] += pr.baro_offset_rw.powi(2) * dt;
         // Gauss–Markov GNSS position error: e ← a e, a = exp(−Δt/τ), Q = σ² (1 − a²)
-        // (Groves 2013, §14.2.7 / eq. 3.97 ff.; Maybeck 1979, §4.11).
-        let a = (-dt / pr.gnss_gm_tau_s).exp();
-        self.x.eg *= a;
-        for i in 0..N {
-            for k in 0..3 {
-                pn[(GP + k, i)] *= a;
-                pn[(i, GP + k)] *= a;
-            }
+        // (Groves 2013, §14.2.7 / eq. 3.97 ff.; Maybeck 1979, §4.11). `a` is kept for
+        // the last Δt/τ (the filter period is constant).
+        let key = dt / pr.gnss_gm_tau_s;
+        if self.gm_decay.0 != key {
+            self.gm_decay = (key, (-key).exp());
         }
+        let a = self.gm_decay.1;
+        self.x.eg *= a;
+        pn.fixed_rows_mut::<3>(GP).scale_mut(a);
+        pn.fixed_columns_mut::<3>(GP).scale_mut(a);
         let sd = [pr.gnss_gm_h_sd, pr.gnss_gm_h_sd, pr.gnss_gm_v_sd];
         for k in 0..3 {
             pn[(GP + k, GP + k)] += sd[k].max(0.01).powi(2) * (1.0 - a * a);
         }
-        fuse::symmetrise(pn);
+        // Every step above keeps P exactly symmetric.
         self.t_filter_us = s.t_us;
         self.counters.filter_steps += 1;
     }
@@ -853,7 +949,14 @@ impl Eskf {
     /// `G = I + [½ δθ]×` on the attitude block, `P ← G P Gᵀ`).
     fn inject(&mut self, dx: &ErrVec) {
         let dth = Vector3::new(dx[TH], dx[TH + 1], dx[TH + 2]);
-        self.x.q = UnitQuaternion::from_scaled_axis(dth) * self.x.q;
+        self.x.q = quat_exp(&dth) * self.x.q;
+        let pc = &mut self.pending;
+        pc.any = true;
+        pc.th += dth;
+        pc.v += dx.fixed_rows::<3>(VEL);
+        pc.p += dx.fixed_rows::<3>(POS);
+        pc.bg += dx.fixed_rows::<3>(BG);
+        pc.ba += dx.fixed_rows::<3>(BA);
         self.x.v += dx.fixed_rows::<3>(VEL);
         self.x.p += dx.fixed_rows::<3>(POS);
         self.x.bg += dx.fixed_rows::<3>(BG);
@@ -863,33 +966,12 @@ impl Eskf {
         self.x.bm += dx.fixed_rows::<3>(BM);
         self.x.eg += dx.fixed_rows::<3>(GP);
         let g = Matrix3::identity() + skew(&(dth * 0.5));
-        let rows = g * self.p.fixed_rows::<3>(TH);
-        self.p.fixed_rows_mut::<3>(TH).copy_from(&rows);
-        let cols = self.p.fixed_columns::<3>(TH) * g.transpose();
-        self.p.fixed_columns_mut::<3>(TH).copy_from(&cols);
-        fuse::symmetrise(&mut self.p);
-        self.dirty = true;
+        fuse::transform_block3(&mut self.p, TH, &g);
     }
 
     /// Covariance bounds (PX4 EKF2 style variance limits).
     fn condition_covariance(&mut self) {
-        let mut lo = ErrVec::zeros();
-        let mut hi = ErrVec::zeros();
-        for i in 0..N {
-            let (l, h) = match i {
-                _ if i < VEL => (1e-10, 4.0),
-                _ if i < POS => (1e-8, 1e4),
-                _ if i < BG => (1e-6, 1e10),
-                _ if i < BA => (1e-16, 0.1f64.powi(2)),
-                _ if i < BH => (1e-12, 4.0),
-                _ if i == BH => (1e-6, 1e4),
-                _ if i >= GP => (1e-6, 1e4),
-                _ => (1e-6, 1e4),
-            };
-            lo[i] = l;
-            hi[i] = h;
-        }
-        fuse::condition(&mut self.p, &lo, &hi);
+        fuse::condition(&mut self.p, &VAR_BOUNDS);
     }
 
     fn healthy(&self) -> bool {
@@ -915,6 +997,13 @@ impl Eskf {
                 self.reinit();
                 return;
             }
+            if self.t_filter_us.saturating_sub(self.last_rebuild_us) >= REBUILD_US {
+                self.dirty = true;
+            }
+            if self.pending.any && !self.dirty {
+                self.correct_output();
+            }
+            self.pending = PendingCorrection::default();
         }
         if self.dirty {
             self.rebuild_output();
@@ -955,8 +1044,7 @@ impl Eskf {
         self.last_zupt_us = self.t_filter_us;
         let mut dx = ErrVec::zeros();
         for i in 0..3 {
-            let mut h = ErrVec::zeros();
-            h[VEL + i] = 1.0;
+            let h = fuse::HRow::unit(VEL + i, 1.0);
             fuse::fuse_scalar(&mut self.p, &mut dx, &h, -self.x.v[i], 0.2 * 0.2);
         }
         self.inject(&dx);
@@ -985,6 +1073,55 @@ impl Eskf {
             );
         }
         self.out = o;
+        self.last_rebuild_us = self.t_filter_us;
+    }
+
+    /// Output predictor between two exact re-propagations: the correction `δx` just
+    /// injected into the delayed state is carried to the current time by the
+    /// error-state transition of the buffered increments (`EQUATIONS.md` §6),
+    /// `δθ' = δθ − M δb_g`, `δv' = δv − [D]× δθ − M δb_a`,
+    /// `δp' = δp + S (δv T − [C]× δθ)` with `M = Σ R_k Δt_k`, `D = Σ Δv_n,k`,
+    /// `C = Σ_k Δt_k (D_<k + ½ Δv_n,k)`, `T = Σ Δt_k` over the buffer and the partial
+    /// accumulator, `S` the curvilinear N/E scale — the first-order part of re-running
+    /// the strapdown equations, at a few additions per buffered increment.
+    fn correct_output(&mut self) {
+        let pc = self.pending;
+        let mut m = Matrix3::zeros();
+        let mut d = Vector3::zeros();
+        let mut c = Vector3::zeros();
+        let mut t = 0.0;
+        let mut add = |r_dt: &Matrix3<f64>, dvn: &Vector3<f64>, dt: f64| {
+            m += r_dt;
+            c += (d + dvn * 0.5) * dt;
+            d += dvn;
+            t += dt;
+        };
+        for i in 0..self.imu_buf.len() {
+            if let Some(s) = self.imu_buf.get(i) {
+                add(&s.r_dt, &s.dvn, s.dt);
+            }
+        }
+        if self.acc.dt > 0.0 {
+            add(&(self.acc.r0 * self.acc.dt), &self.acc.dvn, self.acc.dt);
+        }
+        let th = pc.th - m * pc.bg;
+        let dv = pc.v - d.cross(&pc.th) - m * pc.ba;
+        let dp = pc.p + pc.v * t - c.cross(&pc.th);
+        let o = &mut self.out;
+        o.q = quat_exp(&th) * o.q;
+        o.v += dv;
+        let (sn, se) = self.env.ne_scale;
+        o.p += Vector3::new(
+            pc.p.x + (dp.x - pc.p.x) * sn,
+            pc.p.y + (dp.y - pc.p.y) * se,
+            dp.z,
+        );
+        o.bg = self.x.bg;
+        o.ba = self.x.ba;
+        o.bh = self.x.bh;
+        o.mn = self.x.mn;
+        o.bm = self.x.bm;
+        o.eg = self.x.eg;
     }
 
     /// Add one raw increment: accumulate it for the filter (coning via the accumulated
@@ -1005,8 +1142,11 @@ impl Eskf {
             self.counters.imu_clipped += 1;
             self.t_clip = Some(t_us);
         }
+        if self.acc.dt == 0.0 {
+            self.acc.r0 = self.out.q.to_rotation_matrix().into_inner();
+        }
         self.acc.dvel += self.acc.q * dvel;
-        self.acc.q *= UnitQuaternion::from_scaled_axis(dtheta);
+        self.acc.q *= quat_exp(&dtheta);
         self.acc.dt += dt;
         self.acc.t_end = t_us;
         self.acc.clip_gyro |= clip_g;
@@ -1014,7 +1154,7 @@ impl Eskf {
         self.acc.rate = rate;
         // Output predictor, raw rate.
         let (bg, ba) = (self.x.bg, self.x.ba);
-        Self::strapdown(&mut self.out, &self.env, &bg, &ba, dt, &dtheta, &dvel);
+        self.acc.dvn += Self::strapdown(&mut self.out, &self.env, &bg, &ba, dt, &dtheta, &dvel);
         self.out_t_us = t_us;
         self.out_rate = rate - bg;
         self.out_accel = dvel / dt - ba;
@@ -1027,6 +1167,8 @@ impl Eskf {
                 clip_gyro: self.acc.clip_gyro,
                 clip_accel: self.acc.clip_accel,
                 rate: self.acc.rate,
+                r_dt: self.acc.r0 * self.acc.dt,
+                dvn: self.acc.dvn,
             };
             self.acc = Accum::default();
             self.imu_buf.push(d);
@@ -1145,9 +1287,9 @@ impl Eskf {
             yaw_deg -= 360.0;
         }
         let (lat, lon, h) = if self.origin_set {
-            self.origin.to_llh(&o.p)
+            self.origin.to_llh(o.p.into())
         } else {
-            (0.0, 0.0, self.origin.h_m - o.p.z)
+            (0.0, 0.0, self.origin.h0_m() - o.p.z)
         };
         let sd = |i: usize| self.p[(i, i)].max(0.0).sqrt();
         let sigma = NavSigma {
@@ -1222,9 +1364,9 @@ impl Eskf {
             [p.x, p.y, p.z],
             self.origin_set.then(|| {
                 (
-                    self.origin.lat_rad.to_degrees(),
-                    self.origin.lon_rad.to_degrees(),
-                    self.origin.h_m,
+                    self.origin.lat0_rad().to_degrees(),
+                    self.origin.lon0_rad().to_degrees(),
+                    self.origin.h0_m(),
                 )
             }),
         )

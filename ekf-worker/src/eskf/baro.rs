@@ -3,13 +3,13 @@
 
 use common::msg::BaroSample;
 
-use super::fuse::{self, ErrVec, BH, POS};
-use super::{geo, BaroMeas, Eskf, Ratio};
+use super::fuse::{self, ErrVec, HRow, BH, POS};
+use super::{BaroMeas, Eskf, Ratio};
 use crate::estimator::InputError;
 
 impl Eskf {
     pub(super) fn accept_baro(&mut self, b: &BaroSample) -> Result<(), InputError> {
-        let h = geo::isa_altitude_m(b.pressure_pa);
+        let h = common::atmosphere::isa_altitude(b.pressure_pa);
         self.last_baro_h = Some(h);
         if !self.params.use_baro || !self.aligned {
             return Ok(());
@@ -25,11 +25,10 @@ impl Eskf {
 
     /// `h_baro = h₀ − p_D + b_h`; `H = [∂/∂p_D = −1, ∂/∂b_h = 1]`.
     pub(super) fn fuse_baro(&mut self, m: &BaroMeas) {
-        let pred = self.origin.h_m - self.x.p.z + self.x.bh;
+        let pred = self.origin.h0_m() - self.x.p.z + self.x.bh;
         let nu = m.h_m - pred;
-        let mut h = ErrVec::zeros();
-        h[POS + 2] = -1.0;
-        h[BH] = 1.0;
+        let mut h = HRow::new();
+        h.push(POS + 2, -1.0).push(BH, 1.0);
         let r = self.params.baro_noise.powi(2);
         let s = fuse::innovation_variance(&self.p, &h, r);
         let ratio = fuse::test_ratio(nu, s, self.params.baro_gate);

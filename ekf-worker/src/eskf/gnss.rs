@@ -5,10 +5,10 @@
 use common::msg::GnssFix;
 use nalgebra::Vector3;
 
-use super::fuse::{self, ErrVec, GP, POS, TH, VEL};
-use super::geo::Origin;
+use super::fuse::{self, ErrVec, HRow, GP, POS, TH, VEL};
 use super::{skew, Eskf, GnssMeas, Ratio, YawSource};
 use crate::estimator::InputError;
+use common::geo::CurvilinearNed as Origin;
 
 impl Eskf {
     fn lever_arm(&self) -> Vector3<f64> {
@@ -107,11 +107,11 @@ impl Eskf {
     /// Reset position (and velocity if given) to a GNSS fix; the barometer offset is
     /// shifted so that the barometer stays consistent with the new height.
     fn reset_to_gnss(&mut self, m: &GnssMeas, vel: Option<Vector3<f64>>) {
-        let z = self.origin.to_ned(m.lat_deg, m.lon_deg, m.h_m);
+        let z = Vector3::from(self.origin.to_ned(m.lat_deg, m.lon_deg, m.h_m));
         let rl = self.x.q * self.lever_arm();
-        let old_h = self.origin.h_m - self.x.p.z;
+        let old_h = self.origin.h0_m() - self.x.p.z;
         self.x.p = z - rl;
-        let new_h = self.origin.h_m - self.x.p.z;
+        let new_h = self.origin.h0_m() - self.x.p.z;
         self.x.bh += old_h - new_h;
         let pbh = m.vacc * m.vacc + self.params.baro_noise.powi(2);
         fuse::reset_block(&mut self.p, POS, 2, m.hacc * m.hacc);
@@ -173,11 +173,11 @@ impl Eskf {
             .vel_ne
             .map(|ne| Vector3::new(ne[0], ne[1], m.vel_d.unwrap_or(self.x.v.z)));
         if !self.origin_set {
-            let h_old = self.origin.h_m - self.x.p.z;
+            let h_old = self.origin.h0_m() - self.x.p.z;
             self.origin = Origin::new(m.lat_deg, m.lon_deg, m.h_m);
             self.origin_set = true;
             // Height re-expressed about the new origin before the reset shifts it.
-            self.x.p.z = self.origin.h_m - h_old;
+            self.x.p.z = self.origin.h0_m() - h_old;
             self.update_env();
         }
         if self.yaw_source == YawSource::None {
@@ -202,7 +202,7 @@ impl Eskf {
         let l = self.lever_arm();
         let rl = r * l;
         let vl = r * self.filter_rate.cross(&l);
-        let z = self.origin.to_ned(m.lat_deg, m.lon_deg, m.h_m);
+        let z = Vector3::from(self.origin.to_ned(m.lat_deg, m.lon_deg, m.h_m));
         // z = p + R l + e_g + white; the white part is what the reported accuracy
         // leaves after the correlated part.
         let nu_p = z - (self.x.p + rl + self.x.eg);
@@ -214,13 +214,13 @@ impl Eskf {
         let h_th_p = -skew(&rl);
         let h_th_v = -skew(&vl);
         let row = |base: usize, i: usize, hth: &nalgebra::Matrix3<f64>| {
-            let mut h = ErrVec::zeros();
-            h[base + i] = 1.0;
+            let mut h = HRow::new();
+            h.push(base + i, 1.0);
             if base == POS {
-                h[GP + i] = 1.0;
+                h.push(GP + i, 1.0);
             }
             for j in 0..3 {
-                h[TH + j] = hth[(i, j)];
+                h.push(TH + j, hth[(i, j)]);
             }
             h
         };

@@ -6,7 +6,7 @@
 use common::msg::MagSample;
 use nalgebra::{Matrix3, UnitQuaternion, Vector3};
 
-use super::fuse::{self, ErrVec, BM, MN, TH};
+use super::fuse::{self, ErrVec, HRow, BM, MN, TH};
 use super::{euler_from_dcm, skew, wrap_pi, Eskf, MagMeas, Ratio, YawSource};
 use crate::estimator::InputError;
 
@@ -89,12 +89,12 @@ impl Eskf {
             let nu = m.m - (rt * self.x.mn + self.x.bm);
             let h_th = rt * skew(&self.x.mn);
             let row = |i: usize| {
-                let mut h = ErrVec::zeros();
+                let mut h = HRow::new();
                 for j in 0..3 {
-                    h[TH + j] = h_th[(i, j)];
-                    h[MN + j] = rt[(i, j)];
+                    h.push(TH + j, h_th[(i, j)]);
+                    h.push(MN + j, rt[(i, j)]);
                 }
-                h[BM + i] = 1.0;
+                h.push(BM + i, 1.0);
                 h
             };
             let rm = self.params.mag_noise.powi(2);
@@ -129,9 +129,9 @@ impl Eskf {
         let yaw_meas = mag_heading(roll, pitch, &mc) + decl;
         let nu = wrap_pi(yaw_meas - yaw);
         let hy = yaw_jacobian(&r);
-        let mut h = ErrVec::zeros();
+        let mut h = HRow::new();
         for j in 0..3 {
-            h[TH + j] = hy[j];
+            h.push(TH + j, hy[j]);
         }
         let rh = self.params.heading_noise.powi(2);
         let s = fuse::innovation_variance(&self.p, &h, rh);

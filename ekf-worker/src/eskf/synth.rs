@@ -14,8 +14,8 @@ use common::msg::{
 };
 use nalgebra::{UnitQuaternion, Vector3};
 
-use super::geo::{self, Origin};
 use crate::estimator::Estimator;
+use common::geo::{self, CurvilinearNed as Origin};
 
 /// Parameters of a synthetic flight.
 #[derive(Debug, Clone, PartialEq)]
@@ -323,12 +323,12 @@ pub fn generate(c: &SynthConfig) -> Scenario {
         );
         let _ = rdot;
         let q = UnitQuaternion::from_euler_angles(phi, 0.0, psi);
-        let lat = origin.lat_at(&p);
-        let hgt = origin.h_m - p.z;
+        let lat = origin.lat_at(p.x);
+        let hgt = origin.h0_m() - p.z;
         let g_n = Vector3::new(0.0, 0.0, geo::normal_gravity(lat, hgt));
         let (w_in, w_cor) = if c.earth_rotation {
-            let w_ie = geo::earth_rate_ned(lat);
-            let w_en = geo::transport_rate_ned(lat, hgt, &vel);
+            let w_ie = Vector3::from(geo::earth_rate_ned(lat));
+            let w_en = Vector3::from(geo::transport_rate_ned(lat, hgt, vel.into()));
             (w_ie + w_en, 2.0 * w_ie + w_en)
         } else {
             (Vector3::zeros(), Vector3::zeros())
@@ -391,7 +391,7 @@ pub fn generate(c: &SynthConfig) -> Scenario {
             let hb = hgt + c.baro_offset_m + rng.normal() * c.baro_noise_m;
             events.push(SynthEvent::Baro(BaroSample {
                 t_us,
-                pressure_pa: geo::isa_pressure_pa(hb),
+                pressure_pa: common::atmosphere::isa_pressure(hb),
                 temp_c: Some(15.0),
             }));
         }
@@ -412,7 +412,7 @@ pub fn generate(c: &SynthConfig) -> Scenario {
             );
             let p_ant = p + q * lever + gm + white;
             let v_ant = vel + q * w_nb.cross(&lever) + rng.vec3(c.gnss_vel_sd);
-            let (la, lo, h) = origin.to_llh(&p_ant);
+            let (la, lo, h) = origin.to_llh(p_ant.into());
             let gs = v_ant.xy().norm();
             let mut course = v_ant.y.atan2(v_ant.x).to_degrees();
             if course < 0.0 {
@@ -533,7 +533,7 @@ pub fn run(est: &mut dyn Estimator, sc: &Scenario, opt: &RunOptions) -> RunResul
             continue;
         }
         let s = est.state();
-        let p = origin.to_ned(s.lat_deg, s.lon_deg, s.height_m);
+        let p = Vector3::from(origin.to_ned(s.lat_deg, s.lon_deg, s.height_m));
         let e_p = p - Vector3::from(tr.p_ned_m);
         let e_h = e_p.xy().norm();
         for (end, v) in outage_ends.iter_mut() {

@@ -1,6 +1,8 @@
 //! Shared helpers of the `eskf` integration tests.
 #![allow(dead_code)]
 
+pub mod sim;
+
 use ekf_worker::eskf::synth::{self, RunOptions, RunResult, Scenario, SynthConfig, SynthEvent};
 use ekf_worker::eskf::{self, Eskf, EskfParams};
 use ekf_worker::estimator::Estimator;
