@@ -313,6 +313,8 @@ fn check_config(files: Vec<PathBuf>) -> anyhow::Result<()> {
 }
 
 fn main() -> anyhow::Result<()> {
+    // Also inherited by every process the demo and the launcher start.
+    common::bus::init_process();
     logging();
     match Cli::parse().cmd {
         Cmd::Launch { file, log_dir } => launch(file, log_dir),

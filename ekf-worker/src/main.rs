@@ -24,6 +24,8 @@ enum Cmd {
 }
 
 fn main() -> anyhow::Result<()> {
+    #[cfg(feature = "zenoh")]
+    common::bus::init_process();
     match Cli::parse().cmd {
         Cmd::Replay(a) => cli::replay::main(a),
         #[cfg(feature = "zenoh")]

@@ -39,6 +39,7 @@ struct Args {
 }
 
 fn main() -> anyhow::Result<()> {
+    common::bus::init_process();
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()

@@ -30,6 +30,8 @@ enum Cmd {
 }
 
 fn main() -> anyhow::Result<()> {
+    #[cfg(feature = "zenoh")]
+    common::bus::init_process();
     let c = Cli::parse();
     match c.cmd {
         Some(Cmd::Simulate(a)) => cli::simulate::main(a),

@@ -93,6 +93,8 @@ impl Drop for Procs {
 }
 
 fn main() -> anyhow::Result<()> {
+    // The bench and the processes it starts (which inherit it) use the same layout.
+    let layout = common::bus::init_process();
     let a = Args::parse();
     anyhow::ensure!(
         a.rate > 0.0 && a.rate <= 5000.0,
@@ -265,6 +267,10 @@ fn main() -> anyhow::Result<()> {
     v.sort_by(f64::total_cmp);
     let n_pub = published.load(Ordering::Relaxed);
     println!(
+        "Zenoh runtime layout (ZENOH_RUNTIME): {}",
+        layout.as_deref().unwrap_or("Zenoh default")
+    );
+    println!(
         "IMU at {} Hz for {:.1} s: {} published, {} nav/selected received ({:.2} %)",
         a.rate,
         wall,
@@ -294,7 +300,7 @@ fn main() -> anyhow::Result<()> {
     }
     if let Some(f) = &a.json {
         let j = serde_json::json!({
-            "rate_hz": a.rate, "duration_s": wall, "published": n_pub, "received": v.len(),
+            "zenoh_runtime": layout, "rate_hz": a.rate, "duration_s": wall, "published": n_pub, "received": v.len(),
             "latency_us": {"p50": pct(&v, 0.5), "p90": pct(&v, 0.9), "p99": pct(&v, 0.99),
                             "p999": pct(&v, 0.999), "max": v.last()},
             "cpu_percent": cpu,
