@@ -30,7 +30,7 @@ pub enum BackendError {
 }
 
 /// Counters every back end keeps.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
 pub struct BackendStats {
     /// Frames written.
     pub sent: u64,
@@ -40,7 +40,7 @@ pub struct BackendStats {
     pub received: u64,
     /// Times the device was (re)opened.
     pub opens: u64,
-    /// Error replies from the adapter (slcan BEL).
+    /// Error replies from the adapter (slcan BEL) or error frames (SocketCAN).
     pub adapter_errors: u64,
     /// Unparseable input from the adapter.
     pub garbage: u64,
@@ -62,6 +62,18 @@ pub trait Backend: Send {
     }
     /// Counters.
     fn stats(&self) -> BackendStats;
+    /// True while the device is open (frames are being written, not dropped).
+    fn is_up(&self) -> bool {
+        true
+    }
+}
+
+impl BackendStats {
+    /// Errors reported by the bus side: adapter error replies or error frames,
+    /// unparseable adapter output, unacknowledged commands.
+    pub fn bus_errors(&self) -> u64 {
+        self.adapter_errors + self.garbage + self.ack_timeouts
+    }
 }
 
 // ---------------------------------------------------------------------------------------
@@ -405,6 +417,9 @@ impl Backend for SlcanBackend {
     fn stats(&self) -> BackendStats {
         self.stats
     }
+    fn is_up(&self) -> bool {
+        self.port.is_some()
+    }
 }
 
 // ---------------------------------------------------------------------------------------
@@ -471,6 +486,9 @@ impl SocketCanBackend {
         self.last_attempt = Some(Instant::now());
         let s = socketcan::CanSocket::open(&self.iface)?;
         s.set_nonblocking(true)?;
+        // Error frames (bus-off, error passive, lost arbitration…) are counted as bus
+        // errors; a kernel without error reporting just leaves the count at 0.
+        let _ = socketcan::SocketOptions::set_error_filter_accept_all(&s);
         self.sock = Some(s);
         self.stats.opens += 1;
         Ok(())
@@ -521,12 +539,13 @@ impl Backend for SocketCanBackend {
         };
         loop {
             match s.read_frame() {
-                Ok(f) => {
-                    if let Some(f) = from_socketcan(&f) {
+                Ok(f) => match from_socketcan(&f) {
+                    Some(f) => {
                         self.stats.received += 1;
                         out.push(f);
                     }
-                }
+                    None => self.stats.adapter_errors += 1,
+                },
                 Err(e) if e.kind() == io::ErrorKind::WouldBlock => return Ok(()),
                 Err(e) => {
                     self.sock = None;
@@ -537,6 +556,9 @@ impl Backend for SocketCanBackend {
     }
     fn stats(&self) -> BackendStats {
         self.stats
+    }
+    fn is_up(&self) -> bool {
+        self.sock.is_some()
     }
 }
 

@@ -30,12 +30,16 @@ struct Entry {
 }
 
 /// Counters of a gateway.
-#[derive(Debug, Clone, Default, PartialEq, Eq)]
+#[derive(Debug, Clone, Default, PartialEq, Eq, serde::Serialize)]
 pub struct Stats {
     /// Frames produced.
     pub frames: u64,
     /// Navigation states accepted.
     pub nav_in: u64,
+    /// GNSS fixes accepted.
+    pub gnss_in: u64,
+    /// Barometer samples accepted.
+    pub baro_in: u64,
     /// Inputs refused (failed validation).
     pub rejected_inputs: u64,
     /// Selected source changes seen.
@@ -67,6 +71,24 @@ pub struct BusLoad {
     pub load: f64,
 }
 
+/// State of one input of the gateway (what its heartbeat and status report).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum InputState {
+    /// Nothing received yet.
+    NoData,
+    /// Fresh and valid (navigation `Valid`; GNSS 3-D fix).
+    Fresh,
+    /// Fresh but degraded (navigation `Aligning`/`Degraded`; GNSS 2-D fix).
+    Degraded,
+    /// Fresh but invalid (navigation `Invalid`; GNSS without fix).
+    Invalid,
+    /// Older than the stale time: its identifiers are flagged STALE.
+    Stale,
+    /// Older than the timeout: its identifiers are stopped.
+    Lost,
+}
+
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Health {
     Fresh,
@@ -86,6 +108,8 @@ pub struct Gateway {
     baro_at_us: Option<u64>,
     health: Health,
     sts_pending: bool,
+    /// Origin of the minor-frame grid: every slot is at `grid0_us + k·12.5 ms`.
+    grid0_us: u64,
     /// Counters.
     pub stats: Stats,
 }
@@ -107,6 +131,7 @@ impl Gateway {
             baro_at_us: None,
             health: Health::Fresh,
             sts_pending: false,
+            grid0_us: start_us,
             stats: Stats::default(),
             cfg,
         };
@@ -217,6 +242,7 @@ impl Gateway {
             self.stats.rejected_inputs += 1;
             return;
         }
+        self.stats.gnss_in += 1;
         self.inputs.gnss = Some(*fix);
         self.gnss_at_us = Some(now_us);
     }
@@ -227,8 +253,49 @@ impl Gateway {
             self.stats.rejected_inputs += 1;
             return;
         }
+        self.stats.baro_in += 1;
         self.inputs.baro = Some(*b);
         self.baro_at_us = Some(now_us);
+    }
+
+    /// State of input `s` at `now_us`.
+    pub fn input_state(&self, s: Source, now_us: u64) -> InputState {
+        let received = match s {
+            Source::Nav => self.nav_at_us,
+            Source::Gnss => self.gnss_at_us,
+            Source::Baro => self.baro_at_us,
+        };
+        if received.is_none() {
+            return InputState::NoData;
+        }
+        match self.source_state(s, now_us) {
+            None => InputState::Lost,
+            Some(DataStatus::Stale) => InputState::Stale,
+            Some(_) => match s {
+                Source::Nav => match self.inputs.nav.as_ref().map(|n| n.status) {
+                    Some(SolutionStatus::Valid) => InputState::Fresh,
+                    Some(SolutionStatus::Invalid) | None => InputState::Invalid,
+                    Some(_) => InputState::Degraded,
+                },
+                Source::Gnss => match self.inputs.gnss.as_ref().map(|g| g.fix) {
+                    Some(f) if f.is_3d() => InputState::Fresh,
+                    Some(common::msg::FixType::Fix2D) => InputState::Degraded,
+                    _ => InputState::Invalid,
+                },
+                Source::Baro => InputState::Fresh,
+            },
+        }
+    }
+
+    /// True while the navigation identifiers are stopped (solution lost or invalid for
+    /// longer than the timeout; emergency events are being sent).
+    pub fn nav_output_stopped(&self) -> bool {
+        matches!(self.health, Health::Lost { .. })
+    }
+
+    /// Estimator id of the latest navigation state.
+    pub fn selected_estimator(&self) -> Option<&str> {
+        self.inputs.nav.as_ref().map(|n| n.estimator_id.as_str())
     }
 
     fn source_state(&self, s: Source, now_us: u64) -> Option<DataStatus> {
@@ -332,6 +399,9 @@ impl Gateway {
             self.gnss_at_us.is_none(),
             self.baro_at_us.is_none(),
         ];
+        // Retries go to the next minor frame of the schedule's grid (not `now` + 12.5 ms,
+        // which would shift the slots by the poll's lateness).
+        let next_minor = after_on_grid(self.grid0_us, MINOR_FRAME_US, now_us);
         for i in 0..self.entries.len() {
             let e = &mut self.entries[i];
             if !e.enabled {
@@ -344,9 +414,10 @@ impl Gateway {
             if due {
                 e.next_due_us += e.interval_us;
                 if e.next_due_us <= now_us {
-                    // More than one interval late: skip rather than burst.
+                    // More than one interval late: skip rather than burst, staying on the
+                    // identifier's own time grid.
                     self.stats.late_skips += 1;
-                    e.next_due_us = now_us + e.interval_us;
+                    e.next_due_us = after_on_grid(e.next_due_us, e.interval_us, now_us);
                 }
             }
             let p = e.param;
@@ -356,7 +427,7 @@ impl Gateway {
                 if never[src as usize] {
                     // Nothing received yet: retry in the next minor frame.
                     if due {
-                        e.next_due_us = (now_us + MINOR_FRAME_US).min(e.next_due_us);
+                        e.next_due_us = next_minor.min(e.next_due_us);
                     }
                 } else {
                     self.stats.suppressed += 1;
@@ -372,7 +443,7 @@ impl Gateway {
                 // the next minor frame instead of waiting a whole interval.
                 if due {
                     let e = &mut self.entries[i];
-                    e.next_due_us = (now_us + MINOR_FRAME_US).min(e.next_due_us);
+                    e.next_due_us = next_minor.min(e.next_due_us);
                 }
                 continue;
             };
@@ -492,7 +563,12 @@ impl Gateway {
             let e = &mut self.entries[i];
             e.enabled = true;
             e.interval_us = interval_ms as u64 * 1000;
-            e.next_due_us = now_us;
+            // From the current minor frame on (the next one if `now` is past its start).
+            e.next_due_us = if now_us.saturating_sub(self.grid0_us) % MINOR_FRAME_US == 0 {
+                now_us.max(self.grid0_us)
+            } else {
+                after_on_grid(self.grid0_us, MINOR_FRAME_US, now_us)
+            };
         }
         if self.bus_load().load > 1.0 {
             self.entries[i] = old;
@@ -500,6 +576,14 @@ impl Gateway {
         }
         TIS_OK
     }
+}
+
+/// The first time `origin + k·step` (k ≥ 0) strictly after `t`.
+fn after_on_grid(origin: u64, step: u64, t: u64) -> u64 {
+    if t < origin {
+        return origin;
+    }
+    origin + step * ((t - origin) / step + 1)
 }
 
 fn tracing_reserved(code: u8) {
@@ -581,6 +665,48 @@ mod tests {
         assert_ne!(t_1049, t_314);
         let load = g.bus_load();
         assert!(load.load < 0.2, "{load:?}");
+    }
+
+    #[test]
+    fn slots_stay_on_the_grid() {
+        // Polls every 1 ms, 0.3–0.9 ms late, navigation only from 137 ms on (eleven
+        // retries before), a 40 ms stall at 500 ms: every 12.5 ms frame still goes out in
+        // the first poll after its minor frame k·12.5 ms starts (< 2 ms), one per minor
+        // frame except the frames the stall skipped.
+        let mut g = Gateway::new(Config::default(), 0).unwrap();
+        let mut out = Vec::new();
+        let mut sent = Vec::new();
+        let mut t = 0u64;
+        while t < 1_000_000 {
+            if t >= 137_000 {
+                g.on_nav(&nav(1), t);
+            }
+            g.poll(t, &mut out);
+            sent.extend(out.drain(..).filter(|f| f.id == 311).map(|_| t));
+            let jitter = 300 + (t / 1000 % 7) * 100;
+            t = if (500_000..540_000).contains(&t) {
+                540_000 + jitter
+            } else {
+                (t / 1000 + 1) * 1000 + jitter
+            };
+        }
+        let slot = |t: u64| t / MINOR_FRAME_US;
+        let after_stall = |t: u64| (540_000..541_000).contains(&t);
+        for t in sent.iter().filter(|t| !after_stall(**t)) {
+            assert!(t % MINOR_FRAME_US < 2_000, "311 at {t} µs: off the grid");
+        }
+        for w in sent.windows(2) {
+            let d = slot(w[1]) - slot(w[0]);
+            let expect = if after_stall(w[1]) { 3 } else { 1 };
+            assert_eq!(d, expect, "311 at {} then {} µs", w[0], w[1]);
+        }
+        // Each of the nine 12.5 ms identifiers skipped once (no burst after the stall).
+        assert_eq!(g.stats.late_skips, 9);
+        assert_eq!(
+            slot(sent[0]),
+            11,
+            "first frame in the first minor frame after 137 ms"
+        );
     }
 
     #[test]

@@ -6,7 +6,7 @@
 
 use anyhow::{bail, Context, Result};
 use can_gateway::backend::{Backend, CandumpBackend, SlcanBackend, SlcanOptions, SocketCanBackend};
-use can_gateway::run::{Input, Runner};
+use can_gateway::run::{HealthReport, Input, Runner};
 use can_gateway::{Config, Gateway};
 use clap::Parser;
 use common::msg::{BaroSample, GnssFix, NavState, SelectedNav};
@@ -15,8 +15,11 @@ use std::io::BufRead;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc;
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
+
+/// The latest health report of the runner, read by the heartbeat and status publisher.
+type SharedHealth = Arc<Mutex<Option<HealthReport>>>;
 
 #[derive(Debug, Parser)]
 #[command(
@@ -63,6 +66,13 @@ struct Args {
     /// Print the DBC description of the emitted frames and exit.
     #[arg(long)]
     dbc: bool,
+    /// Node name on the bus (`alive/<NODE>`, `health/<NODE>`, `status/<NODE>`); give two
+    /// units on one vehicle different names.
+    #[arg(long, default_value = "can-gateway")]
+    node: String,
+    /// Heartbeat rate on `health/<NODE>`, Hz (the status JSON follows every 500 ms).
+    #[arg(long, default_value_t = 20.0, value_name = "HZ")]
+    heartbeat_hz: f64,
     #[cfg(feature = "zenoh")]
     #[command(flatten)]
     bus: common::bus::BusArgs,
@@ -187,36 +197,70 @@ fn jsonl_reader(path: String, tx: mpsc::Sender<(Input, Instant)>, epoch: Instant
 }
 
 #[cfg(feature = "zenoh")]
-fn zenoh_input(a: &Args, tx: mpsc::Sender<(Input, Instant)>, stop: Arc<AtomicBool>) -> Result<()> {
-    use common::bus::Bus;
+fn zenoh_input(
+    a: &Args,
+    tx: mpsc::Sender<(Input, Instant)>,
+    stop: Arc<AtomicBool>,
+    health: SharedHealth,
+) -> Result<()> {
+    use common::bus::{Bus, NodeCounters};
     use common::keys::RawTopic;
+    use common::msg::NodeRole;
     let rt = tokio::runtime::Runtime::new()?;
     let bus_args = a.bus.clone();
+    let node = a.node.clone();
+    let hb_period = Duration::from_secs_f64(1.0 / a.heartbeat_hz);
     rt.block_on(async move {
         let bus = Bus::open(&bus_args).await?;
         let k = bus.keys().clone();
         let t1 = tx.clone();
-        let (_s1, _) = bus
+        let (_s1, r1) = bus
             .subscribe::<SelectedNav, _>(&k.nav_selected(), move |r| {
                 let _ = t1.send((Input::Nav(Box::new(r.msg.nav)), r.at));
             })
             .await?;
         let t2 = tx.clone();
-        let (_s2, _) = bus
+        let (_s2, r2) = bus
             .subscribe::<GnssFix, _>(&k.raw(RawTopic::Gnss), move |r| {
                 let _ = t2.send((Input::Gnss(r.msg), r.at));
             })
             .await?;
         let t3 = tx;
-        let (_s3, _) = bus
+        let (_s3, r3) = bus
             .subscribe::<BaroSample, _>(&k.raw(RawTopic::Baro), move |r| {
                 let _ = t3.send((Input::Baro(r.msg), r.at));
             })
             .await?;
-        let _alive = bus.declare_alive("can-gateway").await?;
+        let _alive = bus.declare_alive(&node).await?;
+        let counters = Arc::new(NodeCounters::default());
+        let _hb = bus
+            .spawn_heartbeat(&node, NodeRole::CanGateway, hb_period, counters.clone())
+            .await?;
         tracing::info!("subscribed to {}", k.nav_selected());
+        let status_key = k.status(&node);
+        let mut next_status = Instant::now();
         while !stop.load(Ordering::Relaxed) {
-            tokio::time::sleep(Duration::from_millis(100)).await;
+            let report = health.lock().ok().and_then(|h| h.clone());
+            if let Some(h) = report {
+                let sub_rejected = r1.rejected() + r2.rejected() + r3.rejected();
+                counters.set_state(h.state);
+                let g = &h.gateway;
+                counters
+                    .msgs_in
+                    .store(g.nav_in + g.gnss_in + g.baro_in, Ordering::Relaxed);
+                counters.msgs_out.store(h.frames_sent, Ordering::Relaxed);
+                counters
+                    .msgs_rejected
+                    .store(g.rejected_inputs + sub_rejected, Ordering::Relaxed);
+                counters.set_link(Some(h.link_stats()));
+                if Instant::now() >= next_status {
+                    next_status = Instant::now() + Duration::from_millis(500);
+                    if let Err(e) = bus.put_json(&status_key, &h).await {
+                        tracing::debug!("status not sent: {e}");
+                    }
+                }
+            }
+            tokio::time::sleep(hb_period.min(Duration::from_millis(50))).await;
         }
         anyhow::Ok(())
     })
@@ -230,6 +274,10 @@ fn main() -> Result<()> {
         .with_writer(std::io::stderr)
         .init();
     let a = Args::parse();
+    if !(a.heartbeat_hz.is_finite() && (1.0..=1000.0).contains(&a.heartbeat_hz)) {
+        bail!("--heartbeat-hz must be 1–1000");
+    }
+    common::keys::validate_name(&a.node).context("--node")?;
     let cfg = config(&a)?;
     let epoch = Instant::now();
     let gw = Gateway::new(cfg.clone(), 0)?;
@@ -258,7 +306,16 @@ fn main() -> Result<()> {
         );
         return Ok(());
     }
-    let mut runner = Runner::new(gw, backends(&a, &cfg)?, epoch);
+    let health: SharedHealth = Arc::new(Mutex::new(None));
+    let h2 = health.clone();
+    let mut runner = Runner::new(gw, backends(&a, &cfg)?, epoch).with_health(
+        Duration::from_secs_f64(1.0 / a.heartbeat_hz).min(Duration::from_millis(50)),
+        Box::new(move |h| {
+            if let Ok(mut g) = h2.lock() {
+                *g = Some(h.clone());
+            }
+        }),
+    );
     let stop = Arc::new(AtomicBool::new(false));
     let (tx, rx) = mpsc::channel();
     let input = if let Some(p) = a.jsonl.clone() {
@@ -268,7 +325,7 @@ fn main() -> Result<()> {
         {
             let st = stop.clone();
             let args = Args::parse();
-            std::thread::spawn(move || zenoh_input(&args, tx, st))
+            std::thread::spawn(move || zenoh_input(&args, tx, st, health))
         }
         #[cfg(not(feature = "zenoh"))]
         {

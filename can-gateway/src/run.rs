@@ -2,10 +2,11 @@
 //! from a channel (stamped with their arrival time), answers node services and transmits
 //! at the scheduled times.
 
-use crate::backend::Backend;
-use crate::gateway::{Gateway, BUS_LOAD_WARN};
+use crate::backend::{Backend, BackendStats};
+use crate::gateway::{Gateway, InputState, Stats, BUS_LOAD_WARN};
+use crate::params::Source;
 use common::canaerospace::CanFrame;
-use common::msg::{BaroSample, GnssFix, NavState};
+use common::msg::{BaroSample, GnssFix, HealthState, LinkStats, NavState};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{Receiver, RecvTimeoutError};
 use std::sync::Arc;
@@ -27,12 +28,114 @@ pub enum Input {
 /// Longest sleep between back-end polls (node-service answers are due within 100 ms).
 pub const MAX_IDLE: Duration = Duration::from_millis(2);
 
+/// One back end in a [`HealthReport`].
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize)]
+pub struct BackendHealth {
+    /// The back end's name (`slcan:/dev/ttyACM0`, `socketcan:can0`, `candump:FILE`).
+    pub name: String,
+    /// Open and writing (false: unplugged or down, frames dropped, re-open pending).
+    pub up: bool,
+    /// Its counters.
+    pub stats: BackendStats,
+}
+
+/// The gateway's own health, as its heartbeat (`health/<node>`) and status
+/// (`status/<node>`) report it.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct HealthReport {
+    /// Overall state, see [`health_state`].
+    pub state: HealthState,
+    /// Selected navigation input.
+    pub nav: InputState,
+    /// GNSS input.
+    pub gnss: InputState,
+    /// Barometer input.
+    pub baro: InputState,
+    /// Estimator id of the latest navigation state.
+    pub selected: Option<String>,
+    /// Navigation identifiers stopped and emergency events being sent.
+    pub nav_output_stopped: bool,
+    /// Frames the gateway produced (schedule, node-service answers, emergency events).
+    pub frames_sent: u64,
+    /// Frames the back ends dropped (device down, write error), summed.
+    pub frames_dropped: u64,
+    /// Bus-side errors of every back end, summed (see [`BackendStats::bus_errors`]).
+    pub bus_errors: u64,
+    /// Estimated bus load of the schedule (1.0 = 100 %).
+    pub bus_load: f64,
+    /// Back ends.
+    pub backends: Vec<BackendHealth>,
+    /// Gateway counters.
+    pub gateway: Stats,
+}
+
+/// Overall state from the inputs and back ends:
+/// - `Starting`: no navigation state received yet;
+/// - `Failed`: navigation identifiers stopped (solution lost or invalid past the
+///   timeout), or no back end up;
+/// - `Degraded`: navigation stale, degraded or invalid (not yet stopped), GNSS or
+///   barometer stale or lost, a back end down, or the schedule above 80 % bus load;
+/// - `Ok` otherwise.
+pub fn health_state(
+    nav: InputState,
+    gnss: InputState,
+    baro: InputState,
+    nav_stopped: bool,
+    backends_up: usize,
+    backends: usize,
+    bus_load: f64,
+) -> HealthState {
+    if nav == InputState::NoData {
+        return HealthState::Starting;
+    }
+    if nav_stopped || nav == InputState::Lost || backends_up == 0 {
+        return HealthState::Failed;
+    }
+    let aux_bad = |s: InputState| matches!(s, InputState::Stale | InputState::Lost);
+    if nav != InputState::Fresh
+        || aux_bad(gnss)
+        || aux_bad(baro)
+        || backends_up < backends
+        || bus_load > BUS_LOAD_WARN
+    {
+        return HealthState::Degraded;
+    }
+    HealthState::Ok
+}
+
+impl HealthReport {
+    /// Heartbeat link statistics of the CAN side: `frames_ok` = frames written by the
+    /// back ends, `lost_frames` = frames dropped, `checksum_errors` = unparseable adapter
+    /// output, `resyncs` = adapter error replies / error frames and unacknowledged
+    /// commands, `reconnects` = re-opens after the first open, `bytes` = frames received
+    /// from the bus.
+    pub fn link_stats(&self) -> LinkStats {
+        let mut l = LinkStats::default();
+        for b in &self.backends {
+            let s = &b.stats;
+            l.bytes += s.received;
+            l.frames_ok += s.sent;
+            l.lost_frames += s.dropped;
+            l.checksum_errors += s.garbage;
+            l.resyncs += s.adapter_errors + s.ack_timeouts;
+            l.reconnects += s.opens.saturating_sub(1) as u32;
+        }
+        l
+    }
+}
+
+/// Called with the gateway's health every [`Runner::health_period`].
+pub type HealthSink = Box<dyn FnMut(&HealthReport) + Send>;
+
 /// The driver.
 pub struct Runner {
     /// The gateway core.
     pub gw: Gateway,
     /// Back ends; every frame goes to all of them.
     pub backends: Vec<Box<dyn Backend>>,
+    /// Period of the health sink's calls in [`Runner::run`].
+    pub health_period: Duration,
+    health_sink: Option<HealthSink>,
     epoch: Instant,
     out: Vec<CanFrame>,
     rx_frames: Vec<CanFrame>,
@@ -45,6 +148,8 @@ impl Runner {
         let r = Self {
             gw,
             backends,
+            health_period: Duration::from_millis(50),
+            health_sink: None,
             epoch,
             out: Vec::new(),
             rx_frames: Vec::new(),
@@ -52,6 +157,57 @@ impl Runner {
         };
         r.report_load();
         r
+    }
+
+    /// Report the health to `sink` every `period` while [`Runner::run`] runs.
+    pub fn with_health(mut self, period: Duration, sink: HealthSink) -> Self {
+        self.health_period = period;
+        self.health_sink = Some(sink);
+        self
+    }
+
+    /// The gateway's health at `now`.
+    pub fn health(&self, now: Instant) -> HealthReport {
+        let t = self.us(now);
+        let g = &self.gw;
+        let (nav, gnss, baro) = (
+            g.input_state(Source::Nav, t),
+            g.input_state(Source::Gnss, t),
+            g.input_state(Source::Baro, t),
+        );
+        let backends: Vec<BackendHealth> = self
+            .backends
+            .iter()
+            .map(|b| BackendHealth {
+                name: b.name(),
+                up: b.is_up(),
+                stats: b.stats(),
+            })
+            .collect();
+        let up = backends.iter().filter(|b| b.up).count();
+        let load = g.bus_load().load;
+        HealthReport {
+            state: health_state(
+                nav,
+                gnss,
+                baro,
+                g.nav_output_stopped(),
+                up,
+                backends.len(),
+                load,
+            ),
+            nav,
+            gnss,
+            baro,
+            selected: g.selected_estimator().map(String::from),
+            nav_output_stopped: g.nav_output_stopped(),
+            frames_sent: g.stats.frames,
+            frames_dropped: backends.iter().map(|b| b.stats.dropped).sum(),
+            bus_errors: backends.iter().map(|b| b.stats.bus_errors()).sum(),
+            bus_load: load,
+            gateway: g.stats.clone(),
+            backends,
+        }
     }
 
     /// Gateway time of `t`, µs.
@@ -137,9 +293,17 @@ impl Runner {
     /// Run until `stop` is set or the input channel closes (then a last step and flush).
     pub fn run(&mut self, rx: Receiver<(Input, Instant)>, stop: Arc<AtomicBool>) {
         let mut last_stats = Instant::now();
+        let mut next_health = Instant::now();
         while !stop.load(Ordering::Relaxed) {
             let now = Instant::now();
             self.step(now);
+            if now >= next_health && self.health_sink.is_some() {
+                next_health = now + self.health_period;
+                let h = self.health(now);
+                if let Some(sink) = self.health_sink.as_mut() {
+                    sink(&h);
+                }
+            }
             let wait = self.idle(Instant::now());
             match rx.recv_timeout(wait) {
                 Ok((i, at)) => {
@@ -163,5 +327,112 @@ impl Runner {
         for b in &mut self.backends {
             let _ = b.flush();
         }
+        let h = self.health(Instant::now());
+        if let Some(sink) = self.health_sink.as_mut() {
+            sink(&h);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::backend::{MemoryBackend, SlcanBackend, SlcanOptions};
+    use crate::Config;
+    use common::msg::{name, NavFlags, SolutionStatus};
+    use InputState::*;
+
+    fn nav(status: SolutionStatus) -> NavState {
+        NavState {
+            estimator_id: name("eskf-a").unwrap(),
+            status,
+            flags: NavFlags(0x1F),
+            quat_nb: [1.0, 0.0, 0.0, 0.0],
+            lat_deg: 48.0,
+            lon_deg: 11.0,
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn health_state_rules() {
+        let h = |n, g, b, stop, up, all, load| health_state(n, g, b, stop, up, all, load);
+        assert_eq!(
+            h(NoData, Fresh, Fresh, false, 1, 1, 0.1),
+            HealthState::Starting
+        );
+        assert_eq!(h(Fresh, Fresh, Fresh, false, 2, 2, 0.1), HealthState::Ok);
+        assert_eq!(h(Fresh, NoData, NoData, false, 1, 1, 0.1), HealthState::Ok);
+        for (n, g, b, up, all, load) in [
+            (Stale, Fresh, Fresh, 1, 1, 0.1),
+            (Degraded, Fresh, Fresh, 1, 1, 0.1),
+            (Invalid, Fresh, Fresh, 1, 1, 0.1),
+            (Fresh, Lost, Fresh, 1, 1, 0.1),
+            (Fresh, Fresh, Stale, 1, 1, 0.1),
+            (Fresh, Fresh, Fresh, 1, 1, 0.9),
+            (Fresh, Fresh, Fresh, 1, 2, 0.1),
+        ] {
+            assert_eq!(h(n, g, b, false, up, all, load), HealthState::Degraded);
+        }
+        assert_eq!(h(Lost, Fresh, Fresh, false, 1, 1, 0.1), HealthState::Failed);
+        assert_eq!(
+            h(Invalid, Fresh, Fresh, true, 1, 1, 0.1),
+            HealthState::Failed
+        );
+        assert_eq!(
+            h(Fresh, Fresh, Fresh, false, 0, 1, 0.1),
+            HealthState::Failed
+        );
+    }
+
+    #[test]
+    fn health_report_follows_inputs_and_back_ends() {
+        let epoch = Instant::now();
+        let down = SlcanBackend::new(SlcanOptions::new(
+            "/nonexistent/uavnav-tty",
+            common::slcan::Bitrate::M1,
+        ));
+        let backends: Vec<Box<dyn Backend>> = vec![Box::new(MemoryBackend::default())];
+        let mut r = Runner::new(Gateway::new(Config::default(), 0).unwrap(), backends, epoch);
+        let at = |ms: u64| epoch + Duration::from_millis(ms);
+        assert_eq!(r.health(at(0)).state, HealthState::Starting);
+        r.input(Input::Nav(Box::new(nav(SolutionStatus::Valid))), at(0));
+        r.step(at(0));
+        let h = r.health(at(10));
+        assert_eq!((h.state, h.nav), (HealthState::Ok, Fresh));
+        assert_eq!(h.selected.as_deref(), Some("eskf-a"));
+        assert!(h.frames_sent > 0 && h.backends[0].up);
+        assert_eq!(h.link_stats().frames_ok, h.frames_sent);
+        // Stale after 100 ms, lost (and the ids stopped) after 1 s.
+        r.step(at(150));
+        let h = r.health(at(150));
+        assert_eq!((h.state, h.nav), (HealthState::Degraded, Stale));
+        r.step(at(1200));
+        let h = r.health(at(1200));
+        assert_eq!((h.state, h.nav), (HealthState::Failed, Lost));
+        assert!(h.nav_output_stopped && h.gateway.emergencies == 1);
+        // Fresh again, but aligning: degraded.
+        r.input(
+            Input::Nav(Box::new(nav(SolutionStatus::Aligning))),
+            at(1300),
+        );
+        r.step(at(1300));
+        let h = r.health(at(1300));
+        assert_eq!((h.state, h.nav), (HealthState::Degraded, Degraded));
+        assert!(!h.nav_output_stopped);
+        // A back end that cannot open is reported down; with the memory one up the
+        // gateway is degraded, with none up it has failed.
+        r.input(Input::Nav(Box::new(nav(SolutionStatus::Valid))), at(1400));
+        r.backends.push(Box::new(down));
+        r.step(at(1400));
+        let h = r.health(at(1400));
+        assert_eq!(h.state, HealthState::Degraded);
+        assert!(!h.backends[1].up && h.backends[1].stats.dropped > 0);
+        assert!(h.frames_dropped > 0);
+        r.backends.remove(0);
+        assert_eq!(r.health(at(1401)).state, HealthState::Failed);
+        let json = serde_json::to_value(r.health(at(1401))).unwrap();
+        assert_eq!(json["nav"], "fresh");
+        assert_eq!(json["backends"][0]["up"], false);
     }
 }

@@ -86,8 +86,12 @@ fn bus_load_and_dbc() {
 #[test]
 fn zenoh_selected_nav_to_candump() {
     use common::bus::{Bus, BusArgs, Qos};
-    use common::msg::SelectedNav;
-    use std::time::Duration;
+    use common::msg::{HealthState, Heartbeat, NodeRole, SelectedNav};
+    use std::sync::{Arc, Mutex};
+    use std::time::{Duration, Instant};
+    let hb: Arc<Mutex<Vec<(Instant, Heartbeat)>>> = Arc::default();
+    let t_first: Arc<Mutex<Option<Instant>>> = Arc::default();
+    let t_last: Arc<Mutex<Option<Instant>>> = Arc::default();
     let dir = tempfile::tempdir().unwrap();
     let log = dir.path().join("z.log");
     let port = {
@@ -116,9 +120,17 @@ fn zenoh_selected_nav_to_candump() {
             tokio::time::sleep(Duration::from_millis(100)).await;
         }
         let bus = bus.expect("zenoh session");
+        let hb2 = hb.clone();
+        let _hb_sub = bus
+            .subscribe::<Heartbeat, _>(&bus.keys().health("can-gateway"), move |r| {
+                hb2.lock().unwrap().push((r.at, r.msg));
+            })
+            .await
+            .unwrap();
         let key = bus.keys().nav_selected();
         let publ = bus.publisher::<SelectedNav>(&key, Qos::NAV).await.unwrap();
         tokio::time::sleep(Duration::from_millis(1000)).await;
+        t_first.lock().unwrap().replace(Instant::now());
         for k in 0..60 {
             let s = SelectedNav {
                 nav: nav(k),
@@ -127,7 +139,9 @@ fn zenoh_selected_nav_to_candump() {
             publ.put(&s).unwrap();
             tokio::time::sleep(Duration::from_millis(20)).await;
         }
-        tokio::time::sleep(Duration::from_millis(100)).await;
+        t_last.lock().unwrap().replace(Instant::now());
+        // Long enough for the solution to time out (1 s) on the gateway.
+        tokio::time::sleep(Duration::from_millis(1500)).await;
     });
     nix::sys::signal::kill(
         nix::unistd::Pid::from_raw(child.id() as i32),
@@ -138,4 +152,42 @@ fn zenoh_selected_nav_to_candump() {
     let p = pitches(&log);
     assert!(p.len() > 50, "{} pitch frames", p.len());
     assert_eq!(*p.last().unwrap(), 29.5);
+    // Heartbeat on health/can-gateway at 20 Hz: Starting before the first state, Ok while
+    // states arrive (the states are Valid with every flag), Failed once the solution has
+    // timed out; frames counted.
+    let hb = hb.lock().unwrap();
+    let (first, last) = (
+        t_first.lock().unwrap().unwrap(),
+        t_last.lock().unwrap().unwrap(),
+    );
+    let span = hb.last().unwrap().0 - hb[0].0;
+    let rate = (hb.len() - 1) as f64 / span.as_secs_f64();
+    assert!((15.0..=25.0).contains(&rate), "heartbeat {rate:.1} Hz");
+    let state_in = |a: Instant, b: Instant| -> Vec<HealthState> {
+        hb.iter()
+            .filter(|(t, _)| *t >= a && *t <= b)
+            .map(|(_, h)| h.state)
+            .collect()
+    };
+    let ms = Duration::from_millis;
+    let before = state_in(hb[0].0, first);
+    assert!(
+        before.iter().all(|s| *s == HealthState::Starting),
+        "{before:?}"
+    );
+    let during = state_in(first + ms(300), last);
+    assert!(
+        !during.is_empty() && during.iter().all(|s| *s == HealthState::Ok),
+        "{during:?}"
+    );
+    let after = state_in(last + ms(1300), last + ms(1500));
+    assert!(
+        !after.is_empty() && after.iter().all(|s| *s == HealthState::Failed),
+        "{after:?}"
+    );
+    let h = &hb.last().unwrap().1;
+    assert_eq!(h.role, NodeRole::CanGateway);
+    assert!((50..=60).contains(&h.msgs_in), "{h:?}");
+    assert!(h.msgs_out > 500, "{h:?}");
+    assert_eq!(h.link.unwrap().frames_ok, h.msgs_out);
 }

@@ -3,149 +3,24 @@
 //! where python-can listens, can inject garbage and be unplugged), and writes a candump
 //! log; an independent Python decoder (python-can + cantools + the DBC) checks both.
 
+mod support;
+
 use can_gateway::backend::{Backend, CandumpBackend, SlcanBackend, SlcanOptions};
 use can_gateway::run::{Input, Runner};
 use can_gateway::{Config, Gateway};
-use common::canaerospace::{CanFrame, Message, NodeService};
+use common::canaerospace::{Message, NodeService};
 use common::msg::{
     name, BaroSample, FixType, GnssFix, NavFlags, NavSigma, NavState, SolutionStatus, UtcTime,
 };
-use common::slcan::{self, Bitrate, Command, Event};
+use common::slcan::{self, Bitrate, Command};
 use std::fs::File;
 use std::io::{Read, Write};
-use std::os::fd::OwnedFd;
 use std::path::{Path, PathBuf};
 use std::process::{Command as Proc, Stdio};
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{mpsc, Arc, Mutex};
+use std::sync::atomic::AtomicBool;
+use std::sync::{mpsc, Arc};
 use std::time::{Duration, Instant};
-
-struct Pty {
-    master: File,
-    path: PathBuf,
-    _slave: OwnedFd,
-}
-
-fn pty() -> Pty {
-    use nix::fcntl::{fcntl, FcntlArg, OFlag};
-    use nix::sys::termios::{cfmakeraw, tcgetattr, tcsetattr, SetArg};
-    let r = nix::pty::openpty(None, None).expect("openpty");
-    let mut t = tcgetattr(&r.slave).unwrap();
-    cfmakeraw(&mut t);
-    tcsetattr(&r.slave, SetArg::TCSANOW, &t).unwrap();
-    fcntl(&r.master, FcntlArg::F_SETFL(OFlag::O_NONBLOCK)).unwrap();
-    let path = nix::unistd::ttyname(&r.slave).unwrap();
-    Pty {
-        master: File::from(r.master),
-        path,
-        _slave: r.slave,
-    }
-}
-
-fn relink(link: &Path, target: &Path) {
-    let _ = std::fs::remove_file(link);
-    std::os::unix::fs::symlink(target, link).unwrap();
-}
-
-#[derive(Default)]
-struct AdapterLog {
-    commands: Vec<Command>,
-    frames: Vec<(Instant, CanFrame)>,
-}
-
-/// An emulated slcan adapter between the gateway's pty and the "bus" pty.
-struct Adapter {
-    gw: Arc<Mutex<Option<Pty>>>,
-    inject: Arc<Mutex<Vec<u8>>>,
-    log: Arc<Mutex<AdapterLog>>,
-    stop: Arc<AtomicBool>,
-    thread: Option<std::thread::JoinHandle<()>>,
-}
-
-impl Adapter {
-    fn start(gw: Pty, mut bus: Option<Pty>) -> Self {
-        let gwm = Arc::new(Mutex::new(Some(gw)));
-        let inject = Arc::new(Mutex::new(Vec::new()));
-        let log = Arc::new(Mutex::new(AdapterLog::default()));
-        let stop = Arc::new(AtomicBool::new(false));
-        let (g, i, l, s) = (gwm.clone(), inject.clone(), log.clone(), stop.clone());
-        let thread = std::thread::spawn(move || {
-            let mut dec_gw = slcan::Decoder::new();
-            let mut dec_bus = slcan::Decoder::new();
-            let mut buf = [0u8; 4096];
-            while !s.load(Ordering::Relaxed) {
-                let mut idle = true;
-                {
-                    let mut gl = g.lock().unwrap();
-                    if let Some(p) = gl.as_mut() {
-                        let pending = std::mem::take(&mut *i.lock().unwrap());
-                        if !pending.is_empty() {
-                            let _ = p.master.write_all(&pending);
-                        }
-                        if let Ok(n) = p.master.read(&mut buf) {
-                            idle = n == 0;
-                            let mut acks = 0;
-                            let mut fwd = Vec::new();
-                            for &b in &buf[..n] {
-                                match dec_gw.push(b) {
-                                    Some(Event::Command(c)) => {
-                                        l.lock().unwrap().commands.push(c);
-                                        acks += 1;
-                                    }
-                                    Some(Event::Frame { frame, .. }) => {
-                                        l.lock().unwrap().frames.push((Instant::now(), frame));
-                                        let mut line = [0u8; slcan::MAX_LINE];
-                                        let k = slcan::encode_frame(&frame, &mut line);
-                                        fwd.extend_from_slice(&line[..k]);
-                                    }
-                                    _ => {}
-                                }
-                            }
-                            for _ in 0..acks {
-                                let _ = p.master.write_all(b"\r");
-                            }
-                            if let Some(b) = bus.as_mut() {
-                                let _ = b.master.write_all(&fwd);
-                            }
-                        }
-                    }
-                }
-                if let Some(b) = bus.as_mut() {
-                    if let Ok(n) = b.master.read(&mut buf) {
-                        let mut acks = 0;
-                        for &x in &buf[..n] {
-                            if let Some(Event::Command(_)) = dec_bus.push(x) {
-                                acks += 1;
-                            }
-                        }
-                        for _ in 0..acks {
-                            let _ = b.master.write_all(b"\r");
-                        }
-                    }
-                }
-                if idle {
-                    std::thread::sleep(Duration::from_micros(300));
-                }
-            }
-        });
-        Self {
-            gw: gwm,
-            inject,
-            log,
-            stop,
-            thread: Some(thread),
-        }
-    }
-}
-
-impl Drop for Adapter {
-    fn drop(&mut self) {
-        self.stop.store(true, Ordering::Relaxed);
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
-        }
-    }
-}
+use support::{pty, relink, Adapter};
 
 const FLAGS: u32 = NavFlags::ATTITUDE_VALID
     | NavFlags::HEADING_VALID
@@ -443,6 +318,10 @@ fn slcan_garbage_unplug_replug_and_node_service() {
     assert_eq!(adapter.log.lock().unwrap().frames.len(), before_unplug);
     let unplugged = runner.backends[0].stats();
     eprintln!("while unplugged: {unplugged:?}");
+    // The gateway's health says so: the only back end is down.
+    let h = runner.health(Instant::now());
+    assert!(!h.backends[0].up && h.frames_dropped > 0, "{h:?}");
+    assert_eq!(h.state, common::msg::HealthState::Failed);
     // Re-plug: a new pty behind the same path.
     let p2 = pty();
     relink(&link, &p2.path);
@@ -466,6 +345,9 @@ fn slcan_garbage_unplug_replug_and_node_service() {
         .map(|(_, f)| f.data[3])
         .collect();
     assert!(codes.windows(2).all(|w| w[1] == w[0].wrapping_add(1)));
+    let h = runner.health(Instant::now());
+    assert!(h.backends[0].up, "re-plugged adapter reported up");
+    assert!(h.bus_errors >= 5, "garbage and error bells counted: {h:?}");
     let st = runner.backends[0].stats();
     eprintln!("slcan stats {st:?}, gateway {:?}", runner.gw.stats);
     assert!(st.opens >= 2);

@@ -14,11 +14,23 @@ Two sub-commands:
       and compare: every identifier present at its rate (within 5 %), values equal to
       float precision, message codes incrementing without gaps per identifier.
 
+  pipeline --states STATES.jsonl --dbc uavnav.dbc --candump LOG --slcan-rx RX.jsonl
+      the same for a run of the real pipeline, where STATES.jsonl holds every
+      nav/selected, raw/gnss and raw/baro sample another subscriber saw, stamped with its
+      arrival (Unix time), and a meta line with the fault times: values and data status
+      (service code) per frame against the states that can have been current when it was
+      sent, rates in the nominal part, message codes without gaps, the slcan stream equal
+      to the candump log frame for frame, no 12.5 ms slot missed across the worker kill
+      (t_kill), and after the selector kill (t_stop) STALE after 100 ms, the navigation
+      identifiers stopped after 1 s and the emergency event "navigation solution lost".
+
 Exit status 0 when every check passes; the failures are printed otherwise.
 """
 import argparse
+import bisect
 import json
 import math
+import signal
 import struct
 import sys
 import time
@@ -102,10 +114,14 @@ def nav_table(qnh):
 
 def listen(args):
     bus = can.interface.Bus(interface="slcan", channel=args.slcan, bitrate=args.bitrate)
+    stop = []
+    # SIGINT/SIGTERM end the recording cleanly (the file is complete).
+    signal.signal(signal.SIGINT, lambda *_: stop.append(1))
+    signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
     print("ready", flush=True)
     end = time.time() + args.duration
     with open(args.out, "w") as out:
-        while time.time() < end:
+        while time.time() < end and not stop:
             m = bus.recv(timeout=0.05)
             if m is None:
                 continue
@@ -278,6 +294,316 @@ def cmd_check(args):
     return 0 if not errors else 1
 
 
+# ---------------------------------------------------------------------------------------
+# pipeline: a run of the real chain
+# ---------------------------------------------------------------------------------------
+
+# NavFlags bits (common/src/msg.rs) and the data status the README defines per identifier.
+ATTITUDE_VALID, HEADING_VALID, VELOCITY_VALID = 1 << 0, 1 << 1, 1 << 2
+POSITION_VALID, HEIGHT_VALID, MAG_FUSED, DEAD_RECKONING = 1 << 3, 1 << 4, 1 << 7, 1 << 10
+NEED = {311: ATTITUDE_VALID, 312: ATTITUDE_VALID, 321: HEADING_VALID, 1133: HEADING_VALID,
+        1069: HEADING_VALID | MAG_FUSED}
+for _i in (314, 336, 337, 338, 1052, 1053, 1130, 1131, 1132):
+    NEED[_i] = VELOCITY_VALID
+for _i in (1049, 1050, 1500, 1501, 1058):
+    NEED[_i] = POSITION_VALID
+for _i in (1051, 1057):
+    NEED[_i] = HEIGHT_VALID
+POSITION_IDS = {1049, 1050, 1500, 1501, 1058}
+VALID, DEGRADED, INVALID, STALE = 0, 1, 2, 3
+# (stale, timeout) per source, s (README "Stale or invalid solution")
+AGES = {"nav": (0.1, 1.0), "gnss": (1.5, 5.0), "baro": (0.5, 2.0)}
+ATTITUDE = (300, 301, 302, 303, 304, 305, 311, 312, 321)
+KIND = {"nav": "nav", "nav2": "nav", "gnss": "gnss", "gnss2": "gnss", "utc": "gnss", "baro": "baro"}
+
+
+def nav_status(cid, n):
+    need = NEED.get(cid, 0)
+    ok = (n["flags"] & need) == need
+    st = n["status"]
+    if st == "Invalid" or not ok:
+        return INVALID
+    if st == "Valid":
+        if cid in POSITION_IDS and n["flags"] & DEAD_RECKONING:
+            return DEGRADED
+        return VALID
+    return DEGRADED
+
+
+def source_status(kind, cid, d):
+    if kind == "nav":
+        return nav_status(cid, d)
+    if kind == "gnss":
+        fix = d["fix"]
+        if fix in ("Fix3D", "Dgnss", "RtkFloat", "RtkFixed"):
+            return VALID
+        return DEGRADED if fix == "Fix2D" else INVALID
+    return VALID
+
+
+def frame_value(f, src, dtype, pending):
+    """Decoded value of frame f, or ("high", word) for a DOUBLEH, or None on a format error."""
+    d = f.data
+    if src.endswith("2"):
+        word = struct.unpack(">I", d[4:8])[0]
+        if dtype == 30:
+            return ("high", word)
+        if dtype != 31 or pending is None or pending[1] != (d[3] - 1) % 256:
+            return None
+        return struct.unpack(">d", struct.pack(">II", pending[0], word))[0]
+    if src == "utc":
+        return tuple(struct.unpack(">4b", d[4:8])) if dtype == 15 else None
+    return struct.unpack(">f", d[4:8])[0] if dtype == 2 else None
+
+
+def value_matches(got, src, fn, state):
+    try:
+        e = fn(state)
+    except (KeyError, TypeError):
+        return False
+    if src.endswith("2") or src == "utc":
+        return got == e
+    return abs(got - f32(e)) <= 1.2e-7 * max(1.0, abs(e))
+
+
+def slot_grid(times, period, width=0.001):
+    """Offset of the slot grid from frame times. A frame is sent at its slot's start plus
+    a lateness >= 0 that is small for nearly every frame, so the times modulo the period
+    cluster just after the offset: take the start of the densest `width` window, then walk
+    back over points closer than a third of `width` (the early edge of the cluster)."""
+    m = sorted(t % period for t in times)
+    n = len(m)
+    ext = m + [x + period for x in m]
+    best, best_i, j = -1, 0, 0
+    for i in range(n):
+        while j < i + n and ext[j] < ext[i] + width:
+            j += 1
+        if j - i > best:
+            best, best_i = j - i, i
+    k = best_i + n
+    while k - 1 > best_i and ext[k] - ext[k - 1] < width / 3:
+        k -= 1
+    o = ext[k]
+    return o % period
+
+
+def cmd_pipeline(args):
+    db = cantools.database.load_file(args.dbc)
+    meta, inputs = None, {"nav": [], "gnss": [], "baro": []}
+    with open(args.states) as f:
+        for line in f:
+            d = json.loads(line)
+            if "meta" in d:
+                meta = d["meta"]
+                continue
+            for kind in inputs:
+                if kind in d:
+                    inputs[kind].append((d["t"], d[kind]))
+    for kind in inputs:
+        inputs[kind].sort(key=lambda x: x[0])
+    times = {k: [t for t, _ in v] for k, v in inputs.items()}
+    channel, node_id, qnh = meta["channel"], meta["node_id"], meta.get("qnh_hpa")
+    t_kill, t_stop = meta["t_kill"], meta["t_stop"]
+    D = args.skew
+    table = nav_table(qnh)
+    offset = channel * 65536
+    errors = []
+    frames = load_candump(args.candump)
+    by_id = {}
+    for f in frames:
+        by_id.setdefault(f.id - offset, []).append(f)
+    t_first_nav = times["nav"][0]
+    t_last_nav = times["nav"][-1]
+    nominal = (t_first_nav + 1.0, t_stop)
+    n_values = 0
+    stale_frames = 0
+
+    for cid, (interval, src, fn) in sorted(table.items()):
+        kind = KIND[src]
+        fl = by_id.get(cid, [])
+        if not inputs[kind]:
+            continue
+        if cid == 1069 and not any(n.get("mag_earth_ut") for _, n in inputs["nav"]):
+            continue
+        # Rate in the nominal part (DOUBLEH/DOUBLEL: one transmission per DOUBLEH).
+        tx = [f.t for f in fl if nominal[0] <= f.t <= nominal[1] and (not src.endswith("2") or f.data[1] == 30)]
+        if len(tx) < 3:
+            errors.append(f"candump: id {cid}: {len(tx)} transmissions in the nominal part")
+            continue
+        rate = (len(tx) - 1) / (tx[-1] - tx[0])
+        if abs(rate * interval - 1.0) > args.rate_tol:
+            errors.append(f"candump: id {cid}: rate {rate:.3f}/s, expected {1 / interval:.3f}/s")
+        prev_code, pending = None, None
+        stale_s, timeout_s = AGES[kind]
+        ts = times[kind]
+        for f in fl:
+            d = f.data
+            if f.ext != (channel > 0) or len(d) != 8 or d[0] != node_id:
+                errors.append(f"candump: id {cid}: identifier format, DLC or node id wrong: {d.hex()}")
+                break
+            dtype, service, code = d[1], d[2], d[3]
+            if prev_code is not None and code != (prev_code + 1) % 256:
+                errors.append(f"candump: id {cid}: message code {prev_code} -> {code} at {f.t:.4f}")
+                break
+            prev_code = code
+            dec = db.decode_message(f.id | (0x80000000 if f.ext else 0), d)
+            if dec["message_code"] != code or dec["data_type"] != dtype or dec["service_code"] != service:
+                errors.append(f"candump: id {cid}: DBC header mismatch {dec}")
+                break
+            got = frame_value(f, src, dtype, pending)
+            if got is None:
+                errors.append(f"candump: id {cid}: bad data type {dtype} / DOUBLEL without DOUBLEH")
+                break
+            if isinstance(got, tuple) and got and got[0] == "high":
+                if dec["double_high"] != got[1]:
+                    errors.append(f"candump: id {cid}: DBC double_high mismatch")
+                    break
+                pending = (got[1], code)
+                continue
+            pending = None
+            if src not in ("utc",) and not src.endswith("2") and dec["value"] != got:
+                errors.append(f"candump: id {cid}: DBC value {dec['value']} != {got}")
+                break
+            # The states that can have been the gateway's latest when it sent the frame:
+            # the last one this recorder saw more than D before, and every one it saw
+            # within ±D (D bounds the arrival skew between the two subscribers).
+            j1 = bisect.bisect_right(ts, f.t + D) - 1
+            j0 = max(bisect.bisect_left(ts, f.t - D) - 1, 0)
+            if j1 < 0:
+                errors.append(f"candump: id {cid}: frame at {f.t:.4f} before any input")
+                break
+            newest_age = f.t - ts[j1]
+            oldest_age = f.t - ts[j0]
+            if newest_age - D > timeout_s:
+                errors.append(f"candump: id {cid}: sent {newest_age:.3f} s after the last input (timeout {timeout_s} s)")
+                break
+            must_stale = newest_age - D > stale_s
+            may_stale = oldest_age + D > stale_s
+            ok = False
+            for j in range(j0, j1 + 1):
+                st = inputs[kind][j][1]
+                if not value_matches(got, src, fn, st):
+                    continue
+                want = source_status(kind, cid, st)
+                if service == STALE and may_stale or service == want and not must_stale:
+                    ok = True
+                    break
+            if not ok:
+                cands = []
+                for j in range(j0, j1 + 1):
+                    try:
+                        cands.append((fn(inputs[kind][j][1]), source_status(kind, cid, inputs[kind][j][1])))
+                    except (KeyError, TypeError):
+                        pass
+                errors.append(f"candump: id {cid}: frame at {f.t:.4f} value {got!r} status {service} "
+                              f"matches none of {cands} (stale {'required' if must_stale else 'allowed' if may_stale else 'excluded'})")
+                break
+            if service == STALE:
+                stale_frames += 1
+            n_values += 1
+    print(f"candump: {len(frames)} frames, {n_values} values and statuses checked against "
+          f"{sum(len(v) for v in inputs.values())} recorded inputs, {len(by_id)} identifiers, "
+          f"{stale_frames} stale frames")
+
+    # Solution stale: flagged, then stopped, then the emergency event.
+    for cid in ATTITUDE:
+        fl = [f for f in by_id.get(cid, []) if f.t > t_last_nav]
+        stale = [f for f in fl if t_last_nav + 0.1 + D < f.t < t_last_nav + 1.0 - D]
+        if not stale or any(f.data[2] != STALE for f in stale):
+            errors.append(f"stale: id {cid}: {len(stale)} frames between 0.1 and 1 s after the last state, "
+                          f"statuses {sorted(set(f.data[2] for f in stale))}")
+        if fl and fl[-1].t > t_last_nav + 1.0 + D:
+            errors.append(f"stale: id {cid}: still sent {fl[-1].t - t_last_nav:.3f} s after the last state")
+        if len(stale) < 0.8 * (0.9 - 2 * D) / FAST:
+            errors.append(f"stale: id {cid}: only {len(stale)} stale frames")
+    eed = [f for f in by_id.get(1, [])]
+    eed_t = []
+    for f in eed:
+        dec = db.decode_message(f.id | (0x80000000 if f.ext else 0), f.data)
+        if f.data[0] != node_id or dec["data_type"] != 1 or dec["error_code"] != 1 or dec["location_id"] != 1:
+            errors.append(f"emergency: unexpected event {dec}")
+        eed_t.append(f.t - t_last_nav)
+    last_frame = max(f.t for f in frames)
+    expect_eed = int((last_frame - t_last_nav - 1.0) // 1.0) + 1
+    if not eed_t or not (1.0 - D <= eed_t[0] <= 1.0 + D + 0.01):
+        errors.append(f"emergency: first event at {eed_t[:1]} s after the last state, expected 1 s")
+    elif len(eed_t) != expect_eed or any(abs(b - a - 1.0) > 0.02 for a, b in zip(eed_t, eed_t[1:])):
+        errors.append(f"emergency: events at {eed_t} s after the last state, expected {expect_eed} a second apart")
+    for cid in (326, 1038):
+        late = [f for f in by_id.get(cid, []) if f.t > t_last_nav + 1.2]
+        if not late or any(f.data[2] != VALID for f in late):
+            errors.append(f"stale: id {cid} (fresh source) not sent valid after the navigation stopped")
+    print(f"stale: last nav/selected state at {t_last_nav - t_stop:+.3f} s of the selector kill; "
+          f"STALE from 0.1 s, stopped by {max((f.t for f in by_id.get(311, [])), default=0) - t_last_nav:.3f} s, "
+          f"emergency events at {[round(x, 3) for x in eed_t]} s")
+
+    # Failover: every 12.5 ms slot has its attitude frames across the worker kill.
+    att_t = [f.t for cid in ATTITUDE for f in by_id.get(cid, []) if t_first_nav < f.t < t_last_nav]
+    off = slot_grid(att_t, FAST)
+    eps = 1e-6  # the offset is one of the frame times: keep that frame in its own slot
+
+    def slot(t):
+        return math.floor((t - off) / FAST + eps)
+
+    def late(t):
+        return t - off - slot(t) * FAST
+
+    lat_all = sorted(late(t) for t in att_t)
+    worst_gap, worst_lat, gaps_base = 0.0, 0.0, 0.0
+    for cid in ATTITUDE:
+        fl = [f for f in by_id.get(cid, []) if t_kill - 3.0 <= f.t <= t_kill + 1.5]
+        for a, b in zip(fl, fl[1:]):
+            ka, kb = slot(a.t), slot(b.t)
+            if a.t >= t_kill - 0.5:
+                if kb - ka != 1:
+                    errors.append(f"failover: id {cid}: slot {ka} -> {kb} "
+                                  f"({(b.t - a.t) * 1e3:.2f} ms) at {b.t - t_kill:+.4f} s of the kill")
+                worst_gap = max(worst_gap, b.t - a.t)
+                worst_lat = max(worst_lat, late(b.t))
+                if b.data[2] == STALE:
+                    errors.append(f"failover: id {cid}: STALE at {b.t - t_kill:+.4f} s of the kill")
+            else:
+                gaps_base = max(gaps_base, b.t - a.t)
+    missed = 0
+    for cid in ATTITUDE:
+        ks = [slot(f.t) for f in by_id.get(cid, []) if t_first_nav < f.t < t_last_nav]
+        missed += sum(b - a - 1 for a, b in zip(ks, ks[1:]) if b - a > 1)
+    print(f"slots: {missed} attitude slots missed in the whole run (gateway late skips)")
+    print(f"failover: attitude ids 300-305/311/312/321 from -0.5 s to +1.5 s of the kill: every 12.5 ms slot "
+          f"sent; longest interval {worst_gap * 1e3:.2f} ms (before: {gaps_base * 1e3:.2f} ms); "
+          f"lateness after the slot start max {worst_lat * 1e3:.2f} ms, whole run p50 "
+          f"{lat_all[len(lat_all) // 2] * 1e3:.2f} ms p99 {lat_all[int(len(lat_all) * 0.99)] * 1e3:.2f} ms "
+          f"max {lat_all[-1] * 1e3:.2f} ms")
+
+    # slcan: python-can's frames equal the candump log, per identifier, in order.
+    rx = load_rx(args.slcan_rx)
+    rx_by = {}
+    for f in rx:
+        rx_by.setdefault(f.id - offset, []).append(f)
+    for cid in sorted(set(by_id) | set(rx_by)):
+        a = [(f.ext, f.data) for f in by_id.get(cid, [])]
+        b = [(f.ext, f.data) for f in rx_by.get(cid, [])]
+        if a != b:
+            n = next((i for i, (x, y) in enumerate(zip(a, b)) if x != y), min(len(a), len(b)))
+            errors.append(f"slcan: id {cid}: {len(b)} frames vs {len(a)} in the log, first difference at #{n}")
+            continue
+        interval = table[cid][0] if cid in table else None
+        if interval:
+            src = table[cid][1]
+            tx = [f.t for f in rx_by.get(cid, []) if nominal[0] <= f.t <= nominal[1]
+                  and (not src.endswith("2") or f.data[1] == 30)]
+            if len(tx) >= 3:
+                rate = (len(tx) - 1) / (tx[-1] - tx[0])
+                if abs(rate * interval - 1.0) > args.rate_tol:
+                    errors.append(f"slcan: id {cid}: rate {rate:.3f}/s, expected {1 / interval:.3f}/s")
+    print(f"slcan: {len(rx)} frames received by python-can, equal to the log for {len(rx_by)} identifiers")
+
+    for e in errors[:60]:
+        print("FAIL", e)
+    print("OK" if not errors else f"{len(errors)} failures")
+    return 0 if not errors else 1
+
+
 def main():
     ap = argparse.ArgumentParser()
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -292,8 +618,16 @@ def main():
     c.add_argument("--candump")
     c.add_argument("--slcan-rx")
     c.add_argument("--rate-tol", type=float, default=0.05)
+    pl = sub.add_parser("pipeline")
+    pl.add_argument("--states", required=True)
+    pl.add_argument("--dbc", required=True)
+    pl.add_argument("--candump", required=True)
+    pl.add_argument("--slcan-rx", required=True)
+    pl.add_argument("--rate-tol", type=float, default=0.05)
+    pl.add_argument("--skew", type=float, default=0.025,
+                    help="bound on the arrival-time difference between the recorder and the gateway, s")
     a = ap.parse_args()
-    return listen(a) if a.cmd == "listen" else cmd_check(a)
+    return {"listen": listen, "check": cmd_check, "pipeline": cmd_pipeline}[a.cmd](a)
 
 
 if __name__ == "__main__":
