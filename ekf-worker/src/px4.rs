@@ -26,6 +26,17 @@
 //!   ([`common::atmosphere::isa_altitude`]); EKF2 estimates the offset to GNSS height
 //!   with its own baro bias estimator.
 //! - **Magnetometer**: µT → gauss (1 G = 100 µT), body FRD as EKF2 expects.
+//! - Barometer and magnetometer samples are averaged over and passed on at
+//!   `baro_rate_hz` / `mag_rate_hz` (20 Hz and 15 Hz), as PX4's `sensors` module does
+//!   before EKF2 (`SENS_BARO_RATE`, `SENS_MAG_RATE`; `vehicle_air_data`,
+//!   `vehicle_magnetometer`). EKF2 expects at most one sample per sensor per fusion
+//!   step: fed the simulator's 100 Hz magnetometer directly, its heading fusion drove
+//!   the tilt variance up without bound (tilt σ 1.2° → 30° in 3 minutes).
+//!
+//! EKF2 is built with its `terrain` option, as PX4 builds it: without it EKF2 never
+//! completes the in-flight magnetometer alignment and never starts 3-axis magnetometer
+//! fusion. No land detector feeds it, so EKF2 keeps its default "in air" state from the
+//! start (its in-flight magnetometer alignment then happens right after levelling).
 //!
 //! Times are shifted so that EKF2's clock starts at 10 s at the first IMU sample (EKF2
 //! subtracts sensor delays in signed 64-bit arithmetic and treats time 0 as "never").
@@ -141,7 +152,7 @@ pub struct Px4Params {
     /// Heading gate, σ (`EKF2_HDG_GATE`).
     pub heading_gate: f64,
     /// Magnetic declination, degrees east, used when `mag_decl_wmm` is off
-    /// (`EKF2_MAG_DECL`).
+    /// (`EKF2_MAG_DECL`; EKF2 ignores an exact 0).
     pub mag_declination_deg: f64,
     /// Inertial dead reckoning after which EKF2 declares position and velocity invalid, s
     /// (`EKF2_NOAID_TOUT`).
@@ -150,6 +161,10 @@ pub struct Px4Params {
     pub imu_gap_reset_s: f64,
     /// Speed accuracy assumed when a fix gives none, m/s (ours).
     pub gnss_default_sacc: f64,
+    /// Rate barometer samples are averaged to before EKF2, Hz (PX4 `SENS_BARO_RATE`).
+    pub baro_rate_hz: f64,
+    /// Rate magnetometer samples are averaged to before EKF2, Hz (PX4 `SENS_MAG_RATE`).
+    pub mag_rate_hz: f64,
     /// Fuse GNSS (`EKF2_GPS_CTRL`: horizontal position and velocity, or nothing).
     pub use_gnss: bool,
     /// Fuse the barometer (`EKF2_BARO_CTRL`).
@@ -192,6 +207,8 @@ impl Default for Px4Params {
             dead_reckon_timeout_s: 5.0,
             imu_gap_reset_s: 0.5,
             gnss_default_sacc: 0.5,
+            baro_rate_hz: 20.0,
+            mag_rate_hz: 15.0,
             use_gnss: true,
             use_baro: true,
             use_mag: true,
@@ -266,6 +283,8 @@ px4_param_table! {
     dead_reckon_timeout_s: 0.5, 3600.0;
     imu_gap_reset_s: 0.02, 10.0;
     gnss_default_sacc: 0.01, 10.0;
+    baro_rate_hz: 1.0, 100.0;
+    mag_rate_hz: 1.0, 100.0;
     |
     use_gnss;
     use_baro;
@@ -297,6 +316,49 @@ pub struct Px4Counters {
     pub non_finite: u32,
 }
 
+/// Averages samples of one sensor over an output period (PX4 `sensors` module).
+#[derive(Debug, Clone, Copy, Default)]
+struct Averager {
+    n: u32,
+    t0_us: u64,
+    dt_sum_us: f64,
+    sum: [f64; 3],
+    last_out_us: Option<u64>,
+}
+
+impl Averager {
+    /// Add a sample; returns the mean (time, value) when an output is due.
+    fn add(&mut self, t_us: u64, v: [f64; 3], rate_hz: f64) -> Option<(u64, [f64; 3])> {
+        if self.n == 0 {
+            self.t0_us = t_us;
+        }
+        self.n += 1;
+        self.dt_sum_us += (t_us - self.t0_us) as f64;
+        for (s, x) in self.sum.iter_mut().zip(v) {
+            *s += x;
+        }
+        let period_us = (1e6 / rate_hz) as u64;
+        // Half a sample period of slack so a 100 Hz sensor averaged to 20 Hz gives
+        // exactly every fifth sample.
+        let due = self
+            .last_out_us
+            .is_none_or(|l| t_us + period_us / 10 >= l + period_us);
+        if !due {
+            return None;
+        }
+        let k = f64::from(self.n);
+        let out = (
+            self.t0_us + (self.dt_sum_us / k).round() as u64,
+            self.sum.map(|s| s / k),
+        );
+        *self = Self {
+            last_out_us: Some(t_us),
+            ..Self::default()
+        };
+        Some(out)
+    }
+}
+
 /// Last values of EKF2's 8-bit reset counters, accumulated into [`ResetCounters`].
 #[derive(Debug, Clone, Copy, Default)]
 struct Px4ResetCounts {
@@ -323,6 +385,8 @@ pub struct Px4Ekf {
     last_gnss_t: Option<u64>,
     last_baro_t: Option<u64>,
     last_mag_t: Option<u64>,
+    baro_avg: Averager,
+    mag_avg: Averager,
     last_rate: [f64; 3],
     last_force: [f64; 3],
     px4_resets: Px4ResetCounts,
@@ -415,6 +479,8 @@ impl Px4Ekf {
             last_gnss_t: None,
             last_baro_t: None,
             last_mag_t: None,
+            baro_avg: Averager::default(),
+            mag_avg: Averager::default(),
             last_rate: [0.0; 3],
             last_force: [0.0; 3],
             px4_resets: Px4ResetCounts::default(),
@@ -506,10 +572,12 @@ impl Px4Ekf {
             m.set_mag_innov_gate(p.mag_gate as f32);
             m.set_heading_innov_gate(p.heading_gate as f32);
             m.set_mag_declination_deg(p.mag_declination_deg as f32);
+            // EKF2 uses `EKF2_MAG_DECL` only with the "saved declination" bit set and the
+            // WMM bit clear (`Ekf::getMagDeclination`, `mag_control.cpp`).
             m.set_mag_decl_type(if p.mag_decl_wmm {
                 MagDeclinationControl::USE_GEO_DECL | MagDeclinationControl::SAVE_GEO_DECL
             } else {
-                MagDeclinationControl::empty()
+                MagDeclinationControl::SAVE_GEO_DECL
             });
             m.set_mag_fusion_type(if p.use_mag {
                 MagFusionType::Auto
@@ -545,6 +613,8 @@ impl Px4Ekf {
         self.last_gnss_t = None;
         self.last_baro_t = None;
         self.last_mag_t = None;
+        self.baro_avg = Averager::default();
+        self.mag_avg = Averager::default();
     }
 
     /// Accumulate EKF2's 8-bit reset counters into ours.
@@ -975,8 +1045,8 @@ impl Estimator for Px4Ekf {
             self.counters.baro_rejected += 1;
             return self.reject(InputError::Invalid(e.field));
         }
-        let t = match self.aiding_time(baro.t_us, self.last_baro_t) {
-            Ok(Some(t)) => t,
+        match self.aiding_time(baro.t_us, self.last_baro_t) {
+            Ok(Some(_)) => {}
             Ok(None) => return Ok(()),
             Err(e) => {
                 self.counters.baro_rejected += 1;
@@ -989,8 +1059,11 @@ impl Estimator for Px4Ekf {
             self.counters.baro_rejected += 1;
             return self.reject(InputError::Invalid("pressure_pa"));
         }
-        if let Some(e) = self.ekf.as_mut() {
-            e.0.set_baro_data(&PxBaro::new(t, h as f32));
+        let rate = self.params.baro_rate_hz;
+        if let Some((t, [h, _, _])) = self.baro_avg.add(baro.t_us, [h, 0.0, 0.0], rate) {
+            if let (Some(t), Some(e)) = (self.ekf_time(t), self.ekf.as_mut()) {
+                e.0.set_baro_data(&PxBaro::new(t, h as f32));
+            }
         }
         Ok(())
     }
@@ -1000,8 +1073,8 @@ impl Estimator for Px4Ekf {
             self.counters.mag_rejected += 1;
             return self.reject(InputError::Invalid(e.field));
         }
-        let t = match self.aiding_time(mag.t_us, self.last_mag_t) {
-            Ok(Some(t)) => t,
+        match self.aiding_time(mag.t_us, self.last_mag_t) {
+            Ok(Some(_)) => {}
             Ok(None) => return Ok(()),
             Err(e) => {
                 self.counters.mag_rejected += 1;
@@ -1009,9 +1082,12 @@ impl Estimator for Px4Ekf {
             }
         };
         self.last_mag_t = Some(mag.t_us);
-        let m = f3(mag.field_ut.map(|x| x * GAUSS_PER_UT));
-        if let Some(e) = self.ekf.as_mut() {
-            e.0.set_mag_data(&PxMag::new(t, m));
+        let rate = self.params.mag_rate_hz;
+        if let Some((t, m)) = self.mag_avg.add(mag.t_us, mag.field_ut, rate) {
+            let m = f3(m.map(|x| x * GAUSS_PER_UT));
+            if let (Some(t), Some(e)) = (self.ekf_time(t), self.ekf.as_mut()) {
+                e.0.set_mag_data(&PxMag::new(t, m));
+            }
         }
         Ok(())
     }
@@ -1050,6 +1126,24 @@ mod tests {
             temp_c: None,
             clip: ClipFlags::default(),
         }
+    }
+
+    #[test]
+    fn averager_decimates_to_the_rate() {
+        let mut a = Averager::default();
+        let mut out = Vec::new();
+        for k in 0..100u64 {
+            if let Some(o) = a.add(k * 10_000, [k as f64, 0.0, 0.0], 20.0) {
+                out.push(o);
+            }
+        }
+        // 1 s of a 100 Hz sensor at 20 Hz: the first sample alone, then means of five.
+        assert_eq!(out.len(), 20);
+        assert_eq!(out[0], (0, [0.0, 0.0, 0.0]));
+        assert_eq!(out[1], (30_000, [3.0, 0.0, 0.0]));
+        assert!(out
+            .windows(2)
+            .all(|w| w[1].0 - w[0].0 == 50_000 || w[0].0 == 0));
     }
 
     #[test]
@@ -1107,7 +1201,7 @@ mod tests {
             f.set_param("nope", ParamValue::F64(1.0)),
             Err(ParamError::Unknown(..))
         ));
-        assert_eq!(f.params().len(), 31);
+        assert_eq!(f.params().len(), 33);
     }
 
     #[test]

@@ -1,0 +1,352 @@
+//! The `px4` variant (PX4 EKF2) on the project's simulator: the first minutes of the
+//! `circuit` with the thesis unit's sensors (ground roll, climb, turns at 30° bank).
+//!
+//! As in `eskf_sim.rs`, the run's true calibration is applied to the IMU and
+//! magnetometer samples (what the unit's sensor board does before the estimator sees
+//! them), and the magnetic declination is the one of the simulator's field at the site
+//! (as a world-model lookup would give), passed to EKF2 instead of its own WMM.
+#![cfg(feature = "px4")]
+
+use common::msg::{ImuData, NavFlags, NavState, SolutionStatus, Validate};
+use ekf_worker::estimator::{Estimator, InputError, ParamValue};
+use ekf_worker::px4::Px4Ekf;
+use nalgebra::{Matrix3, Vector3};
+use sensor_publisher::sim::{self, Fault, ScenarioConfig, SimEvent, TruthSample};
+
+struct Cal {
+    g_inv: Matrix3<f64>,
+    bg: Vector3<f64>,
+    a_ts: Matrix3<f64>,
+    ba: Vector3<f64>,
+    w_inv: Matrix3<f64>,
+    hard: Vector3<f64>,
+    decl_deg: f64,
+}
+
+fn m3(a: &[[f64; 3]; 3]) -> Matrix3<f64> {
+    Matrix3::from_fn(|i, j| a[i][j])
+}
+
+impl Cal {
+    fn of(s: &sim::Simulation) -> Self {
+        let c = s.true_calibration();
+        let e = c.mag_earth_ned_ut;
+        Self {
+            g_inv: m3(&c.gyro_stm).try_inverse().unwrap(),
+            bg: Vector3::from(c.gyro_bias_rad_s),
+            a_ts: m3(&c.accel_ts),
+            ba: Vector3::from(c.accel_bias_mps2),
+            w_inv: m3(&c.mag_soft_iron).try_inverse().unwrap(),
+            hard: Vector3::from(c.mag_hard_iron_ut),
+            decl_deg: e[1].atan2(e[0]).to_degrees(),
+        }
+    }
+    fn apply(&self, ev: &mut SimEvent) {
+        match ev {
+            SimEvent::Imu(s) => {
+                if let ImuData::Rate {
+                    gyro_rad_s,
+                    accel_mps2,
+                } = &mut s.data
+                {
+                    *gyro_rad_s = (self.g_inv * (Vector3::from(*gyro_rad_s) - self.bg)).into();
+                    *accel_mps2 = (self.a_ts * (Vector3::from(*accel_mps2) - self.ba)).into();
+                }
+            }
+            SimEvent::Mag(m) => {
+                m.field_ut = (self.w_inv * (Vector3::from(m.field_ut) - self.hard)).into();
+            }
+            _ => {}
+        }
+    }
+}
+
+fn wrap_deg(a: f64) -> f64 {
+    (a + 540.0).rem_euclid(360.0) - 180.0
+}
+
+/// Horizontal and vertical position error (m) of a state against the truth.
+fn pos_error(s: &NavState, tr: &TruthSample) -> (f64, f64) {
+    let lat = tr.lat_deg.to_radians();
+    let e_n = (s.lat_deg - tr.lat_deg).to_radians() * (common::geo::meridian_radius(lat) + tr.h_m);
+    let e_e = (s.lon_deg - tr.lon_deg).to_radians()
+        * (common::geo::prime_vertical_radius(lat) + tr.h_m)
+        * lat.cos();
+    (e_n.hypot(e_e), s.height_m - tr.h_m)
+}
+
+/// Error statistics over the epochs the filter flags valid.
+#[derive(Debug, Default)]
+struct Stats {
+    n: usize,
+    roll2: f64,
+    pitch2: f64,
+    yaw2: f64,
+    pos_h2: f64,
+    vel2: f64,
+    max_pos_h: f64,
+    first_valid_s: Option<f64>,
+    final_status: Option<SolutionStatus>,
+    gnss_rejected_seen: bool,
+    /// Largest horizontal error inside a time window (start s, end s).
+    window_max_h: f64,
+}
+
+impl Stats {
+    fn rms(&self, s: f64) -> f64 {
+        (s / self.n.max(1) as f64).sqrt()
+    }
+    fn report(&self) -> String {
+        format!(
+            "{} epochs from {:?} s: roll {:.3}° pitch {:.3}° yaw {:.3}° pos_h {:.2} m (max {:.2}) \
+             vel {:.3} m/s; final {:?}; window max {:.2} m; gnss rejected seen {}",
+            self.n,
+            self.first_valid_s,
+            self.rms(self.roll2),
+            self.rms(self.pitch2),
+            self.rms(self.yaw2),
+            self.rms(self.pos_h2),
+            self.max_pos_h,
+            self.rms(self.vel2),
+            self.final_status,
+            self.window_max_h,
+            self.gnss_rejected_seen
+        )
+    }
+}
+
+fn filter_for(cal: &Cal) -> Px4Ekf {
+    let mut f = Px4Ekf::new("px4-sim");
+    f.set_param("mag_decl_wmm", ParamValue::Bool(false))
+        .unwrap();
+    f.set_param("mag_declination_deg", ParamValue::F64(cal.decl_deg))
+        .unwrap();
+    f
+}
+
+/// Run the filter over a scenario; score from `from_s` on; `window` is where the
+/// largest horizontal error is recorded separately (e.g. around a GNSS fault).
+fn run(cfg: ScenarioConfig, from_s: f64, window: (f64, f64)) -> Stats {
+    let s = sim::Simulation::new(cfg).unwrap();
+    let cal = Cal::of(&s);
+    let mut f = filter_for(&cal);
+    let mut st = Stats::default();
+    for mut ev in s {
+        cal.apply(&mut ev);
+        match &ev {
+            SimEvent::Imu(x) => f.feed_imu(x).unwrap(),
+            SimEvent::Mag(x) => f.feed_mag(x).unwrap(),
+            SimEvent::Baro(x) => f.feed_baro(x).unwrap(),
+            SimEvent::Gnss { fix, .. } => f.feed_gnss(fix).unwrap(),
+            SimEvent::Truth(tr) => {
+                let t = tr.t_us as f64 * 1e-6;
+                let s = f.state();
+                assert!(s.validate().is_ok(), "invalid state at {t} s: {s:?}");
+                if std::env::var("PX4_SIM_TRACE").is_ok() && tr.t_us % 5_000_000 == 0 {
+                    eprintln!(
+                        "t {t:5.0} {:?} roll {:7.2} ({:7.2}) pitch {:6.2} ({:6.2}) yaw err {:6.2} sd {:.2}/{:.2}/{:.2}° flags {:b} cs {:x} ba {:?}",
+                        s.status,
+                        s.roll_deg,
+                        tr.roll_deg,
+                        s.pitch_deg,
+                        tr.pitch_deg,
+                        wrap_deg(s.yaw_deg - tr.yaw_deg),
+                        s.sigma.att_rad[0].to_degrees(),
+                        s.sigma.att_rad[1].to_degrees(),
+                        s.sigma.att_rad[2].to_degrees(),
+                        s.flags.0,
+                        f.control_status_bits(),
+                        s.accel_bias_mps2
+                    );
+                }
+                if s.flags.has(NavFlags::GNSS_REJECTED) {
+                    st.gnss_rejected_seen = true;
+                }
+                if s.status != SolutionStatus::Valid {
+                    continue;
+                }
+                st.first_valid_s.get_or_insert(t);
+                if t < from_s {
+                    continue;
+                }
+                let (eh, _) = pos_error(&s, tr);
+                if t >= window.0 && t <= window.1 {
+                    st.window_max_h = st.window_max_h.max(eh);
+                }
+                let er = wrap_deg(s.roll_deg - tr.roll_deg);
+                let ep = wrap_deg(s.pitch_deg - tr.pitch_deg);
+                let ey = wrap_deg(s.yaw_deg - tr.yaw_deg);
+                st.roll2 += er * er;
+                st.pitch2 += ep * ep;
+                st.yaw2 += ey * ey;
+                st.pos_h2 += eh * eh;
+                st.max_pos_h = st.max_pos_h.max(eh);
+                st.vel2 += (0..3)
+                    .map(|i| (s.vel_ned_mps[i] - tr.vel_ned_mps[i]).powi(2))
+                    .sum::<f64>();
+                st.n += 1;
+            }
+            SimEvent::Raw(_) => {}
+        }
+    }
+    st.final_status = Some(f.state().status);
+    st
+}
+
+fn circuit(seed: u64, duration_s: f64) -> ScenarioConfig {
+    sim::scenario("circuit", seed)
+        .unwrap()
+        .with_duration(duration_s)
+        .with_truth_rate(10.0)
+}
+
+#[test]
+fn px4_aligns_and_tracks_the_simulated_circuit() {
+    // 200 s: 20 s at rest, ground roll, climb to 250 m and the first turns.
+    let st = run(circuit(1, 200.0), 60.0, (0.0, 0.0));
+    eprintln!("px4 circuit seed 1: {}", st.report());
+    assert!(
+        st.first_valid_s.is_some_and(|t| t < 60.0),
+        "{}",
+        st.report()
+    );
+    assert_eq!(
+        st.final_status,
+        Some(SolutionStatus::Valid),
+        "{}",
+        st.report()
+    );
+    assert!(st.n > 1000, "{}", st.report());
+    // Generous bounds (measured: roll 0.05°, pitch 0.27°, yaw 0.29°, 1.8 m, 0.08 m/s):
+    // EKF2 with PX4's default tuning on the thesis unit's sensors.
+    assert!(
+        st.rms(st.roll2) < 1.0 && st.rms(st.pitch2) < 1.0,
+        "{}",
+        st.report()
+    );
+    assert!(st.rms(st.yaw2) < 2.0, "{}", st.report());
+    assert!(st.rms(st.pos_h2) < 5.0, "{}", st.report());
+    assert!(st.rms(st.vel2) < 0.5, "{}", st.report());
+}
+
+#[test]
+fn px4_rejects_a_300_m_gnss_jump() {
+    let cfg = circuit(3, 200.0).with_fault(Fault::GnssJump {
+        start_s: 150.0,
+        duration_s: 5.0,
+        offset_ned_m: [300.0, 0.0, 0.0],
+    });
+    let st = run(cfg, 60.0, (150.0, 170.0));
+    eprintln!("px4 circuit seed 3, 300 m jump at 150 s: {}", st.report());
+    assert!(st.gnss_rejected_seen, "{}", st.report());
+    // The jumped fixes must not pull the solution (300 m if they did).
+    assert!(st.window_max_h < 25.0, "{}", st.report());
+    assert_eq!(
+        st.final_status,
+        Some(SolutionStatus::Valid),
+        "{}",
+        st.report()
+    );
+}
+
+#[test]
+fn px4_rejects_and_counts_bad_input() {
+    let s = sim::Simulation::new(circuit(2, 80.0)).unwrap();
+    let cal = Cal::of(&s);
+    let mut f = filter_for(&cal);
+    let mut last_imu = None;
+    let mut last_gnss = None;
+    let mut expected_rejections = 0u32;
+    for mut ev in s {
+        cal.apply(&mut ev);
+        match &ev {
+            SimEvent::Imu(x) => {
+                f.feed_imu(x).unwrap();
+                last_imu = Some(*x);
+            }
+            SimEvent::Mag(x) => f.feed_mag(x).unwrap(),
+            SimEvent::Baro(x) => f.feed_baro(x).unwrap(),
+            SimEvent::Gnss { fix, .. } => {
+                f.feed_gnss(fix).unwrap();
+                last_gnss = Some(*fix);
+            }
+            _ => {}
+        }
+    }
+    let before = f.state();
+    assert_eq!(before.status, SolutionStatus::Valid, "{before:?}");
+    assert_eq!(before.rejected_inputs, 0);
+    let imu = last_imu.unwrap();
+    let fix = last_gnss.unwrap();
+
+    // NaN and absurd IMU values.
+    let mut bad = imu;
+    bad.t_us += 5000;
+    bad.data = ImuData::Rate {
+        gyro_rad_s: [f64::NAN, 0.0, 0.0],
+        accel_mps2: [0.0, 0.0, -9.8],
+    };
+    assert!(matches!(f.feed_imu(&bad), Err(InputError::Invalid(_))));
+    bad.data = ImuData::Rate {
+        gyro_rad_s: [0.0; 3],
+        accel_mps2: [1e7, 0.0, -9.8],
+    };
+    assert!(matches!(f.feed_imu(&bad), Err(InputError::Invalid(_))));
+    // Time going backwards and a duplicate.
+    let mut back = imu;
+    back.t_us -= 3000;
+    assert!(matches!(
+        f.feed_imu(&back),
+        Err(InputError::TimeBackwards { .. })
+    ));
+    assert!(matches!(f.feed_imu(&imu), Err(InputError::Duplicate(_))));
+    expected_rejections += 4;
+    // GNSS: NaN latitude, infinite velocity, a fix older than the last one.
+    let mut g = fix;
+    g.t_us += 200_000;
+    g.lat_deg = f64::NAN;
+    assert!(matches!(f.feed_gnss(&g), Err(InputError::Invalid(_))));
+    g.lat_deg = fix.lat_deg;
+    g.vel_n_mps = Some(f64::INFINITY);
+    assert!(matches!(f.feed_gnss(&g), Err(InputError::Invalid(_))));
+    let mut old = fix;
+    old.t_us -= 200_000;
+    assert!(matches!(
+        f.feed_gnss(&old),
+        Err(InputError::TimeBackwards { .. })
+    ));
+    expected_rejections += 3;
+    // Barometer and magnetometer.
+    let baro = common::msg::BaroSample {
+        t_us: imu.t_us,
+        pressure_pa: f64::NEG_INFINITY,
+        temp_c: None,
+    };
+    assert!(matches!(f.feed_baro(&baro), Err(InputError::Invalid(_))));
+    let mag = common::msg::MagSample {
+        t_us: imu.t_us,
+        field_ut: [f64::NAN, 20.0, 40.0],
+    };
+    assert!(matches!(f.feed_mag(&mag), Err(InputError::Invalid(_))));
+    expected_rejections += 2;
+
+    let after = f.state();
+    assert_eq!(after.rejected_inputs, expected_rejections);
+    assert!(after.flags.has(NavFlags::BAD_INPUT));
+    assert!(after.validate().is_ok());
+    // Nothing was propagated: the solution is unchanged and still valid.
+    assert_eq!(after.status, SolutionStatus::Valid);
+    assert_eq!(after.resets.reinit, 0);
+    assert_eq!(after.quat_nb, before.quat_nb);
+    assert_eq!(after.lat_deg, before.lat_deg);
+
+    // A long IMU gap re-initialises with a flag; the filter then starts again.
+    let mut late = imu;
+    late.t_us += 3_000_000;
+    f.feed_imu(&late).unwrap();
+    let s = f.state();
+    assert_eq!(s.resets.reinit, 1);
+    assert!(s.flags.has(NavFlags::REINITIALISED));
+    assert!(s.status < SolutionStatus::Degraded);
+    assert!(s.validate().is_ok());
+}
