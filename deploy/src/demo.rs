@@ -7,6 +7,12 @@
 //! binaries are installed). Every process is a Zenoh peer connecting to the launcher's
 //! own session, which listens on `tcp/127.0.0.1:<port>`; no router is needed.
 //! [`Monitor`] follows `nav/selected` and the simulator's ground truth.
+//!
+//! With `firmware = "qemu"` the demo runs the sensor board itself: `qemu-system-arm -M
+//! netduinoplus2` with the firmware's hardware-in-the-loop image ([`firmware_image`]),
+//! fed with the simulated flight's raw device words (`sensor-publisher simulate
+//! --raw-out`), and `sensor-publisher --source ibl:tcp:…` reading the board's IBL
+//! output ([`QEMU_BOARD`]).
 
 use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
@@ -24,7 +30,9 @@ pub struct DemoOptions {
     pub duration_s: f64,
     /// Replay file instead of the simulator.
     pub replay: Option<PathBuf>,
-    /// Emulated sensor board (`HOST:PORT`, IBL over TCP) instead of the simulator.
+    /// Emulated sensor board instead of the simulator: `HOST:PORT` of a running one (IBL
+    /// over TCP), or [`QEMU_BOARD`] to start QEMU with the firmware image and feed it
+    /// the simulated flight `scenario`.
     pub firmware: Option<String>,
     /// Simulator scenario.
     pub scenario: String,
@@ -56,6 +64,143 @@ impl Default for DemoOptions {
     }
 }
 
+/// `firmware` value that makes the demo start the emulated board itself.
+pub const QEMU_BOARD: &str = "qemu";
+
+/// Receiver latency of the simulator's GNSS (`sensors.gnss.latency_s`): the board stamps
+/// a fix when its last byte arrives, so the eskf workers take this off.
+const SIM_GNSS_LATENCY_S: f64 = 0.1;
+
+/// The command that builds the hardware-in-the-loop image where [`firmware_image`]
+/// looks for it.
+pub const FIRMWARE_BUILD: &str = "CARGO_TARGET_DIR=target/hil cargo build -p firmware --release \
+     --target thumbv7em-none-eabihf --features board,hil --bin board";
+
+/// The firmware's hardware-in-the-loop image (ELF) for QEMU: `UAVNAV_FIRMWARE_ELF`, else
+/// `thumbv7em-none-eabihf/release/board` under `target/hil` or `target` of the cargo
+/// target directory this program runs from (build: [`FIRMWARE_BUILD`]).
+pub fn firmware_image() -> Option<PathBuf> {
+    if let Some(p) = std::env::var_os("UAVNAV_FIRMWARE_ELF") {
+        let p = PathBuf::from(p);
+        return p.is_file().then_some(p);
+    }
+    let exe = std::env::current_exe().ok()?;
+    // target/<profile>/uavnav → target
+    let target = exe.parent()?.parent()?.to_path_buf();
+    ["hil", ""]
+        .iter()
+        .map(|d| target.join(d).join("thumbv7em-none-eabihf/release/board"))
+        .find(|p| p.is_file())
+}
+
+/// Why the demo cannot run as asked (the emulated board needs `qemu-system-arm`, `bash`
+/// and the firmware image), or `Ok` when it can.
+pub fn preflight(o: &DemoOptions) -> Result<(), String> {
+    if o.firmware.as_deref() != Some(QEMU_BOARD) {
+        return Ok(());
+    }
+    if locate("qemu-system-arm").is_none() {
+        return Err(
+            "--firmware qemu needs qemu-system-arm (apt-get install qemu-system-arm)".into(),
+        );
+    }
+    if locate("bash").is_none() {
+        return Err("--firmware qemu needs bash to feed the board".into());
+    }
+    if firmware_image().is_none() {
+        return Err(format!(
+            "--firmware qemu: no firmware image; build it with `{FIRMWARE_BUILD}` \
+             (or set UAVNAV_FIRMWARE_ELF)"
+        ));
+    }
+    Ok(())
+}
+
+fn free_loopback_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map(|a| a.port())
+        .unwrap_or(0)
+}
+
+/// Feeds the board: writes the flight's raw device words as the firmware's HIL record
+/// stream ($4), then, once QEMU listens on the board's HIL port ($5) (it does after the
+/// IBL reader has connected), sends them in real time (a quarter second of flight every
+/// quarter second; the emulated board is faster than real time). $1 sensor-publisher,
+/// $2 scenario, $3 duration, s.
+const FEED_SCRIPT: &str = r#"set -e
+"$1" simulate --scenario "$2" --duration "$3" --imu-rate 1000 --truth-rate 0 --out /dev/null --raw-out "$4"
+size=$(wc -c < "$4")
+# 4 slices per second of flight, each sent when its flight time has come.
+slices=$(( ${3%.*} * 4 ))
+((slices > 0)) || slices=1
+per=$(( (size + slices - 1) / slices ))
+until exec 3>"/dev/tcp/127.0.0.1/$5"; do sleep 0.2; done 2>/dev/null
+echo "feeding $size bytes of raw device words to 127.0.0.1:$5 in real time" >&2
+t0=${EPOCHREALTIME/./}
+for ((i = 0; i < slices; i++)); do
+  dd if="$4" bs="$per" skip="$i" count=1 status=none >&3
+  wait_us=$(( t0 + (i + 1) * 250000 - ${EPOCHREALTIME/./} ))
+  if ((wait_us > 0)); then
+    printf -v pause '%d.%06d' $((wait_us / 1000000)) $((wait_us % 1000000))
+    sleep "$pause"
+  fi
+done
+exec 3>&-
+echo "feed complete" >&2
+"#;
+
+/// The emulated board and its feeder; returns the processes and the IBL endpoint.
+fn qemu_board(o: &DemoOptions, log_dir: &Path) -> (Vec<ProcessSpec>, String) {
+    let (ibl, hil) = (free_loopback_port(), free_loopback_port());
+    // Without an image the board process names the missing file in its log
+    // ([`preflight`] catches this before launch).
+    let elf = firmware_image()
+        .unwrap_or_else(|| PathBuf::from("target/hil/thumbv7em-none-eabihf/release/board"));
+    let board = proc(
+        "board",
+        "qemu-system-arm",
+        [
+            "-M",
+            "netduinoplus2",
+            "-nographic",
+            "-monitor",
+            "none",
+            "-kernel",
+            &elf.display().to_string(),
+            // USART1 = IBL out: the board starts once its reader is connected.
+            "-serial",
+            &format!("tcp:127.0.0.1:{ibl},server=on,wait=on"),
+            // USART2 = HIL records in.
+            "-serial",
+            &format!("tcp:127.0.0.1:{hil},server=on,wait=off"),
+        ]
+        .map(String::from)
+        .to_vec(),
+        Restart::Never,
+    );
+    let publisher = locate("sensor-publisher").map_or_else(
+        || "sensor-publisher".to_string(),
+        |p| p.display().to_string(),
+    );
+    let feed = proc(
+        "board-feed",
+        "bash",
+        vec![
+            "-c".into(),
+            FEED_SCRIPT.into(),
+            "board-feed".into(),
+            publisher,
+            o.scenario.clone(),
+            format!("{}", o.duration_s + 5.0),
+            log_dir.join("flight.hil").display().to_string(),
+            hil.to_string(),
+        ],
+        Restart::Never,
+    );
+    (vec![board, feed], format!("127.0.0.1:{ibl}"))
+}
+
 fn proc(name: &str, command: &str, args: Vec<String>, restart: Restart) -> ProcessSpec {
     ProcessSpec {
         name: name.into(),
@@ -85,11 +230,17 @@ pub fn demo_launch(
         v
     };
     let mut procs = Vec::new();
+    let qemu = o.firmware.as_deref() == Some(QEMU_BOARD);
+    let gnss_delay = format!("gnss_delay_s={SIM_GNSS_LATENCY_S}");
     for (variant, id) in &o.workers {
+        let mut args = vec!["run", "--variant", variant, "--id", id];
+        if qemu && variant == "eskf" {
+            args.extend(["--param", &gnss_delay]);
+        }
         procs.push(proc(
             &format!("worker-{id}"),
             "ekf-worker",
-            bus(&["run", "--variant", variant, "--id", id]),
+            bus(&args),
             Restart::OnFailure,
         ));
     }
@@ -118,6 +269,10 @@ pub fn demo_launch(
     }
     let source = if let Some(r) = &o.replay {
         format!("replay:{}", r.display())
+    } else if qemu {
+        let (board, ibl) = qemu_board(o, log_dir);
+        procs.extend(board);
+        format!("ibl:tcp:{ibl}")
     } else if let Some(f) = &o.firmware {
         format!("ibl:tcp:{f}")
     } else {
@@ -480,5 +635,44 @@ mod tests {
         let sensors = f.processes.last().unwrap();
         assert!(sensors.args.contains(&"sim:circuit".to_string()));
         assert!(sensors.args.contains(&"tcp/127.0.0.1:1".to_string()));
+        assert!(!names.contains(&"board"));
+    }
+
+    #[test]
+    fn qemu_board_is_started_fed_and_read() {
+        let o = DemoOptions {
+            firmware: Some(QEMU_BOARD.into()),
+            scenario: "uav-survey".into(),
+            duration_s: 30.0,
+            ..Default::default()
+        };
+        let f = demo_launch(&o, "tcp/127.0.0.1:1", None, Path::new("/tmp/d"));
+        let get = |n: &str| f.processes.iter().find(|p| p.name == n).unwrap();
+        let board = get("board");
+        assert_eq!(board.command, "qemu-system-arm");
+        assert_eq!(board.restart, Restart::Never);
+        let port_of = |arg: &str| -> u16 {
+            let a = board.args.iter().find(|a| a.contains(arg)).unwrap();
+            a.trim_start_matches("tcp:127.0.0.1:")
+                .split(',')
+                .next()
+                .unwrap()
+                .parse()
+                .unwrap()
+        };
+        let (ibl, hil) = (port_of("wait=on"), port_of("wait=off"));
+        assert_ne!(ibl, hil);
+        let sensors = get("sensors");
+        assert!(sensors.args.contains(&format!("ibl:tcp:127.0.0.1:{ibl}")));
+        let feed = get("board-feed");
+        assert_eq!(feed.command, "bash");
+        assert!(feed.args.contains(&"uav-survey".to_string()));
+        assert!(feed.args.contains(&"35".to_string()));
+        assert!(feed.args.contains(&"/tmp/d/flight.hil".to_string()));
+        assert_eq!(feed.args.last().unwrap(), &hil.to_string());
+        // The eskf takes the receiver latency off the board's arrival time stamps.
+        let eskf = get("worker-eskf");
+        assert!(eskf.args.contains(&"gnss_delay_s=0.1".to_string()));
+        assert!(!get("worker-thesis").args.iter().any(|a| a == "--param"));
     }
 }

@@ -1,7 +1,10 @@
 //! GNSS receiver on a UART: configuration messages for the receiver (u-blox UBX) and the
 //! receive path: UBX NAV-PVT through `common::ubx`, or NMEA 0183 (GGA, RMC, GSA, VTG)
 //! through `common::nmea`'s epoch assembler, into [`GnssFix`]. Both parsers see every
-//! byte, so a receiver may send either protocol or both.
+//! byte, so a receiver may send either protocol or both. A receiver that sends both
+//! reports each epoch twice; NAV-PVT is preferred (it carries the vertical velocity and
+//! the accuracies): while NAV-PVT fixes keep arriving (one within [`UBX_HOLD_US`]),
+//! NMEA epochs are counted but not reported, so every epoch gives one fix.
 //!
 //! Time: the fix is stamped with the board time at which its last byte arrived
 //! (`t_us`); the fix also carries the receiver's UTC. With the PPS edge (captured on the
@@ -14,6 +17,10 @@ use common::ubx::{self, TimeRef, UbxMessage, UbxOut, UbxParser};
 
 /// Largest UBX payload handled (NAV-PVT is 92 bytes).
 pub const MAX_FRAME: usize = 128;
+
+/// How long after the last NAV-PVT the NMEA epochs stay unreported, µs (two epochs at
+/// the slowest 1 Hz rate): if the receiver stops sending UBX, NMEA takes over.
+pub const UBX_HOLD_US: u64 = 2_000_000;
 
 /// The messages that put a u-blox receiver into the mode the board expects: UBX only on
 /// its UART1 at `baud`, navigation rate `rate_hz` (1–10 Hz) on GPS time, NAV-PVT every
@@ -32,8 +39,10 @@ pub fn receiver_config(rate_hz: u8, baud: u32) -> [UbxOut; 3] {
 pub struct GnssCounters {
     /// NAV-PVT fixes decoded.
     pub fixes: u32,
-    /// Fixes assembled from NMEA epochs.
+    /// Fixes assembled from NMEA epochs and reported.
     pub nmea_fixes: u32,
+    /// NMEA epochs not reported because NAV-PVT gives the same epochs.
+    pub nmea_superseded: u32,
     /// ACK-ACK received.
     pub acks: u32,
     /// ACK-NAK received (a configuration message was refused).
@@ -48,6 +57,7 @@ pub struct Gnss {
     nmea: NmeaParser,
     epochs: NmeaFixAssembler,
     counters: GnssCounters,
+    last_pvt_us: Option<u64>,
 }
 
 impl Default for Gnss {
@@ -64,6 +74,7 @@ impl Gnss {
             nmea: NmeaParser::new(),
             epochs: NmeaFixAssembler::new(),
             counters: GnssCounters::default(),
+            last_pvt_us: None,
         }
     }
     /// Counters.
@@ -75,7 +86,7 @@ impl Gnss {
         self.parser.stats()
     }
     /// Feed bytes that arrived by board time `t_us`; `on_fix` gets every NAV-PVT and
-    /// every completed NMEA epoch.
+    /// every completed NMEA epoch unless NAV-PVT arrived within [`UBX_HOLD_US`].
     pub fn feed(&mut self, t_us: u64, bytes: &[u8], mut on_fix: impl FnMut(GnssFix)) {
         for &b in bytes {
             let mut pvt = None;
@@ -92,13 +103,22 @@ impl Gnss {
             );
             if let Some(p) = pvt {
                 self.counters.fixes = self.counters.fixes.wrapping_add(1);
+                self.last_pvt_us = Some(t_us);
                 on_fix(p.to_gnss_fix(t_us));
             }
             if let Some(body) = self.nmea.push(b) {
                 if let Ok(s) = parse_sentence(body) {
                     if let Some(f) = self.epochs.push(&s, t_us) {
-                        self.counters.nmea_fixes = self.counters.nmea_fixes.wrapping_add(1);
-                        on_fix(f);
+                        let ubx_live = self
+                            .last_pvt_us
+                            .is_some_and(|t| t_us.saturating_sub(t) <= UBX_HOLD_US);
+                        if ubx_live {
+                            self.counters.nmea_superseded =
+                                self.counters.nmea_superseded.wrapping_add(1);
+                        } else {
+                            self.counters.nmea_fixes = self.counters.nmea_fixes.wrapping_add(1);
+                            on_fix(f);
+                        }
                     }
                 }
             }
@@ -194,6 +214,39 @@ pub(crate) mod tests {
         assert!((f.height_ellipsoid_m - 512.0).abs() < 1e-6);
         assert_eq!(f.utc.unwrap().second, 15);
         assert_eq!(g.counters().nmea_fixes as usize, fixes.len());
+    }
+
+    #[test]
+    fn nav_pvt_supersedes_nmea_while_it_arrives() {
+        let mut g = Gnss::new();
+        let mut fixes = std::vec::Vec::new();
+        let epoch = |t: &str| {
+            sentence(&std::format!(
+                "GPGGA,{t},4941.70740,N,01356.58740,E,1,09,1.0,467.0,M,45.0,M,,"
+            )) + &sentence(&std::format!(
+                "GPRMC,{t},A,4941.70740,N,01356.58740,E,87.5,0.0,200516,,,A"
+            ))
+        };
+        // Each epoch as NAV-PVT then GGA + RMC, 200 ms apart: one fix per epoch.
+        let times = ["103015.00", "103015.20", "103015.40", "103015.60"];
+        for (k, t) in times.iter().enumerate() {
+            let t_us = 200_000 * k as u64;
+            g.feed(t_us, &pvt_frame(), |f| fixes.push(f));
+            g.feed(t_us, epoch(t).as_bytes(), |f| fixes.push(f));
+        }
+        let n_nmea = g.counters().nmea_fixes + g.counters().nmea_superseded;
+        assert!(n_nmea >= 3, "NMEA epochs assembled: {n_nmea}");
+        assert_eq!(g.counters().nmea_fixes, 0);
+        assert_eq!(fixes.len(), times.len());
+        assert_eq!(g.counters().fixes as usize, times.len());
+        // NAV-PVT stops: after the hold time NMEA epochs are reported again.
+        let t_us = 600_000 + UBX_HOLD_US + 1;
+        g.feed(t_us, epoch("103018.00").as_bytes(), |f| fixes.push(f));
+        g.feed(t_us + 200_000, epoch("103018.20").as_bytes(), |f| {
+            fixes.push(f)
+        });
+        assert!(g.counters().nmea_fixes >= 1);
+        assert_eq!(fixes.len(), times.len() + g.counters().nmea_fixes as usize);
     }
 
     #[test]

@@ -43,6 +43,19 @@ impl Uart {
             self.regs.dr().write(|w| unsafe { w.bits(b as u16) });
         }
     }
+    /// A received byte is waiting (RXNE) or an overrun (ORE) needs clearing.
+    #[cfg(feature = "hil")]
+    fn rx_pending(&self) -> bool {
+        self.regs.sr().read().bits() & ((1 << 5) | (1 << 3)) != 0
+    }
+    /// Raise the USART's interrupt line while a byte is waiting (RXNEIE, CR1 bit 5).
+    #[cfg(feature = "hil")]
+    fn listen_rx(&mut self) {
+        // SAFETY: sets RXNEIE on top of UE | TE | RE.
+        self.regs
+            .cr1()
+            .modify(|r, w| unsafe { w.bits(r.bits() | (1 << 5)) });
+    }
     fn try_read(&mut self) -> Option<u8> {
         let sr = self.regs.sr().read().bits();
         // RXNE (5) or overrun (3): reading DR after SR clears both.
@@ -99,21 +112,47 @@ fn main() -> ! {
     let mut dec = Decoder::new();
     let mut stats = HilStats::default();
     let mut done = false;
+    // Sleep while no byte is waiting instead of spinning on the status registers (in
+    // QEMU a spinning core competes with the emulator's I/O thread, which delivers the
+    // UART bytes). Both RXNE interrupts are enabled in the USARTs and the NVIC but masked
+    // by PRIMASK: WFI wakes on a pending interrupt without an exception being taken
+    // (ARMv7-M ARM B1.5.19); the pending bits are cleared before the next sleep, and the
+    // status registers checked after clearing, so no byte is slept through.
+    use cortex_m::peripheral::NVIC;
+    use pac::Interrupt;
+    cortex_m::interrupt::disable();
+    ibl.listen_rx();
+    hil_in.listen_rx();
+    // SAFETY: PRIMASK is set, unmasking cannot break a critical section.
+    unsafe {
+        NVIC::unmask(Interrupt::USART1);
+        NVIC::unmask(Interrupt::USART2);
+    }
     loop {
+        let mut idle = true;
         // Calibration uploads from the computer on the IBL RX line.
         if let Some(b) = ibl.try_read() {
             app.ibl_rx(&[b], &mut ibl);
-        }
-        if done {
-            continue;
+            idle = false;
         }
         if let Some(b) = hil_in.try_read() {
-            if let Some(rec) = dec.push(b) {
-                if !handle_record(&mut app, &rec, &mut stats, &mut ibl) {
-                    // End of the stream: a last status frame, then idle (IBL RX only).
-                    let _ = app.take_new_table();
-                    done = true;
+            idle = false;
+            // After the end record, further bytes are read and dropped.
+            if !done {
+                if let Some(rec) = dec.push(b) {
+                    if !handle_record(&mut app, &rec, &mut stats, &mut ibl) {
+                        // End of the stream: a last status frame, then IBL RX only.
+                        let _ = app.take_new_table();
+                        done = true;
+                    }
                 }
+            }
+        }
+        if idle {
+            NVIC::unpend(Interrupt::USART1);
+            NVIC::unpend(Interrupt::USART2);
+            if !ibl.rx_pending() && !hil_in.rx_pending() {
+                cortex_m::asm::wfi();
             }
         }
     }
