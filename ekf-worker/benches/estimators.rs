@@ -1,10 +1,19 @@
 //! Speed of the estimators: one predict step and one GNSS fusion for each variant, and
 //! whole-flight replay throughput (IMU samples/s) on a 15-minute synthetic circuit with
 //! the thesis unit's sensors, with the `fusion-nav` ESKF (crates.io 0.1.0) run on the same
-//! input in the same binary. After the criterion runs, a direct timing pass prints the
-//! throughputs and their ratios.
+//! input in the same binary, and, with the feature `px4`, PX4 EKF2 (the `px4` variant).
+//! After the criterion runs, a direct timing pass prints the throughputs and their ratios.
 //!
 //! `cargo bench -p ekf-worker --no-default-features --bench estimators -- --warm-up-time 1 --measurement-time 3`
+//! (add `--features px4` for EKF2).
+//!
+//! EKF2 cannot be cloned (a C++ object), so its step benchmarks drive one warmed-up
+//! filter forward through the scenario instead of re-running a clone on the same
+//! samples ([`px4_bench::Driver`]): a predict block is 20 IMU samples with no aiding
+//! pending (aiding is withheld for 0.3 s before and during the timed blocks, then fed
+//! again untimed so the filter stays aided); a GNSS fusion is one fix plus the 30 IMU
+//! samples over which EKF2's delayed horizon (110 ms) reaches and fuses it, next to the
+//! same 30 samples without the fix — the difference is the fusion.
 
 use std::hint::black_box;
 use std::time::Instant;
@@ -46,6 +55,130 @@ fn new_eskf() -> Box<dyn Estimator> {
 
 fn new_thesis() -> Box<dyn Estimator> {
     ekf_worker::registry::create("thesis", "thesis-bench").expect("thesis variant")
+}
+
+/// The `px4` variant with the synthetic scenario's magnetic declination (instead of the
+/// world magnetic model, which does not describe the synthetic field).
+#[cfg(feature = "px4")]
+fn new_px4_for(sc: &Scenario) -> ekf_worker::px4::Px4Ekf {
+    use ekf_worker::estimator::ParamValue;
+    let mut f = ekf_worker::px4::Px4Ekf::new("px4-bench");
+    let mn = sc.config.mag_field_ned_ut;
+    let _ = f.set_param("mag_decl_wmm", ParamValue::Bool(false));
+    let _ = f.set_param(
+        "mag_declination_deg",
+        ParamValue::F64(mn[1].atan2(mn[0]).to_degrees()),
+    );
+    f
+}
+
+#[cfg(feature = "px4")]
+mod px4_bench {
+    use super::{black_box, feed, new_px4_for, Scenario, SynthEvent};
+    use ekf_worker::estimator::Estimator;
+    use ekf_worker::px4::Px4Ekf;
+    use std::time::{Duration, Instant};
+
+    fn t_of(e: &SynthEvent) -> u64 {
+        match e {
+            SynthEvent::Imu(s, _) => s.t_us,
+            SynthEvent::Gnss(x) => x.t_us,
+            SynthEvent::Baro(b) => b.t_us,
+            SynthEvent::Mag(m) => m.t_us,
+        }
+    }
+
+    /// One EKF2 filter moving forward through the scenario.
+    pub struct Driver<'a> {
+        sc: &'a Scenario,
+        f: Px4Ekf,
+        i: usize,
+        blocks: u32,
+    }
+
+    impl<'a> Driver<'a> {
+        /// A filter fed the first 120 s of the scenario.
+        pub fn new(sc: &'a Scenario) -> Self {
+            let mut d = Self {
+                sc,
+                f: new_px4_for(sc),
+                i: 0,
+                blocks: u32::MAX,
+            };
+            d.run(120_000_000, true);
+            d
+        }
+        fn now(&self) -> u64 {
+            self.sc.events.get(self.i).map_or(u64::MAX, t_of)
+        }
+        /// Start again when fewer than 30 s of the scenario are left.
+        fn wrap(&mut self) {
+            let end = self.sc.events.last().map_or(0, t_of);
+            if self.now().saturating_add(30_000_000) > end {
+                *self = Self::new(self.sc);
+            }
+        }
+        /// Feed the events of the next `span_us` (all of them, or only the IMU).
+        fn run(&mut self, span_us: u64, all: bool) {
+            let until = self.now().saturating_add(span_us);
+            while self.i < self.sc.events.len() && self.now() < until {
+                let e = &self.sc.events[self.i];
+                if all || matches!(e, SynthEvent::Imu(..)) {
+                    feed(&mut self.f, e);
+                }
+                self.i += 1;
+            }
+        }
+        /// Time the next `n` IMU samples (other events skipped).
+        fn time_imu(&mut self, n: usize) -> Duration {
+            let mut k = 0;
+            let t0 = Instant::now();
+            while k < n && self.i < self.sc.events.len() {
+                if let SynthEvent::Imu(s, _) = &self.sc.events[self.i] {
+                    let _ = black_box(self.f.feed_imu(s));
+                    k += 1;
+                }
+                self.i += 1;
+            }
+            t0.elapsed()
+        }
+        /// One predict block of 20 IMU samples; every 40 blocks (4 s) the filter is fed
+        /// 0.7 s of all sensors and 0.3 s of IMU only, untimed.
+        pub fn predict_block(&mut self) -> Duration {
+            if self.blocks >= 40 {
+                self.wrap();
+                self.run(700_000, true);
+                self.run(300_000, false);
+                self.blocks = 0;
+            }
+            self.blocks += 1;
+            self.time_imu(20)
+        }
+        /// 0.5 s of all sensors and 0.3 s of IMU only (untimed), IMU only up to the next
+        /// GNSS fix, then timed: the fix (if `with_fix`) and the next 30 IMU samples.
+        pub fn gnss_cycle(&mut self, with_fix: bool) -> Duration {
+            self.wrap();
+            self.run(500_000, true);
+            self.run(300_000, false);
+            let fix = loop {
+                match self.sc.events.get(self.i) {
+                    Some(SynthEvent::Gnss(g)) => break *g,
+                    Some(SynthEvent::Imu(s, _)) => {
+                        let _ = self.f.feed_imu(s);
+                    }
+                    Some(_) => {}
+                    None => return Duration::ZERO,
+                }
+                self.i += 1;
+            };
+            self.i += 1;
+            let t0 = Instant::now();
+            if with_fix {
+                let _ = black_box(self.f.feed_gnss(&fix));
+            }
+            t0.elapsed() + self.time_imu(30)
+        }
+    }
 }
 
 // ---------------------------------------------------------------------------------------
@@ -257,6 +390,13 @@ fn bench_steps(c: &mut Criterion, sc: &Scenario) {
         ekf_worker::thesis::ThesisEkf::new("thesis-bench"),
         sc,
     );
+    #[cfg(feature = "px4")]
+    {
+        let mut d = px4_bench::Driver::new(sc);
+        g.bench_function("px4", |b| {
+            b.iter_custom(|iters| (0..iters).map(|_| d.predict_block()).sum())
+        });
+    }
     {
         let (mut p, _) = peer::start(sc);
         let mut next = 0;
@@ -353,6 +493,16 @@ fn bench_steps(c: &mut Criterion, sc: &Scenario) {
         ekf_worker::thesis::ThesisEkf::new("thesis-bench"),
         sc,
     );
+    #[cfg(feature = "px4")]
+    {
+        let mut d = px4_bench::Driver::new(sc);
+        g.bench_function("px4/fix+30imu", |b| {
+            b.iter_custom(|iters| (0..iters).map(|_| d.gnss_cycle(true)).sum())
+        });
+        g.bench_function("px4/30imu", |b| {
+            b.iter_custom(|iters| (0..iters).map(|_| d.gnss_cycle(false)).sum())
+        });
+    }
     {
         let (mut p, _) = peer::start(sc);
         let mut last_fix = None;
@@ -414,6 +564,16 @@ fn bench_replay(c: &mut Criterion, sc: &Scenario) {
             black_box(p.f.state())
         })
     });
+    #[cfg(feature = "px4")]
+    g.bench_function("px4", |b| {
+        b.iter(|| {
+            let mut e = new_px4_for(sc);
+            for ev in &sc.events {
+                feed(&mut e, ev);
+            }
+            black_box(e.state())
+        })
+    });
     g.finish();
 }
 
@@ -470,6 +630,24 @@ fn summary(sc: &Scenario) {
     );
     println!("ratio eskf / fusion-nav = {:.2}", eskf / peer);
     println!("ratio thesis / eskf     = {:.2}", thesis / eskf);
+    #[cfg(feature = "px4")]
+    {
+        let (px4, e4) = time(&mut || {
+            let mut e = new_px4_for(sc);
+            for ev in &sc.events {
+                feed(&mut e, ev);
+            }
+            let s = e.state();
+            horiz(s.lat_deg, s.lon_deg, lat_t, lon_t)
+        });
+        println!(
+            "px4 (EKF2) {:>12.0} IMU samples/s   final horizontal error {e4:.2} m",
+            px4
+        );
+        println!("ratio eskf / px4        = {:.2}", eskf / px4);
+        println!("ratio thesis / px4      = {:.2}", thesis / px4);
+        println!("ratio fusion-nav / px4  = {:.2}", peer / px4);
+    }
 }
 
 fn main() {
