@@ -264,12 +264,13 @@ fn demo(a: DemoArgs) -> anyhow::Result<()> {
         }
         std::thread::sleep(Duration::from_millis(50));
     }
-    sup.stop(Duration::from_secs(5));
+    // The summary covers the run, not the shutdown: once the processes are told to stop,
+    // `nav/selected` ends and its last gaps and switches say nothing about the system.
     let now = Instant::now();
+    let summary = mon.lock().map(|m| m.summary(now)).unwrap_or_default();
+    sup.stop(Duration::from_secs(5));
     println!("\n==== summary ====");
-    if let Ok(m) = mon.lock() {
-        print!("{}", m.summary(now));
-    }
+    print!("{summary}");
     println!("payloads refused on nav/selected: {}", sel_rej.rejected());
     for p in sup.procs() {
         println!(
