@@ -13,8 +13,8 @@ use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use common::bus::{Bus, BusArgs, Mode, Qos};
-use common::msg::{name, NavState, SolutionStatus};
+use common::bus::{Bus, BusArgs, Mode, NodeCounters, Qos};
+use common::msg::{name, HealthState, NavState, NodeRole, SolutionStatus};
 use ground_station::command::{self, Command, CommandGate};
 use ground_station::monitor::{serve_with_commands, MonitorState};
 use serde_json::{json, Value};
@@ -28,11 +28,26 @@ fn free_port() -> u16 {
 }
 
 fn sibling_bin(name: &str) -> PathBuf {
-    let exe = std::env::current_exe().unwrap();
-    let p = exe.parent().and_then(Path::parent).unwrap().join(name);
+    // `UAVNAV_BIN_DIR` overrides the directory (a copy of the binaries, when the target
+    // directory is shared with builds of other feature sets).
+    let dir = match std::env::var_os("UAVNAV_BIN_DIR") {
+        Some(d) => PathBuf::from(d),
+        None => {
+            let exe = std::env::current_exe().unwrap();
+            exe.parent().and_then(Path::parent).unwrap().to_path_buf()
+        }
+    };
+    let p = dir.join(name);
     assert!(
         p.exists(),
-        "{} is missing: build it first with `cargo build -p ekf-worker`",
+        "{} is missing: build it first with `cargo build -p sensor-publisher -p ekf-worker`",
+        p.display()
+    );
+    let help = Proc::new(&p).arg("--help").output().unwrap();
+    let help = String::from_utf8_lossy(&help.stdout);
+    assert!(
+        !name.contains("ekf-worker") || (help.contains("run") && help.contains("select")),
+        "{} was built without its `zenoh` feature (no `run`/`select`): rebuild it with `cargo build -p ekf-worker`",
         p.display()
     );
     p
@@ -103,7 +118,18 @@ fn web_commands_are_refused_until_unlocked_then_reach_the_selector() {
             .spawn()
             .unwrap(),
     );
-    // Two candidates publishing solutions (the selector learns them from nav/<id>).
+    // Two candidates publishing solutions (the selector learns them from nav/<id>), with
+    // the liveliness tokens and heartbeats a worker has.
+    let mut alive = Vec::new();
+    for id in ["eskf-a", "thesis-a"] {
+        let c = Arc::new(NodeCounters::default());
+        c.set_state(HealthState::Ok);
+        alive.push((
+            rt.block_on(hub.declare_alive(id)).unwrap(),
+            rt.block_on(hub.spawn_heartbeat(id, NodeRole::EkfWorker, Duration::from_millis(20), c))
+                .unwrap(),
+        ));
+    }
     let stop = Arc::new(AtomicBool::new(false));
     let feeder = {
         let k = hub.keys().clone();
