@@ -3,10 +3,14 @@
 //! 1. Criterion: the encode-and-schedule path (inputs → `Gateway::poll` → slcan line
 //!    bytes) in frames/s on one core, with a schedule that loads a 1 Mbit/s bus to ≈80 %
 //!    (every identifier at 7.5 ms).
-//! 2. Real time (printed after Criterion): the same schedule driven by `Runner` for 3 s,
-//!    navigation at 100 Hz from another thread; latency from a navigation sample's arrival to
-//!    the first 311 frame carrying it being written (p50, p99), achieved frames/s against
-//!    the schedule, and late skips (slots missed because the gateway fell behind).
+//! 2. Real time (printed after Criterion): the same schedule driven by `Runner` for 3 s
+//!    (`GATEWAY_BENCH_SECONDS`), navigation at 100 Hz from another thread; latency from a
+//!    navigation sample's arrival to the first 311 frame carrying it being written (p50,
+//!    p99), achieved frames/s against the schedule, late skips (slots missed because the
+//!    gateway fell behind) and the thread stalls (pauses between writes longer than the
+//!    7.5 ms interval: the thread was not scheduled) that caused them. Only this part:
+//!    `cargo bench -p can-gateway --no-default-features --bench gateway -- realtime-only`
+//!    (a Criterion filter that matches nothing).
 
 use can_gateway::backend::{Backend, BackendError, BackendStats};
 use can_gateway::run::{Input, Runner};
@@ -137,6 +141,7 @@ fn simulate(gw: &mut Gateway, out: &mut Vec<CanFrame>, bytes: &mut Vec<u8>) -> u
 
 struct Recorder {
     log: Arc<Mutex<Vec<(Instant, CanFrame)>>>,
+    writes: Arc<Mutex<Vec<Instant>>>,
     stats: BackendStats,
 }
 
@@ -147,6 +152,7 @@ impl Backend for Recorder {
     fn send(&mut self, f: &CanFrame, _now_us: u64) -> Result<(), BackendError> {
         let mut line = [0u8; slcan::MAX_LINE];
         std::hint::black_box(slcan::encode_frame(f, &mut line));
+        self.writes.lock().unwrap().push(Instant::now());
         if f.id == 311 {
             self.log.lock().unwrap().push((Instant::now(), *f));
         }
@@ -165,15 +171,22 @@ fn realtime() {
     let cfg = heavy_config();
     let epoch = Instant::now();
     let log = Arc::new(Mutex::new(Vec::new()));
+    let writes = Arc::new(Mutex::new(Vec::new()));
     let rec = Recorder {
         log: log.clone(),
+        writes: writes.clone(),
         stats: BackendStats::default(),
     };
     let gw = Gateway::new(cfg, 0).unwrap();
     let scheduled = gw.bus_load().frames_per_s;
     let mut runner = Runner::new(gw, vec![Box::new(rec)], epoch);
     let (tx, rx) = mpsc::channel();
-    let dur = Duration::from_secs(3);
+    let dur = Duration::from_secs(
+        std::env::var("GATEWAY_BENCH_SECONDS")
+            .ok()
+            .and_then(|s| s.parse().ok())
+            .unwrap_or(3),
+    );
     let arrivals = Arc::new(Mutex::new(Vec::new()));
     let arr = arrivals.clone();
     let feeder = std::thread::spawn(move || {
@@ -218,11 +231,24 @@ fn realtime() {
     }
     lat.sort_by(f64::total_cmp);
     let q = |p: f64| lat[((lat.len() as f64 - 1.0) * p).round() as usize];
+    // Stalls: the schedule has a frame due every 7.5 ms or less, so a longer pause between
+    // two writes means the gateway's thread was not running (the OS gave the core to
+    // another process), not that the encoding fell behind.
+    let writes = writes.lock().unwrap();
+    let gaps: Vec<f64> = writes
+        .windows(2)
+        .map(|w| w[1].duration_since(w[0]).as_secs_f64() * 1e3)
+        .collect();
+    let stalls: Vec<f64> = gaps.iter().copied().filter(|g| *g > 7.5).collect();
+    let longest = gaps.iter().copied().fold(0.0, f64::max);
     println!(
-        "realtime: {:.0} frames/s sent (schedule {:.0}/s, ≈80 % of 1 Mbit/s), late skips {late}, \
+        "realtime {:.0} s: {:.0} frames/s sent (schedule {:.0}/s, ≈80 % of 1 Mbit/s), late skips {late} \
+         ({} thread stalls longer than the 7.5 ms interval, longest {longest:.1} ms), \
          nav→311 latency over {} samples: p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms",
+        dur.as_secs_f64(),
         sent / elapsed,
         scheduled,
+        stalls.len(),
         lat.len(),
         q(0.5),
         q(0.99),

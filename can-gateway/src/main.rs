@@ -101,7 +101,8 @@ fn config(a: &Args) -> Result<Config> {
     Ok(c)
 }
 
-fn backends(a: &Args, cfg: &Config) -> Result<Vec<Box<dyn Backend>>> {
+/// The back ends; `epoch` is gateway time 0 (candump stamps are Unix time of the write).
+fn backends(a: &Args, cfg: &Config, epoch: Instant) -> Result<Vec<Box<dyn Backend>>> {
     let mut v: Vec<Box<dyn Backend>> = Vec::new();
     for i in &a.socketcan {
         v.push(Box::new(SocketCanBackend::new(i)));
@@ -122,14 +123,14 @@ fn backends(a: &Args, cfg: &Config) -> Result<Vec<Box<dyn Backend>>> {
             v.push(Box::new(CandumpBackend::new(
                 Box::new(std::io::LineWriter::new(std::io::stdout())),
                 &a.candump_iface,
-                0,
+                epoch.elapsed().as_micros() as u64,
                 "candump:stdout",
             )));
         } else {
             v.push(Box::new(CandumpBackend::create(
                 f.as_ref(),
                 &a.candump_iface,
-                0,
+                epoch.elapsed().as_micros() as u64,
             )?));
         }
     }
@@ -308,7 +309,7 @@ fn main() -> Result<()> {
     }
     let health: SharedHealth = Arc::new(Mutex::new(None));
     let h2 = health.clone();
-    let mut runner = Runner::new(gw, backends(&a, &cfg)?, epoch).with_health(
+    let mut runner = Runner::new(gw, backends(&a, &cfg, epoch)?, epoch).with_health(
         Duration::from_secs_f64(1.0 / a.heartbeat_hz).min(Duration::from_millis(50)),
         Box::new(move |h| {
             if let Ok(mut g) = h2.lock() {

@@ -137,6 +137,15 @@ impl Procs {
             let _ = c.wait();
         }
     }
+    /// The first process that has exited, with its status.
+    fn exited(&mut self) -> Option<String> {
+        self.0.iter_mut().find_map(|(n, c)| {
+            c.try_wait()
+                .ok()
+                .flatten()
+                .map(|st| format!("{n} exited ({st})"))
+        })
+    }
     fn wait(&mut self, name: &str, timeout: Duration) -> Option<std::process::ExitStatus> {
         let i = self.0.iter().position(|(n, _)| n == name)?;
         let t0 = Instant::now();
@@ -186,9 +195,19 @@ struct Seen {
     status: Vec<(f64, serde_json::Value)>,
 }
 
-fn wait_for(what: &str, timeout: Duration, dir: &Path, mut f: impl FnMut() -> bool) {
+fn wait_for(
+    what: &str,
+    timeout: Duration,
+    dir: &Path,
+    procs: &mut Procs,
+    mut f: impl FnMut() -> bool,
+) {
     let t0 = Instant::now();
     while !f() {
+        if let Some(dead) = procs.exited() {
+            dump_logs(dir);
+            panic!("{dead} while waiting for {what}");
+        }
         if t0.elapsed() > timeout {
             dump_logs(dir);
             panic!("timed out after {timeout:?} waiting for {what}");
@@ -209,6 +228,26 @@ fn simulator_pipeline_gateway_python() {
             "{} or {} not built (cargo build -p sensor-publisher -p ekf-worker, or set UAVNAV_BIN_DIR)",
             sp.display(),
             ekf.display()
+        ));
+        return;
+    }
+    // A build without the `zenoh` feature lacks the pipeline commands.
+    let help = |exe: &Path| -> String {
+        Command::new(exe)
+            .arg("--help")
+            .output()
+            .map(|o| String::from_utf8_lossy(&o.stdout).into_owned())
+            .unwrap_or_default()
+    };
+    let ekf_help = help(&ekf);
+    if !(ekf_help.contains("run") && ekf_help.contains("select"))
+        || !help(&sp).contains("--connect")
+    {
+        skip(&format!(
+            "{} / {} built without the `zenoh` feature (no `run`/`select`/`--connect`): \
+             cargo build -p sensor-publisher -p ekf-worker",
+            ekf.display(),
+            sp.display()
         ));
         return;
     }
@@ -379,27 +418,33 @@ fn simulator_pipeline_gateway_python() {
     procs.spawn("sensors", &sp, &a, d);
 
     let startup = Duration::from_secs(60);
-    wait_for("nav/selected flowing", startup, d, || {
+    wait_for("nav/selected flowing", startup, d, &mut procs, || {
         seen.lock().unwrap().selected.len() > 200
     });
-    wait_for("the gateway's heartbeat", startup, d, || {
+    wait_for("the gateway's heartbeat", startup, d, &mut procs, || {
         !seen.lock().unwrap().heartbeats.is_empty()
     });
     let t_flow = Instant::now();
     eprintln!("pipeline flowing after {:?}", t_flow - t_test);
     // Let the selector settle (it may move from its initial choice to a better estimator
     // after its minimum dwell time): the same estimator for 1.5 s, at least 4 s of flow.
-    wait_for("a settled selection", Duration::from_secs(30), d, || {
-        let s = seen.lock().unwrap();
-        let now = clock.wall(Instant::now());
-        let last = &s.selected.last().unwrap().1;
-        t_flow.elapsed() > Duration::from_secs(4)
-            && s.selected
-                .iter()
-                .rev()
-                .take_while(|(t, _, _)| *t > now - 1.5)
-                .all(|(_, id, _)| id == last)
-    });
+    wait_for(
+        "a settled selection",
+        Duration::from_secs(30),
+        d,
+        &mut procs,
+        || {
+            let s = seen.lock().unwrap();
+            let now = clock.wall(Instant::now());
+            let last = &s.selected.last().unwrap().1;
+            t_flow.elapsed() > Duration::from_secs(4)
+                && s.selected
+                    .iter()
+                    .rev()
+                    .take_while(|(t, _, _)| *t > now - 1.5)
+                    .all(|(_, id, _)| id == last)
+        },
+    );
     let victim = seen.lock().unwrap().selected.last().unwrap().1.clone();
     let survivor = if victim == "eskf" { "thesis" } else { "eskf" };
 

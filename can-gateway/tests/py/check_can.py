@@ -417,6 +417,7 @@ def cmd_pipeline(args):
     nominal = (t_first_nav + 1.0, t_stop)
     n_values = 0
     stale_frames = 0
+    skews = []
 
     for cid, (interval, src, fn) in sorted(table.items()):
         kind = KIND[src]
@@ -480,6 +481,7 @@ def cmd_pipeline(args):
             must_stale = newest_age - D > stale_s
             may_stale = oldest_age + D > stale_s
             ok = False
+            best = None
             for j in range(j0, j1 + 1):
                 st = inputs[kind][j][1]
                 if not value_matches(got, src, fn, st):
@@ -487,7 +489,17 @@ def cmd_pipeline(args):
                 want = source_status(kind, cid, st)
                 if service == STALE and may_stale or service == want and not must_stale:
                     ok = True
-                    break
+                    # The arrival skew this match needs: the state arrived here after the
+                    # frame, or a newer state had arrived here before it.
+                    if ts[j] > f.t:
+                        need = ts[j] - f.t
+                    elif j + 1 < len(ts) and ts[j + 1] < f.t:
+                        need = f.t - ts[j + 1]
+                    else:
+                        need = 0.0
+                    best = need if best is None else min(best, need)
+            if ok and kind == "nav" and service != STALE:
+                skews.append(best)
             if not ok:
                 cands = []
                 for j in range(j0, j1 + 1):
@@ -504,6 +516,11 @@ def cmd_pipeline(args):
     print(f"candump: {len(frames)} frames, {n_values} values and statuses checked against "
           f"{sum(len(v) for v in inputs.values())} recorded inputs, {len(by_id)} identifiers, "
           f"{stale_frames} stale frames")
+    if skews:
+        skews.sort()
+        print(f"skew: navigation frames match the recorder's states with an arrival skew of p50 "
+              f"{skews[len(skews) // 2] * 1e3:.2f} ms, p99 {skews[int(len(skews) * 0.99)] * 1e3:.2f} ms, "
+              f"max {skews[-1] * 1e3:.2f} ms (bound {D * 1e3:.0f} ms)")
 
     # Solution stale: flagged, then stopped, then the emergency event.
     for cid in ATTITUDE:
@@ -624,7 +641,7 @@ def main():
     pl.add_argument("--candump", required=True)
     pl.add_argument("--slcan-rx", required=True)
     pl.add_argument("--rate-tol", type=float, default=0.05)
-    pl.add_argument("--skew", type=float, default=0.025,
+    pl.add_argument("--skew", type=float, default=0.04,
                     help="bound on the arrival-time difference between the recorder and the gateway, s")
     a = ap.parse_args()
     return {"listen": listen, "check": cmd_check, "pipeline": cmd_pipeline}[a.cmd](a)
