@@ -240,9 +240,8 @@ fn simulator_pipeline_gateway_python() {
             .unwrap_or_default()
     };
     let ekf_help = help(&ekf);
-    if !(ekf_help.contains("run") && ekf_help.contains("select"))
-        || !help(&sp).contains("--connect")
-    {
+    let has_pipeline = ekf_help.contains("run") && ekf_help.contains("select");
+    if !has_pipeline || !help(&sp).contains("--connect") {
         skip(&format!(
             "{} / {} built without the `zenoh` feature (no `run`/`select`/`--connect`): \
              cargo build -p sensor-publisher -p ekf-worker",
