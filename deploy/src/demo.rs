@@ -77,20 +77,22 @@ pub const FIRMWARE_BUILD: &str = "CARGO_TARGET_DIR=target/hil cargo build -p fir
      --target thumbv7em-none-eabihf --features board,hil --bin board";
 
 /// The firmware's hardware-in-the-loop image (ELF) for QEMU: `UAVNAV_FIRMWARE_ELF`, else
-/// `thumbv7em-none-eabihf/release/board` under `target/hil` or `target` of the cargo
-/// target directory this program runs from (build: [`FIRMWARE_BUILD`]).
+/// `hil/thumbv7em-none-eabihf/release/board` in the cargo target directory this program
+/// runs from (where [`FIRMWARE_BUILD`], `firmware/qemu/run-hil.sh` and the firmware's
+/// QEMU tests put it; the real-board image in `target/thumbv7em-none-eabihf` would wait
+/// for clocks QEMU does not model, so it is not taken).
 pub fn firmware_image() -> Option<PathBuf> {
     if let Some(p) = std::env::var_os("UAVNAV_FIRMWARE_ELF") {
         let p = PathBuf::from(p);
         return p.is_file().then_some(p);
     }
     let exe = std::env::current_exe().ok()?;
-    // target/<profile>/uavnav → target
-    let target = exe.parent()?.parent()?.to_path_buf();
-    ["hil", ""]
-        .iter()
-        .map(|d| target.join(d).join("thumbv7em-none-eabihf/release/board"))
-        .find(|p| p.is_file())
+    // target/<profile>/uavnav → target/hil/…
+    let p = exe
+        .parent()?
+        .parent()?
+        .join("hil/thumbv7em-none-eabihf/release/board");
+    p.is_file().then_some(p)
 }
 
 /// Why the demo cannot run as asked (the emulated board needs `qemu-system-arm`, `bash`
