@@ -800,29 +800,32 @@ pub fn render(input: &ReportInput) -> String {
         }
     }
 
-    // Test ratios.
-    let mut c = decorate(Chart::new(
-        "Innovation test ratios (1 = at the gate)",
-        "time (s)",
-        "ratio",
-    ));
+    // Test ratios: one chart per aiding source (drawn together they hide each other),
+    // only for the sources the estimator reported.
+    let colors = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd"];
     for (i, (col, n)) in [
-        ("tr_gnss_pos", "GNSS pos"),
-        ("tr_gnss_vel", "GNSS vel"),
-        ("tr_height", "height"),
+        ("tr_gnss_pos", "GNSS position"),
+        ("tr_gnss_vel", "GNSS velocity"),
+        ("tr_height", "height (baro)"),
         ("tr_heading", "heading"),
-        ("tr_mag", "mag"),
+        ("tr_mag", "magnetometer"),
     ]
     .into_iter()
     .enumerate()
     {
-        let colors = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd"];
-        if nav.has(col) {
-            c.series.push(series(n, col, colors[i]));
+        if !nav.col(col).iter().any(Option::is_some) {
+            continue;
         }
+        let mut c = decorate(Chart::new(
+            &format!("Innovation test ratio, {n} (above 1 = rejected by the gate)"),
+            "time (s)",
+            "ratio",
+        ));
+        c.height = 170.0;
+        c.series.push(series(n, col, colors[i]));
+        c.hlines.push(1.0);
+        charts.push((format!("Test ratio {n}"), c));
     }
-    c.hlines.push(1.0);
-    charts.push(("Test ratios".into(), c));
 
     // Vibration (from a recording's raw/vibration).
     let vib = &input.vibration;

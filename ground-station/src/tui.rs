@@ -736,6 +736,8 @@ mod tests {
         };
         let lines = render(&snap, &gate, &view);
         let text = lines.join("\n");
+        // The screen, for a look with `--nocapture`.
+        eprintln!("{text}");
         assert!(line_with(&lines, "uavnav ground station").contains("READ-ONLY"));
         assert!(text.contains("u unlock commands"), "{text}");
         // Nodes: health, heartbeat rate 20 Hz, the lost heartbeat, link counters.

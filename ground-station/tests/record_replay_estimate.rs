@@ -390,7 +390,7 @@ fn recorded_raw_topics_reproduce_the_live_estimates_bit_for_bit() {
                 .iter()
                 .enumerate()
                 .filter(|(k, _)| !skip.contains(k))
-                .map(|(_, r)| r.clone())
+                .map(|(_, r)| *r)
                 .collect()
         };
         while let Some(i) = first_diff {
