@@ -38,6 +38,14 @@
 //! fusion. No land detector feeds it, so EKF2 keeps its default "in air" state from the
 //! start (its in-flight magnetometer alignment then happens right after levelling).
 //!
+//! EKF2 takes the Earth magnetic field from its world magnetic model (WMM) whenever it
+//! (re)aligns its magnetometer states (`Ekf::resetMagStates`); `mag_declination_deg`
+//! with `mag_decl_wmm` off only sets the declination used before that. On a field that
+//! is not the WMM's — the simulator's dipole has −14.6° declination at its Příbram site,
+//! the WMM about +5° — EKF2's 3-axis magnetometer fusion then fights its GNSS-derived
+//! heading and tilts the attitude (≈ 0.8° roll bias on the simulated circuit);
+//! `use_mag=false` (heading from GNSS velocity through EKF2's yaw estimator) avoids it.
+//!
 //! Times are shifted so that EKF2's clock starts at 10 s at the first IMU sample (EKF2
 //! subtracts sensor delays in signed 64-bit arithmetic and treats time 0 as "never").
 //!
@@ -76,7 +84,8 @@ use ekf2::types::{
     BaroSample as PxBaro, GnssSample as PxGnss, ImuSample as PxImu, MagSample as PxMag,
 };
 use ekf2::{
-    BaroControl, ControlStatus, Ekf, GnssControl, MagDeclinationControl, MagFusionType, SolnStatus,
+    BaroControl, ControlStatus, Ekf, GnssControl, HeightReference, MagDeclinationControl,
+    MagFusionType, SolnStatus,
 };
 
 use crate::estimator::{Estimator, InputError, ParamError, ParamValue};
@@ -103,8 +112,12 @@ unsafe impl Send for Handle {}
 
 /// Parameters of the `px4` variant. Field names are the parameter names of
 /// [`Estimator::set_param`]; each maps to the EKF2 parameter named in its doc. Defaults
-/// are PX4's (`EKF/common.h`), except `gnss_delay_s` (0: our GNSS time stamps are times
-/// of validity).
+/// are those of the EKF2 library (`EKF/common.h`) except three: `gnss_delay_s` is 0
+/// (our GNSS time stamps are times of validity), and GNSS height is fused and is the
+/// height reference (`EKF2_GPS_CTRL` = 7, `EKF2_HGT_REF` = GNSS, the defaults of PX4's
+/// `ekf2` module parameters; the library's own are horizontal position and velocity only,
+/// with the barometer as reference, which leaves EKF2's altitude in the barometer's
+/// datum instead of on the ellipsoid).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Px4Params {
     /// Gyro noise, rad/s (`EKF2_GYR_NOISE`).
@@ -165,8 +178,11 @@ pub struct Px4Params {
     pub baro_rate_hz: f64,
     /// Rate magnetometer samples are averaged to before EKF2, Hz (PX4 `SENS_MAG_RATE`).
     pub mag_rate_hz: f64,
-    /// Fuse GNSS (`EKF2_GPS_CTRL`: horizontal position and velocity, or nothing).
+    /// Fuse GNSS (`EKF2_GPS_CTRL`: position, height and velocity, or nothing).
     pub use_gnss: bool,
+    /// GNSS height is EKF2's height reference (`EKF2_HGT_REF` GNSS; off: barometer, and
+    /// the output height is then in the barometer's datum).
+    pub gnss_height_ref: bool,
     /// Fuse the barometer (`EKF2_BARO_CTRL`).
     pub use_baro: bool,
     /// Fuse the magnetometer (`EKF2_MAG_TYPE` automatic, or none).
@@ -210,6 +226,7 @@ impl Default for Px4Params {
             baro_rate_hz: 20.0,
             mag_rate_hz: 15.0,
             use_gnss: true,
+            gnss_height_ref: true,
             use_baro: true,
             use_mag: true,
             mag_decl_wmm: true,
@@ -287,6 +304,7 @@ px4_param_table! {
     mag_rate_hz: 1.0, 100.0;
     |
     use_gnss;
+    gnss_height_ref;
     use_baro;
     use_mag;
     mag_decl_wmm;
@@ -557,9 +575,14 @@ impl Px4Ekf {
             m.set_required_sacc_m_s(p.gnss_max_sacc as f32);
             m.set_gps_pos_body([p.antenna_x as f32, p.antenna_y as f32, p.antenna_z as f32]);
             m.set_gps_control(if p.use_gnss {
-                GnssControl::DEFAULT
+                GnssControl::HPOS | GnssControl::VPOS | GnssControl::VEL
             } else {
                 GnssControl::empty()
+            });
+            m.set_hgt_ref(if p.gnss_height_ref && p.use_gnss {
+                HeightReference::Gnss
+            } else {
+                HeightReference::Baro
             });
             m.set_baro_noise(p.baro_noise as f32);
             m.set_baro_innov_gate(p.baro_gate as f32);
@@ -1175,8 +1198,12 @@ mod tests {
             d.dead_reckon_timeout_s * 1e6,
             p.no_aid_timeout_us() as f32
         ));
+        // The deliberate differences.
         assert_eq!(p.gps_delay_ms(), 110.0);
         assert_eq!(d.gnss_delay_s, 0.0);
+        assert_eq!(p.gps_control(), GnssControl::HPOS | GnssControl::VEL);
+        assert_eq!(p.hgt_ref(), Some(HeightReference::Baro));
+        assert!(d.use_gnss && d.gnss_height_ref);
     }
 
     #[test]
@@ -1189,6 +1216,8 @@ mod tests {
         assert_eq!(e.params().gps_pos_gate(), 7.5);
         assert!((e.params().mag_noise() - 0.02).abs() < 1e-7);
         assert_eq!(e.params().gps_delay_ms(), 0.0);
+        assert_eq!(e.params().hgt_ref(), Some(HeightReference::Gnss));
+        assert!(e.params().gps_control().contains(GnssControl::VPOS));
         assert!(matches!(
             f.set_param("gnss_pos_gate", ParamValue::F64(f64::NAN)),
             Err(ParamError::Invalid(..))
@@ -1201,7 +1230,7 @@ mod tests {
             f.set_param("nope", ParamValue::F64(1.0)),
             Err(ParamError::Unknown(..))
         ));
-        assert_eq!(f.params().len(), 33);
+        assert_eq!(f.params().len(), 34);
     }
 
     #[test]
