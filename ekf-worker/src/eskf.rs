@@ -8,9 +8,9 @@
 //! Nominal state: attitude quaternion body FRD → NED, NED velocity, local NED position
 //! about an origin (the first accepted GNSS fix; output as WGS-84 latitude, longitude,
 //! ellipsoidal height), gyro bias, accelerometer bias, barometer offset, Earth magnetic
-//! field (NED), magnetometer body bias and the correlated GNSS position error: 25 error
-//! states. Wind is **not** estimated
-//! (no airspeed or drag input exists in the message schema to make it observable).
+//! field (NED), magnetometer body bias, the correlated GNSS position error and, for
+//! fixed-wing aircraft when `EskfParams::wind` is set, the horizontal wind (observed by a
+//! zero-sideslip pseudo-measurement; the message schema has no airspeed): 27 error states.
 //!
 //! Timing (PX4 EKF2 design): IMU samples (rates with trapezoidal + coning/sculling
 //! integration, or increments) are accumulated to `filter_dt_s`; the covariance and the
@@ -38,6 +38,7 @@ mod mag;
 mod params;
 mod ring;
 pub mod synth;
+mod wind;
 
 pub use params::EskfParams;
 
@@ -49,7 +50,7 @@ use nalgebra::{Matrix3, UnitQuaternion, Vector3};
 
 use crate::estimator::{Estimator, InputError, ParamError, ParamValue};
 use common::geo::{self, CurvilinearNed as Origin};
-use fuse::{Cov, ErrVec, BA, BG, BH, BM, GP, MN, N, POS, TH, VEL};
+use fuse::{Cov, ErrVec, BA, BG, BH, BM, GP, MN, N, POS, TH, VEL, WD};
 use ring::Ring;
 
 /// Standard gravity, m/s² (used only for alignment plausibility checks).
@@ -82,6 +83,9 @@ const VAR_BOUNDS: [(f64, f64); N] = {
             (1e-16, 0.01)
         } else if i < BH {
             (1e-12, 4.0)
+        } else if i >= WD {
+            // Zero (not estimated) stays zero.
+            (0.0, 1e4)
         } else {
             (1e-6, 1e4)
         };
@@ -158,6 +162,8 @@ struct Nominal {
     bm: Vector3<f64>,
     /// Correlated GNSS position error, NED, m.
     eg: Vector3<f64>,
+    /// Wind, north and east, m/s (zero unless estimated).
+    wind: nalgebra::Vector2<f64>,
 }
 
 impl Default for Nominal {
@@ -172,6 +178,7 @@ impl Default for Nominal {
             mn: Vector3::new(20.0, 0.0, 45.0),
             bm: Vector3::zeros(),
             eg: Vector3::zeros(),
+            wind: nalgebra::Vector2::zeros(),
         }
     }
 }
@@ -187,6 +194,7 @@ impl Nominal {
             && self.mn.iter().all(|x| x.is_finite())
             && self.bm.iter().all(|x| x.is_finite())
             && self.eg.iter().all(|x| x.is_finite())
+            && self.wind.iter().all(|x| x.is_finite())
     }
 }
 
@@ -454,6 +462,10 @@ pub struct EskfCounters {
     pub mag_3d: u32,
     /// Buffered measurements dropped because a buffer overflowed.
     pub buffer_overflow: u32,
+    /// Zero-sideslip pseudo-measurements fused (wind estimation).
+    pub sideslip_fused: u32,
+    /// Zero-sideslip pseudo-measurements rejected by the gate.
+    pub sideslip_rejected: u32,
 }
 
 /// The error-state Kalman filter. Construct with [`new`] or [`Eskf::with_params`].
@@ -507,6 +519,7 @@ pub struct Eskf {
     mag3d_fail_run: u32,
     ever_gnss_aided: bool,
     last_zupt_us: u64,
+    last_sideslip_us: u64,
     still: StillDetector,
     // --- event times (sensor clock, µs) for the "last second" flags
     t_gnss_pos_fused: Option<u64>,
@@ -596,6 +609,7 @@ impl Eskf {
             mag3d_fail_run: 0,
             ever_gnss_aided: false,
             last_zupt_us: 0,
+            last_sideslip_us: 0,
             still: StillDetector::default(),
             t_gnss_pos_fused: None,
             t_gnss_vel_fused: None,
@@ -632,9 +646,10 @@ impl Eskf {
         self.aligned
     }
 
-    /// Standard deviations of all 25 error states, in the order attitude (NED, rad),
+    /// Standard deviations of all 27 error states, in the order attitude (NED, rad),
     /// velocity NED, position NED, gyro bias, accelerometer bias, barometer offset,
-    /// Earth field, magnetometer bias, correlated GNSS position error.
+    /// Earth field, magnetometer bias, correlated GNSS position error, wind (N, E; zero
+    /// unless estimated).
     pub fn error_sigmas(&self) -> [f64; N] {
         core::array::from_fn(|i| self.p[(i, i)].max(0.0).sqrt())
     }
@@ -713,6 +728,13 @@ impl Eskf {
         set(&mut d, BM, 3, 3.0);
         set(&mut d, GP, 2, self.params.gnss_gm_h_sd.max(0.01));
         d[GP + 2] = self.params.gnss_gm_v_sd.max(0.01).powi(2);
+        // Wind: unknown within ±10 m/s (3σ) when estimated, kept from a previous
+        // alignment.
+        let wind_sd = if self.params.wind { 3.3 } else { 0.0 };
+        set(&mut d, WD, 2, wind_sd);
+        if !self.params.wind {
+            self.x.wind = nalgebra::Vector2::zeros();
+        }
         self.x.eg = Vector3::zeros();
         self.p = Cov::from_diagonal(&d);
     }
@@ -924,6 +946,11 @@ impl Eskf {
             pn[(BM + i, BM + i)] += q_bm;
         }
         pn[(BH, BH)] += pr.baro_offset_rw.powi(2) * dt;
+        if pr.wind {
+            let q_w = pr.wind_rw.powi(2) * dt;
+            pn[(WD, WD)] += q_w;
+            pn[(WD + 1, WD + 1)] += q_w;
+        }
         // Gauss–Markov GNSS position error: e ← a e, a = exp(−Δt/τ), Q = σ² (1 − a²)
         // (Groves 2013, §14.2.7 / eq. 3.97 ff.; Maybeck 1979, §4.11). `a` is kept for
         // the last Δt/τ (the filter period is constant).
@@ -965,6 +992,7 @@ impl Eskf {
         self.x.mn += dx.fixed_rows::<3>(MN);
         self.x.bm += dx.fixed_rows::<3>(BM);
         self.x.eg += dx.fixed_rows::<3>(GP);
+        self.x.wind += dx.fixed_rows::<2>(WD);
         let g = Matrix3::identity() + skew(&(dth * 0.5));
         fuse::transform_block3(&mut self.p, TH, &g);
     }
@@ -1030,6 +1058,7 @@ impl Eskf {
             }
         }
         self.fuse_zero_velocity();
+        self.fuse_sideslip();
     }
 
     /// Zero-velocity pseudo-measurement while stationary before any GNSS aiding
@@ -1122,6 +1151,7 @@ impl Eskf {
         o.mn = self.x.mn;
         o.bm = self.x.bm;
         o.eg = self.x.eg;
+        o.wind = self.x.wind;
     }
 
     /// Add one raw increment: accumulate it for the filter (coning via the accumulated
@@ -1342,7 +1372,7 @@ impl Eskf {
                 .params
                 .use_mag
                 .then_some([self.x.bm.x, self.x.bm.y, self.x.bm.z]),
-            wind_ne_mps: None,
+            wind_ne_mps: self.params.wind.then_some([self.x.wind.x, self.x.wind.y]),
             sigma,
             test_ratios: TestRatios {
                 gnss_pos: ratio(Ratio::GnssPos),

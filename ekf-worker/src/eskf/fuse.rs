@@ -3,7 +3,7 @@
 use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
 
 /// Dimension of the error state.
-pub(crate) const N: usize = 25;
+pub(crate) const N: usize = 27;
 /// δθ: attitude error, rad, resolved in NED (global error, Solà 2017 §7).
 pub(crate) const TH: usize = 0;
 /// δv: NED velocity error, m/s.
@@ -22,6 +22,8 @@ pub(crate) const MN: usize = 16;
 pub(crate) const BM: usize = 19;
 /// δe_g: correlated GNSS position error (first-order Gauss–Markov), NED, m.
 pub(crate) const GP: usize = 22;
+/// δw: wind, north and east, m/s (estimated only when `EskfParams::wind` is set).
+pub(crate) const WD: usize = 25;
 
 /// Error-state covariance.
 pub(crate) type Cov = SMatrix<f64, N, N>;

@@ -109,6 +109,18 @@ pub struct EskfParams {
     pub use_mag: bool,
     /// Compensate Earth rotation, transport rate and Coriolis.
     pub earth_rate: bool,
+    /// Estimate the horizontal wind (fixed-wing): two wind states, random walk
+    /// `wind_rw`, observed by a zero-sideslip pseudo-measurement in flight (PX4 EKF2
+    /// `fuseSideslip`). Off by default.
+    pub wind: bool,
+    /// Wind random walk, m/s/√s (PX4 `EKF2_WIND_NSD`).
+    pub wind_rw: f64,
+    /// Sideslip pseudo-measurement noise 1σ, rad (PX4 `EKF2_BETA_NOISE`).
+    pub sideslip_noise: f64,
+    /// Sideslip gate, σ (PX4 `EKF2_BETA_GATE`).
+    pub sideslip_gate: f64,
+    /// Minimum forward air-relative speed for sideslip fusion, m/s.
+    pub wind_min_speed: f64,
 }
 
 impl Default for EskfParams {
@@ -162,6 +174,11 @@ impl Default for EskfParams {
             use_baro: true,
             use_mag: true,
             earth_rate: true,
+            wind: false,
+            wind_rw: 0.05,
+            sideslip_noise: 0.3,
+            sideslip_gate: 5.0,
+            wind_min_speed: 10.0,
         }
     }
 }
@@ -246,7 +263,11 @@ param_table! {
     align_time_s: 0.05, 30.0;
     imu_gap_reset_s: 0.02, 10.0;
     max_dead_reckon_s: 1.0, 3600.0;
-    | use_gnss; use_baro; use_mag; earth_rate;
+    wind_rw: 0.0, 10.0;
+    sideslip_noise: 0.001, 1.0;
+    sideslip_gate: 1.0, 100.0;
+    wind_min_speed: 1.0, 100.0;
+    | use_gnss; use_baro; use_mag; earth_rate; wind;
 }
 
 #[cfg(test)]
@@ -276,6 +297,6 @@ mod tests {
         assert!(l
             .iter()
             .any(|(n, v)| n == "use_mag" && *v == ParamValue::Bool(false)));
-        assert_eq!(l.len(), 46);
+        assert_eq!(l.len(), 51);
     }
 }

@@ -88,6 +88,10 @@ pub struct SynthConfig {
     pub mag_noise_ut: f64,
     /// 1σ of the residual magnetometer bias per axis, µT.
     pub mag_bias_sd_ut: f64,
+    /// Constant wind (north, east), m/s, reached over the 20 s after the take-off
+    /// acceleration (a smooth ramp, included in the IMU's specific force); the aircraft
+    /// flies with zero sideslip, its nose along the air-relative velocity.
+    pub wind_ne_mps: [f64; 2],
 }
 
 impl Default for SynthConfig {
@@ -128,6 +132,7 @@ impl Default for SynthConfig {
             mag_field_ned_ut: [19.0, 0.8, 45.0],
             mag_noise_ut: 0.4,
             mag_bias_sd_ut: 0.5,
+            wind_ne_mps: [0.0, 0.0],
         }
     }
 }
@@ -228,6 +233,12 @@ impl Profile {
             turn_const,
         }
     }
+    /// Wind ramp factor and its rate: smoothstep over 20 s from the end of the take-off
+    /// acceleration.
+    fn wind_ramp(&self, t: f64) -> (f64, f64) {
+        let u = ((t - self.t_cruise) / 20.0).clamp(0.0, 1.0);
+        (u * u * (3.0 - 2.0 * u), 6.0 * u * (1.0 - u) / 20.0)
+    }
     fn speed(&self, t: f64) -> (f64, f64) {
         if t < self.static_s {
             (0.0, 0.0)
@@ -285,6 +296,7 @@ pub fn generate(c: &SynthConfig) -> Scenario {
     let mut events = Vec::with_capacity(n + n / 2);
     let mut truth = Vec::with_capacity(n + 1);
     let mut psi = c.heading0_deg.to_radians();
+    let wind = Vector3::new(c.wind_ne_mps[0], c.wind_ne_mps[1], 0.0);
     let mut p = Vector3::zeros();
     let (mut next_gnss, mut next_baro, mut next_mag) = (0.0, 0.0, 0.0);
     let mut prev_w: Option<(Vector3<f64>, Vector3<f64>)> = None;
@@ -301,8 +313,10 @@ pub fn generate(c: &SynthConfig) -> Scenario {
                 let r0 = prof.yaw_rate(t0);
                 let r1 = prof.yaw_rate(t0 + h);
                 let psi1 = psi + 0.5 * (r0 + r1) * h;
-                let vel0 = Vector3::new(v0 * psi.cos(), v0 * psi.sin(), 0.0);
-                let vel1 = Vector3::new(v1 * psi1.cos(), v1 * psi1.sin(), 0.0);
+                let vel0 =
+                    Vector3::new(v0 * psi.cos(), v0 * psi.sin(), 0.0) + wind * prof.wind_ramp(t0).0;
+                let vel1 = Vector3::new(v1 * psi1.cos(), v1 * psi1.sin(), 0.0)
+                    + wind * prof.wind_ramp(t0 + h).0;
                 p += (vel0 + vel1) * (0.5 * h);
                 psi = psi1;
             }
@@ -315,12 +329,13 @@ pub fn generate(c: &SynthConfig) -> Scenario {
         let phi = prof.bank(t);
         let phidot =
             (prof.bank(t + eps) - prof.bank((t - eps).max(0.0))) / (t + eps - (t - eps).max(0.0));
-        let vel = Vector3::new(v * psi.cos(), v * psi.sin(), 0.0);
+        let (ramp, ramp_rate) = prof.wind_ramp(t);
+        let vel = Vector3::new(v * psi.cos(), v * psi.sin(), 0.0) + wind * ramp;
         let acc = Vector3::new(
             vdot * psi.cos() - v * r * psi.sin(),
             vdot * psi.sin() + v * r * psi.cos(),
             0.0,
-        );
+        ) + wind * ramp_rate;
         let _ = rdot;
         let q = UnitQuaternion::from_euler_angles(phi, 0.0, psi);
         let lat = origin.lat_at(p.x);
