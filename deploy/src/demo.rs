@@ -127,28 +127,15 @@ fn free_loopback_port() -> u16 {
 
 /// Feeds the board: writes the flight's raw device words as the firmware's HIL record
 /// stream ($4), then, once QEMU listens on the board's HIL port ($5) (it does after the
-/// IBL reader has connected), sends them in real time (50 ms of flight every 50 ms: the
-/// emulated board is faster than real time and works through each slice at once, so the
-/// slices stay shorter than the selector's 100 ms source timeout). $1 sensor-publisher,
+/// IBL reader has connected), sends a pace record (type 6, real time on: the board holds
+/// each record until its time on its own clock) and the stream. $1 sensor-publisher,
 /// $2 scenario, $3 duration, s.
 const FEED_SCRIPT: &str = r#"set -e
 "$1" simulate --scenario "$2" --duration "$3" --imu-rate 1000 --truth-rate 0 --out /dev/null --raw-out "$4"
-size=$(wc -c < "$4")
-# 20 slices per second of flight, each sent when its flight time has come.
-slices=$(( ${3%.*} * 20 ))
-((slices > 0)) || slices=1
-per=$(( (size + slices - 1) / slices ))
 until exec 3>"/dev/tcp/127.0.0.1/$5"; do sleep 0.2; done 2>/dev/null
-echo "feeding $size bytes of raw device words to 127.0.0.1:$5 in real time" >&2
-t0=${EPOCHREALTIME/./}
-for ((i = 0; i < slices; i++)); do
-  dd if="$4" bs="$per" skip="$i" count=1 status=none >&3
-  wait_us=$(( t0 + (i + 1) * 50000 - ${EPOCHREALTIME/./} ))
-  if ((wait_us > 0)); then
-    printf -v pause '%d.%06d' $((wait_us / 1000000)) $((wait_us % 1000000))
-    sleep "$pause"
-  fi
-done
+echo "feeding $(wc -c < "$4") bytes of raw device words to 127.0.0.1:$5, paced by the board" >&2
+printf '\xa5\x5a\x06\x01\x01\x08\x15' >&3
+cat "$4" >&3
 exec 3>&-
 echo "feed complete" >&2
 "#;

@@ -17,6 +17,7 @@
 //! | 3 GNSS | `t_us u64`, 1–64 bytes of the receiver's UART stream (UBX and/or NMEA) |
 //! | 4 PPS | `t_us u64` of the PPS rising edge |
 //! | 5 end | none: the host has no more data |
+//! | 6 pace | `realtime u8`: 1 = hold each record until its `t_us` has come on the board's own clock (measured from the first timed record), 0 = as fast as records arrive (the default) |
 //!
 //! `t_us` is the sample time on the simulated board clock; in HIL mode it *is* the
 //! board clock, so a run is deterministic and comparable with the host-only path.
@@ -71,6 +72,11 @@ pub enum Record<'a> {
     },
     /// End of the stream.
     End,
+    /// Pacing: hold records until their time (`true`) or run as fast as they arrive.
+    Pace {
+        /// Hold each record until its `t_us` has come on the board clock.
+        realtime: bool,
+    },
 }
 
 fn fletcher(data: &[u8]) -> [u8; 2] {
@@ -83,6 +89,17 @@ fn fletcher(data: &[u8]) -> [u8; 2] {
 }
 
 impl Record<'_> {
+    /// The record's sample time, µs (`None` for end and pace records).
+    pub fn t_us(&self) -> Option<u64> {
+        match self {
+            Record::Imu { t_us, .. }
+            | Record::Baro { t_us, .. }
+            | Record::Gnss { t_us, .. }
+            | Record::Pps { t_us } => Some(*t_us),
+            Record::End | Record::Pace { .. } => None,
+        }
+    }
+
     /// Encode into `out` (at least [`MAX_RECORD`] bytes); returns the length, or `None`
     /// if `out` is too small or a GNSS chunk is empty or longer than 64 bytes.
     pub fn encode(&self, out: &mut [u8]) -> Option<usize> {
@@ -118,6 +135,10 @@ impl Record<'_> {
                 (4, 8)
             }
             Record::End => (5, 0),
+            Record::Pace { realtime } => {
+                p[0] = *realtime as u8;
+                (6, 1)
+            }
         };
         let total = 4 + n + 2;
         if out.len() < total {
@@ -252,6 +273,9 @@ impl Decoder {
             },
             (4, 8) => Record::Pps { t_us: t(p) },
             (5, 0) => Record::End,
+            (6, 1) if p[0] <= 1 => Record::Pace {
+                realtime: p[0] == 1,
+            },
             _ => {
                 self.stats.malformed += 1;
                 return None;
@@ -563,6 +587,8 @@ pub fn handle_record(
             stats.pps += 1;
         }
         Record::End => return false,
+        // Pacing is the board loop's business.
+        Record::Pace { .. } => {}
     }
     true
 }
@@ -570,6 +596,33 @@ pub fn handle_record(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn pace_record_round_trip() {
+        let mut buf = [0u8; MAX_RECORD];
+        for realtime in [true, false] {
+            let n = Record::Pace { realtime }.encode(&mut buf).unwrap();
+            assert_eq!(n, 7);
+            let mut d = Decoder::new();
+            let got: std::vec::Vec<_> = buf[..n]
+                .iter()
+                .filter_map(|b| d.push(*b).map(|r| r == Record::Pace { realtime }))
+                .collect();
+            assert_eq!(got, [true]);
+        }
+        // The bytes a shell script can send to switch real time on.
+        let n = Record::Pace { realtime: true }.encode(&mut buf).unwrap();
+        assert_eq!(&buf[..n], &[0xA5, 0x5A, 6, 1, 1, 0x08, 0x15]);
+        assert_eq!(Record::Pace { realtime: true }.t_us(), None);
+        assert_eq!(Record::Pps { t_us: 7 }.t_us(), Some(7));
+        // A pace value other than 0 / 1 is malformed.
+        buf[4] = 2;
+        let ck = fletcher(&buf[2..5]);
+        buf[5..7].copy_from_slice(&ck);
+        let mut d = Decoder::new();
+        assert!(buf[..7].iter().all(|b| d.push(*b).is_none()));
+        assert_eq!(d.stats().malformed, 1);
+    }
     use crate::drivers::adxrs453::Adxrs453;
     use crate::drivers::fxos8700::{Burst, Config, Fxos8700};
     use crate::drivers::hsc::{Hsc, HscError, HscRaw, HscStatus, Transfer};

@@ -56,6 +56,14 @@ impl Uart {
             .cr1()
             .modify(|r, w| unsafe { w.bits(r.bits() | (1 << 5)) });
     }
+    /// Stop raising the interrupt line for received bytes.
+    #[cfg(feature = "hil")]
+    fn unlisten_rx(&mut self) {
+        // SAFETY: clears RXNEIE only.
+        self.regs
+            .cr1()
+            .modify(|r, w| unsafe { w.bits(r.bits() & !(1 << 5)) });
+    }
     fn try_read(&mut self) -> Option<u8> {
         let sr = self.regs.sr().read().bits();
         // RXNE (5) or overrun (3): reading DR after SR clears both.
@@ -87,6 +95,68 @@ fn enable_uart_clocks(rcc: &pac::rcc::RegisterBlock) {
 /// IBL baud rate.
 const IBL_BAUD: u32 = 460_800;
 
+/// The HIL board clock for real-time pacing: TIM2 as a 32-bit counter at 1 MHz, extended
+/// to 64 bits (QEMU's `netduinoplus2` clocks its timers at 1 GHz whatever RCC says, hence
+/// the prescaler of 1000), and SysTick pending every millisecond to wake the core while
+/// it waits (masked by PRIMASK; a missed wake-up costs nothing, the time is TIM2's).
+#[cfg(feature = "hil")]
+struct HilClock {
+    tim: &'static pac::tim2::RegisterBlock,
+    syst: cortex_m::peripheral::SYST,
+    high: u64,
+    last: u32,
+}
+
+#[cfg(feature = "hil")]
+impl HilClock {
+    /// TIM2 input clock in QEMU, Hz.
+    const QEMU_TIMER_HZ: u32 = 1_000_000_000;
+    /// SysTick reload for 1 ms at QEMU's 168 MHz system clock.
+    const SYST_RELOAD: u32 = 168_000 - 1;
+
+    fn new(mut syst: cortex_m::peripheral::SYST) -> Self {
+        use cortex_m::peripheral::syst::SystClkSource;
+        let rcc = unsafe { &*pac::RCC::ptr() };
+        rcc.apb1enr().modify(|r, w| unsafe { w.bits(r.bits() | 1) });
+        let tim = unsafe { &*pac::TIM2::ptr() };
+        // SAFETY: PSC and ARR take any value; EGR UG loads the prescaler; CR1 CEN.
+        unsafe {
+            tim.psc()
+                .write(|w| w.bits(Self::QEMU_TIMER_HZ / 1_000_000 - 1));
+            tim.arr().write(|w| w.bits(u32::MAX));
+            tim.egr().write(|w| w.bits(1));
+            tim.cr1().write(|w| w.bits(1));
+        }
+        syst.set_clock_source(SystClkSource::Core);
+        syst.set_reload(Self::SYST_RELOAD);
+        syst.clear_current();
+        syst.enable_counter();
+        Self {
+            tim,
+            syst,
+            high: 0,
+            last: 0,
+        }
+    }
+    /// Wake the core every millisecond (SysTick exception pending, masked by PRIMASK).
+    fn wake_each_ms(&mut self, on: bool) {
+        if on {
+            self.syst.enable_interrupt();
+        } else {
+            self.syst.disable_interrupt();
+        }
+    }
+    /// Board time, µs.
+    fn now_us(&mut self) -> u64 {
+        let c = self.tim.cnt().read().bits();
+        if c < self.last {
+            self.high += 1 << 32;
+        }
+        self.last = c;
+        self.high | c as u64
+    }
+}
+
 #[cfg(feature = "hil")]
 #[entry]
 fn main() -> ! {
@@ -112,14 +182,24 @@ fn main() -> ! {
     let mut dec = Decoder::new();
     let mut stats = HilStats::default();
     let mut done = false;
+    let Some(core) = cortex_m::Peripherals::take() else {
+        loop {
+            cortex_m::asm::wfi();
+        }
+    };
+    let mut clock = HilClock::new(core.SYST);
+    // Real-time pacing (a pace record turns it on): (first record time, board time then).
+    let mut paced = false;
+    let mut anchor: Option<(u64, u64)> = None;
     // Sleep while no byte is waiting instead of spinning on the status registers (in
     // QEMU a spinning core competes with the emulator's I/O thread, which delivers the
     // UART bytes). Both RXNE interrupts are enabled in the USARTs and the NVIC but masked
     // by PRIMASK: WFI wakes on a pending interrupt without an exception being taken
     // (ARMv7-M ARM B1.5.19); the pending bits are cleared before the next sleep, and the
     // status registers checked after clearing, so no byte is slept through.
-    use cortex_m::peripheral::NVIC;
+    use cortex_m::peripheral::{NVIC, SCB};
     use pac::Interrupt;
+    use uavnav_firmware::hil::Record;
     cortex_m::interrupt::disable();
     ibl.listen_rx();
     hil_in.listen_rx();
@@ -140,6 +220,33 @@ fn main() -> ! {
             // After the end record, further bytes are read and dropped.
             if !done {
                 if let Some(rec) = dec.push(b) {
+                    if let Record::Pace { realtime } = rec {
+                        paced = realtime;
+                        anchor = None;
+                        clock.wake_each_ms(realtime);
+                    }
+                    if let (true, Some(t)) = (paced, rec.t_us()) {
+                        let now = clock.now_us();
+                        let (t0, c0) = *anchor.get_or_insert((t, now));
+                        let due = c0 + t.saturating_sub(t0);
+                        if now < due {
+                            // Hold this record (and the bytes behind it) until its time;
+                            // keep answering the IBL line meanwhile.
+                            hil_in.unlisten_rx();
+                            while clock.now_us() < due {
+                                if let Some(b) = ibl.try_read() {
+                                    app.ibl_rx(&[b], &mut ibl);
+                                    continue;
+                                }
+                                NVIC::unpend(Interrupt::USART1);
+                                SCB::clear_pendst();
+                                if !ibl.rx_pending() {
+                                    cortex_m::asm::wfi();
+                                }
+                            }
+                            hil_in.listen_rx();
+                        }
+                    }
                     if !handle_record(&mut app, &rec, &mut stats, &mut ibl) {
                         // End of the stream: a last status frame, then IBL RX only.
                         let _ = app.take_new_table();
@@ -151,6 +258,7 @@ fn main() -> ! {
         if idle {
             NVIC::unpend(Interrupt::USART1);
             NVIC::unpend(Interrupt::USART2);
+            SCB::clear_pendst();
             if !ibl.rx_pending() && !hil_in.rx_pending() {
                 cortex_m::asm::wfi();
             }
