@@ -409,57 +409,72 @@ impl ThesisEkf {
             self.x[i] += lin.xdot[i] * ts;
         }
         // (9): P_k⁻ = F P Fᵀ + Q_k.
-        // M = F P: rows 0–8 of P gain Φ P[3..12, :].
+        // N = P F_kᵀ (= (F_k P)ᵀ): column i < 9 of P gains Σ_k Φ[i, k] P[:, 3 + k] over
+        // the non-zero entries of row i of Φ; columns 9–12 are those of P.
+        let p_prev = self.p;
+        let src = p_prev.as_slice();
         let p = &mut self.p;
-        for j in 0..NX {
-            phi_mul_add_col(&phi, p.column_mut(j).as_mut_slice());
-        }
-        let m = *p;
-        // F P Fᵀ = M Fᵀ = F Mᵀ (it is symmetric and P = Pᵀ): rows 0–8 of Mᵀ gain
-        // Φ Mᵀ[3..12, :]; of those only columns 0–8 need the product, columns 9–12 are
-        // M[0..9, 9..13] (F's rows 9–12 are those of I).
-        m.transpose_to(p);
-        for j in 0..NA {
-            phi_mul_add_col(&phi, p.column_mut(j).as_mut_slice());
-        }
-        for j in NA..NX {
-            p.fixed_view_mut::<NA, 1>(0, j)
-                .copy_from(&m.fixed_view::<NA, 1>(0, j));
+        for i in 0..NA {
+            let dst = &mut p.as_mut_slice()[i * NX..(i + 1) * NX];
+            for &k in PHI_ROW_COLS[i / 3] {
+                let f = phi[(i, k)];
+                let c = &src[(A_COL0 + k) * NX..(A_COL0 + k + 1) * NX];
+                for (d, s) in dst.iter_mut().zip(c) {
+                    *d += f * s;
+                }
+            }
         }
         // (32): Q_k = ½ T_s (F W + W Fᵀ) = T_s W + ½ T_s (Φ W + (Φ W)ᵀ), with Φ W padded
         // to rows 0–8. W is zero outside rows/columns 3–12; its velocity and attitude
         // columns are non-zero only in the velocity and attitude rows, its bias columns
         // only on the diagonal, and W[3..12, 12] = 0.
+        //
+        // F P Fᵀ = F_k N: rows 0–8 of N gain Φ N[3..12, :]. Only columns 0–8 need the
+        // product: F's rows 9–12 are those of I, so rows 9–12 of F N are N[9..13, :],
+        // and by symmetry columns 9–12 of rows 0–8 are their transpose. On the 9 × 9
+        // block the Φ W part of Q_k rides along: Φ (N[3..12, j] + T_s W[3..12, j]) gives
+        // F N + T_s Φ W there, and averaging the block with its transpose (below) makes
+        // it F N + ½ T_s (Φ W + (Φ W)ᵀ) — F N is symmetric.
         let half = 0.5 * ts;
-        for j in 0..6 {
-            // Column I_VEL + j of W, rows 3–8.
-            let s = if j < 3 {
-                let (vv, va) = (&w.vv, &w.va);
-                [
-                    vv[(0, j)],
-                    vv[(1, j)],
-                    vv[(2, j)],
-                    va[(j, 0)],
-                    va[(j, 1)],
-                    va[(j, 2)],
-                ]
-            } else {
-                let (va, aa, c) = (&w.va, &w.aa, j - 3);
-                [
-                    va[(0, c)],
-                    va[(1, c)],
-                    va[(2, c)],
-                    aa[(0, c)],
-                    aa[(1, c)],
-                    aa[(2, c)],
-                ]
-            };
-            let n = phi_mul_va(&phi, &s);
-            let c = A_COL0 + j;
-            for (i, ni) in n.iter().enumerate() {
-                let v = half * ni;
-                p[(i, c)] += v;
-                p[(c, i)] += v;
+        for j in 0..NA {
+            let col = &mut p.as_mut_slice()[j * NX..(j + 1) * NX];
+            let mut s = [0.0; NA];
+            s.copy_from_slice(&col[A_COL0..A_COL0 + NA]);
+            if (I_VEL..I_BIAS).contains(&j) {
+                // Column j of W, rows 3–8.
+                let wc = if j < I_ATT {
+                    let (vv, va, c) = (&w.vv, &w.va, j - I_VEL);
+                    [
+                        vv[(0, c)],
+                        vv[(1, c)],
+                        vv[(2, c)],
+                        va[(c, 0)],
+                        va[(c, 1)],
+                        va[(c, 2)],
+                    ]
+                } else {
+                    let (va, aa, c) = (&w.va, &w.aa, j - I_ATT);
+                    [
+                        va[(0, c)],
+                        va[(1, c)],
+                        va[(2, c)],
+                        aa[(0, c)],
+                        aa[(1, c)],
+                        aa[(2, c)],
+                    ]
+                };
+                for (si, wi) in s.iter_mut().zip(wc) {
+                    *si += ts * wi;
+                }
+            }
+            let n = phi_mul(&phi, &s);
+            for (ci, ni) in col[..NA].iter_mut().zip(n.iter()) {
+                *ci += ni;
+            }
+        }
+        for j in NA..NX {
+            for i in 0..NA {
+                p[(i, j)] = p[(j, i)];
             }
         }
         for k in 6..NA {
@@ -482,7 +497,12 @@ impl ThesisEkf {
             p[(I_BIAS + j, I_BIAS + j)] += ts * w.q_b;
         }
         p[(I_P0, I_P0)] += ts * w.q_p0;
-        self.tidy();
+        // Only the 9 × 9 block F N[0..9, 0..9] can be asymmetric (every other entry and
+        // every term of Q_k was set or added symmetrically), so only it is averaged: the
+        // same values as averaging all of P.
+        symmetrise_block::<NA>(p);
+        self.x[I_ATT] = wrap_pi(self.x[I_ATT]);
+        self.x[I_YAW] = wrap_pi(self.x[I_YAW]);
     }
 
     /// Keep angles wrapped and `P` symmetric (in place: each pair `(i, j)`, `(j, i)` gets
@@ -490,22 +510,24 @@ impl ThesisEkf {
     fn tidy(&mut self) {
         self.x[I_ATT] = wrap_pi(self.x[I_ATT]);
         self.x[I_YAW] = wrap_pi(self.x[I_YAW]);
-        let p = &mut self.p;
-        for j in 0..NX {
-            for i in 0..j {
-                let m = (p[(i, j)] + p[(j, i)]) * 0.5;
-                p[(i, j)] = m;
-                p[(j, i)] = m;
-            }
-        }
+        symmetrise_block::<NX>(&mut self.p);
     }
 
     /// Divergence check: finite, inside physical bounds, away from the Euler-angle
     /// singularity at θ = ±90° (interpretation I-14).
     fn healthy(&self) -> bool {
-        // Not short-circuiting, so that the checks over P vectorise.
+        // `0 v` is ±0 for a finite `v` and NaN otherwise, and a sum of zeros and NaNs is
+        // NaN exactly when one term is, in any order: four independent lanes vectorise.
         fn all_finite(s: &[f64]) -> bool {
-            s.iter().fold(true, |ok, v| ok & v.is_finite())
+            let mut acc = [0.0f64; 4];
+            let mut chunks = s.chunks_exact(4);
+            for c in &mut chunks {
+                for (a, v) in acc.iter_mut().zip(c) {
+                    *a += v * 0.0;
+                }
+            }
+            let rest: f64 = chunks.remainder().iter().map(|v| v * 0.0).sum();
+            acc[0] + acc[1] + acc[2] + acc[3] + rest == 0.0
         }
         let x = &self.x;
         let d = self.p.diagonal();
@@ -935,6 +957,27 @@ fn course_and_speed(fix: &GnssFix) -> (Option<f64>, f64) {
     (course, speed)
 }
 
+/// Columns `k` of Φ (state column `3 + k`) that can be non-zero in the position,
+/// velocity and attitude rows ([`model::A_NONZERO_ROWS`] read by rows).
+const PHI_ROW_COLS: [&[usize]; 3] = [
+    &[0, 1, 2, 3, 4, 5],
+    &[0, 1, 2, 3, 4, 6, 7, 8],
+    &[3, 4, 6, 7, 8],
+];
+
+/// Average each pair `(i, j)`, `(j, i)` of the leading `B × B` block of `P` in place
+/// (the values of `(P + Pᵀ)/2` there).
+#[inline(always)]
+fn symmetrise_block<const B: usize>(p: &mut StateMat) {
+    for j in 0..B {
+        for i in 0..j {
+            let m = (p[(i, j)] + p[(j, i)]) * 0.5;
+            p[(i, j)] = m;
+            p[(j, i)] = m;
+        }
+    }
+}
+
 /// `Φ s` for `Φ = A T_s` (the 9 × 9 non-zero block of `A`, [`model::Linearisation::a`])
 /// and `s` = rows 3–11 of a vector, skipping the blocks of `A` that are zero for every
 /// state ([`model::A_NONZERO_ROWS`]: column k of Φ is non-zero only in those rows).
@@ -965,39 +1008,6 @@ fn phi_mul(phi: &SMatrix<f64, NA, NA>, s: &[f64; NA]) -> [f64; NA] {
         }
     }
     out
-}
-
-/// `Φ s` for a vector that is zero outside the velocity and attitude rows (3–8): only
-/// the first six columns of Φ contribute ([`phi_mul`] with `s[6..9] = 0`).
-#[inline(always)]
-fn phi_mul_va(phi: &SMatrix<f64, NA, NA>, s: &[f64; 6]) -> [f64; NA] {
-    let a = phi.as_slice();
-    let mut out = [0.0; NA];
-    for k in 0..3 {
-        for i in 0..6 {
-            out[i] += a[k * NA + i] * s[k];
-        }
-    }
-    for k in 3..5 {
-        for i in 0..NA {
-            out[i] += a[k * NA + i] * s[k];
-        }
-    }
-    for i in 0..3 {
-        out[i] += a[5 * NA + i] * s[5];
-    }
-    out
-}
-
-/// One column `c` of a 13-row matrix ← `F_k c`: `c[0..9] += Φ c[3..12]`.
-#[inline(always)]
-fn phi_mul_add_col(phi: &SMatrix<f64, NA, NA>, c: &mut [f64]) {
-    let mut s = [0.0; NA];
-    s.copy_from_slice(&c[A_COL0..A_COL0 + NA]);
-    let n = phi_mul(phi, &s);
-    for (ci, ni) in c[..NA].iter_mut().zip(n.iter()) {
-        *ci += ni;
-    }
 }
 
 impl Estimator for ThesisEkf {
@@ -1416,5 +1426,26 @@ mod tests {
                 assert_eq!(e.x[I_YAW], 2.0);
             }
         }
+    }
+
+    #[test]
+    fn divergence_check_sees_every_non_finite_entry() {
+        let e = flying_filter(true);
+        assert!(e.healthy());
+        for (i, j) in [(0, 0), (12, 3), (3, 12), (7, 11), (12, 12)] {
+            for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+                let mut f = e.clone();
+                f.p[(i, j)] = bad;
+                assert!(!f.healthy(), "P[{i},{j}] = {bad}");
+            }
+        }
+        let mut f = e.clone();
+        f.x[I_P0] = f64::NAN;
+        assert!(!f.healthy());
+        // Large but finite entries are not mistaken for non-finite ones.
+        let mut f = e;
+        f.p[(12, 0)] = 1.0e300;
+        f.p[(0, 12)] = 1.0e300;
+        assert!(f.healthy());
     }
 }
