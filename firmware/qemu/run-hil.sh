@@ -14,6 +14,8 @@
 #   sensor-publisher --source ibl:tcp:127.0.0.1:5760 ...
 #   sensor-publisher simulate --scenario circuit --duration 60 --imu-rate 1000 \
 #       --out /dev/null --raw-out flight.hil && cat flight.hil > /dev/tcp/127.0.0.1/5761
+#   (as fast as the board goes; in real time: send the pace record first,
+#    { printf '\xa5\x5a\x06\x01\x01\x08\x15'; cat flight.hil; } > /dev/tcp/127.0.0.1/5761)
 #   (or the synthetic feed: cargo run -p firmware --example hil_feed -- 127.0.0.1:5761 60 --realtime)
 # `uavnav demo --firmware qemu` does all of this itself, in real time.
 set -euo pipefail
