@@ -270,7 +270,7 @@ fn a_gga_only_receiver_gets_each_fix_when_the_link_goes_quiet() {
         .collect();
     let port = serve(
         epochs,
-        Duration::from_millis(400),
+        Duration::from_millis(600),
         Duration::from_millis(300),
     );
     let mut src = source(port);
@@ -295,10 +295,11 @@ fn a_gga_only_receiver_gets_each_fix_when_the_link_goes_quiet() {
         // No RMC: no date, no speed.
         assert_eq!((f.utc, f.ground_speed_mps), (None, None));
     }
-    // Each fix came out before the next epoch was sent (400 ms apart).
+    // Each fix came out before the next epoch was sent (600 ms apart), one read
+    // timeout after its sentence.
     assert!(
-        arrivals[1] - arrivals[0] > Duration::from_millis(200),
+        arrivals[1] - arrivals[0] > Duration::from_millis(300),
         "{arrivals:?}"
     );
-    assert!(arrivals[0] < Duration::from_millis(380), "{arrivals:?}");
+    assert!(arrivals[0] < Duration::from_millis(550), "{arrivals:?}");
 }
