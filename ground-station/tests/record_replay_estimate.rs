@@ -3,25 +3,31 @@
 //! A live pipeline of real processes on a Zenoh router (this test's session, multicast
 //! scouting off, every process a client of `tcp/127.0.0.1:PORT`):
 //! `sensor-publisher --source sim:circuit`, `ekf-worker run --variant eskf` and
-//! `ekf-worker run --variant thesis`, and `uavnav-ground record` writing every key to
-//! MCAP. The raw topics of the recording are then fed, in the recorded order, to fresh
-//! estimators from `ekf_worker::registry`, and after every IMU sample the offline state
-//! must equal the `nav/<id>` sample the live worker published for that IMU sample —
-//! compared as the postcard body of the wire envelope, i.e. bit for bit (the wire
-//! carries the `f64`/`f32` fields of `NavState` unrounded, so equal bodies mean equal
-//! values). The same holds for the `mcap-to-replay` path: the recording converted to
-//! replay CSV v1 and read back.
+//! `ekf-worker run --variant thesis` (50 solutions per second), and
+//! `uavnav-ground record` writing every key to MCAP. The raw topics of the recording are
+//! then fed, in the recorded (reception) order, to fresh estimators from
+//! `ekf_worker::registry`, and every live `nav/<id>` sample must equal the offline state
+//! after the IMU sample of the same time — compared as the postcard body of the wire
+//! envelope, i.e. bit for bit (the wire carries the `f64`/`f32` fields of `NavState`
+//! unrounded, so equal bodies mean equal values).
 //!
-//! Why the order is reproducible: the worker feeds its estimator in arrival order over
-//! one Zenoh link; the publisher publishes every sensor in sensor-time order from one
-//! thread with one priority (real-time), so arrival order is publication order as long
-//! as nothing is dropped, and the recorder (another client of the same router) sees the
-//! same order. The test checks that precondition instead of assuming it: no sequence gap
-//! on any raw key in the recording, the worker's own counters show no loss and no queue
-//! overflow, and the recorded order is sensor-time order.
+//! Why reception order: the worker feeds its estimator in arrival order; the publisher
+//! publishes from one thread with one priority, so every subscriber of the router
+//! receives the same order — which is *not* sensor-time order (a GNSS fix is published
+//! after later-stamped IMU samples). The replay CSV path (`mcap-to-replay`, sorted by
+//! sensor time) is therefore checked only up to the first sample that arrived out of
+//! time order.
+//!
+//! Losses: real-time samples are dropped, not delayed, when a subscriber falls behind (a
+//! loaded machine). A sample the recorder missed (a sequence gap in the recording) ends
+//! the comparison there. A sample a worker lost (its own counters say so) makes the live
+//! run differ from then on; the test then locates that sample in the recording (the
+//! sample whose omission makes the agreement continue) and goes on. Without any
+//! loss, every live solution must be identical.
 //!
 //! The binaries `sensor-publisher` and `ekf-worker` must have been built into the same
-//! target directory (`cargo build -p sensor-publisher -p ekf-worker`).
+//! target directory (`cargo build -p sensor-publisher -p ekf-worker`), or be in
+//! `UAVNAV_BIN_DIR`.
 #![cfg(feature = "zenoh")]
 
 use std::collections::BTreeMap;
@@ -197,8 +203,27 @@ fn raw_inputs(msgs: &[Recorded]) -> (Vec<ReplayRecord>, Option<usize>, BTreeMap<
     (recs, first_gap, gaps)
 }
 
+/// Minimum live solutions compared per estimator for a run to count (2 s at 50 Hz).
+const MIN_COMPARED: usize = 100;
+
 #[test]
 fn recorded_raw_topics_reproduce_the_live_estimates_bit_for_bit() {
+    // A difference not explained by a loss fails at once (inside `attempt`); a run in
+    // which losses (a loaded machine) leave too little to compare is repeated.
+    let mut why = Vec::new();
+    for n in 1..=3 {
+        match attempt() {
+            Ok(()) => return,
+            Err(e) => {
+                eprintln!("run {n}: too little comparable: {e}");
+                why.push(e);
+            }
+        }
+    }
+    panic!("three runs lost too many samples to compare: {why:?}");
+}
+
+fn attempt() -> Result<(), String> {
     let t_test = Instant::now();
     let publisher = sibling_bin("sensor-publisher");
     let worker = sibling_bin("ekf-worker");
@@ -376,12 +401,12 @@ fn recorded_raw_topics_reproduce_the_live_estimates_bit_for_bit() {
             // Only a sample the worker lost may end the agreement.
             assert!(
                 worker_lost[id] > 0,
-                "{id}: live solution {i} differs although nothing was lost:\noffline {:?}\nlive    {:?}",
+                "{id}: live solution {i} differs although nothing was lost (is the ekf-worker binary built from the source this test links?):\noffline {:?}\nlive    {:?}",
                 offline.get(&live[i].0).map(|b| postcard_nav(b)),
                 postcard_nav(live[i].1)
             );
         }
-        // Find the samples the worker lost: leave out, one at a time, the aiding sample
+        // Find the samples the worker lost: leave out, one at a time, the sample
         // before the first difference whose absence makes the agreement go on, until
         // everything agrees or as many samples are left out as the worker lost.
         let mut left_out: Vec<usize> = Vec::new();
@@ -394,7 +419,8 @@ fn recorded_raw_topics_reproduce_the_live_estimates_bit_for_bit() {
                 .collect()
         };
         while let Some(i) = first_diff {
-            if left_out.len() as u64 >= worker_lost[id] {
+            // At most five: each is found by trial runs.
+            if left_out.len() as u64 >= worker_lost[id].min(5) {
                 break;
             }
             let t_diff = live[i].0;
@@ -402,9 +428,9 @@ fn recorded_raw_topics_reproduce_the_live_estimates_bit_for_bit() {
                 .iter()
                 .position(|r| matches!(r, ReplayRecord::Imu(x) if x.t_us == t_diff))
                 .unwrap_or(inputs.len());
-            let found = (imu_pos.saturating_sub(600)..imu_pos)
+            let found = (imu_pos.saturating_sub(200)..imu_pos)
                 .rev()
-                .filter(|k| !left_out.contains(k) && !matches!(inputs[*k], ReplayRecord::Imu(_)))
+                .filter(|k| !left_out.contains(k))
                 .find_map(|k| {
                     let mut skip = left_out.clone();
                     skip.push(k);
@@ -438,7 +464,12 @@ fn recorded_raw_topics_reproduce_the_live_estimates_bit_for_bit() {
             assert_eq!(compared, live.len(), "{id}: every live solution compared");
             assert_eq!(status[id]["nav_published"], live.len() as u64, "{id}");
         }
-        assert!(compared >= 50, "{id}: only {compared} solutions comparable");
+        if compared < MIN_COMPARED {
+            return Err(format!(
+                "{id}: only {compared} solutions comparable (recorder gaps {gaps:?}, worker lost {}; an early difference on a quiet machine means the ekf-worker binary is older than its source)",
+                worker_lost[id]
+            ));
+        }
         // The replay CSV v1 path (sorted by sensor time) gives the same solutions as far as
         // the samples arrived in time order.
         let via_csv = offline_bodies(variant, id, &from_csv[..usable]);
@@ -468,6 +499,7 @@ fn recorded_raw_topics_reproduce_the_live_estimates_bit_for_bit() {
         t_test.elapsed().as_secs_f64(),
         msgs.len()
     );
+    Ok(())
 }
 
 /// Number of live solutions (up to sensor time `t_end`) equal to the offline state of
