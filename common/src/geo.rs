@@ -516,11 +516,8 @@ mod tests {
         let (sn, se) = o.ne_scale([0.0, 0.0, 0.0]);
         assert!(close(sn, 1.0, 1e-12) && close(se, 1.0, 1e-12));
         let (sn, _) = o.ne_scale([0.0, 0.0, -1000.0]);
-        assert!(close(
-            sn,
-            1.0 - 1000.0 / (meridian_radius(deg2rad(50.0)) + 400.0),
-            1e-9
-        ));
+        let rn0 = meridian_radius(deg2rad(50.0)) + 400.0;
+        assert!(close(sn, rn0 / (rn0 + 1000.0), 1e-12));
         // Longitude wraps across the antimeridian.
         let o = CurvilinearNed::new(0.0, 179.999, 0.0);
         let p = o.to_ned(0.0, -179.999, 0.0);
