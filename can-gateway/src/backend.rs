@@ -88,6 +88,7 @@ pub struct CandumpBackend {
     epoch_us: u64,
     line: String,
     stats: BackendStats,
+    unflushed: u64,
     label: String,
 }
 
@@ -103,18 +104,102 @@ impl CandumpBackend {
             epoch_us: wall.saturating_sub(start_us),
             line: String::with_capacity(64),
             stats: BackendStats::default(),
+            unflushed: 0,
             label: label.into(),
         }
     }
-    /// Log to a file (created or truncated).
+    /// Log to a file (created or truncated), written by a [`BackgroundWriter`] so that a
+    /// slow disk never holds up the bus.
     pub fn create(path: &std::path::Path, iface: &str, start_us: u64) -> io::Result<Self> {
         let f = std::fs::File::create(path)?;
         Ok(Self::new(
-            Box::new(io::BufWriter::new(f)),
+            Box::new(BackgroundWriter::new(Box::new(f))?),
             iface,
             start_us,
             &format!("candump:{}", path.display()),
         ))
+    }
+}
+
+/// A writer whose output goes to another thread: `write` collects bytes in memory, `flush`
+/// hands them over (never blocking: if the thread is more than [`BackgroundWriter::QUEUE`]
+/// flushes behind, the batch is refused with `WouldBlock` and the caller counts it), and
+/// the thread writes them to the inner writer. Dropping it writes everything still queued.
+pub struct BackgroundWriter {
+    buf: Vec<u8>,
+    tx: Option<std::sync::mpsc::SyncSender<Vec<u8>>>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl BackgroundWriter {
+    /// Batches the writer thread may be behind.
+    pub const QUEUE: usize = 4096;
+
+    /// Start the writer thread for `inner`.
+    pub fn new(mut inner: Box<dyn Write + Send>) -> io::Result<Self> {
+        let (tx, rx) = std::sync::mpsc::sync_channel::<Vec<u8>>(Self::QUEUE);
+        let thread = std::thread::Builder::new()
+            .name("candump-writer".into())
+            .spawn(move || {
+                let mut failed = false;
+                let write = |inner: &mut Box<dyn Write + Send>, failed: &mut bool, b: &[u8]| {
+                    if !*failed {
+                        if let Err(e) = inner.write_all(b) {
+                            tracing::warn!("candump log: {e}; no further writes");
+                            *failed = true;
+                        }
+                    }
+                };
+                while let Ok(b) = rx.recv() {
+                    write(&mut inner, &mut failed, &b);
+                    // Everything queued meanwhile, then one flush to the device.
+                    while let Ok(b) = rx.try_recv() {
+                        write(&mut inner, &mut failed, &b);
+                    }
+                    let _ = inner.flush();
+                }
+            })?;
+        Ok(Self {
+            buf: Vec::with_capacity(4096),
+            tx: Some(tx),
+            thread: Some(thread),
+        })
+    }
+}
+
+impl Write for BackgroundWriter {
+    fn write(&mut self, b: &[u8]) -> io::Result<usize> {
+        self.buf.extend_from_slice(b);
+        Ok(b.len())
+    }
+    fn flush(&mut self) -> io::Result<()> {
+        if self.buf.is_empty() {
+            return Ok(());
+        }
+        let Some(tx) = self.tx.as_ref() else {
+            return Err(io::Error::other("writer closed"));
+        };
+        match tx.try_send(std::mem::take(&mut self.buf)) {
+            Ok(()) => Ok(()),
+            Err(std::sync::mpsc::TrySendError::Full(_)) => Err(io::ErrorKind::WouldBlock.into()),
+            Err(std::sync::mpsc::TrySendError::Disconnected(_)) => {
+                Err(io::Error::other("writer thread ended"))
+            }
+        }
+    }
+}
+
+impl Drop for BackgroundWriter {
+    fn drop(&mut self) {
+        if !self.buf.is_empty() {
+            if let Some(tx) = self.tx.as_ref() {
+                let _ = tx.send(std::mem::take(&mut self.buf));
+            }
+        }
+        self.tx = None;
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
     }
 }
 
@@ -138,6 +223,7 @@ impl Backend for CandumpBackend {
         match self.w.write_all(self.line.as_bytes()) {
             Ok(()) => {
                 self.stats.sent += 1;
+                self.unflushed += 1;
                 Ok(())
             }
             Err(e) => {
@@ -150,8 +236,19 @@ impl Backend for CandumpBackend {
         Ok(())
     }
     fn flush(&mut self) -> Result<(), BackendError> {
-        self.w.flush()?;
-        Ok(())
+        match self.w.flush() {
+            Ok(()) => {
+                self.unflushed = 0;
+                Ok(())
+            }
+            Err(e) => {
+                // The lines since the last flush are lost (writer behind or failed).
+                self.stats.sent -= self.unflushed;
+                self.stats.dropped += self.unflushed;
+                self.unflushed = 0;
+                Err(e.into())
+            }
+        }
     }
     fn stats(&self) -> BackendStats {
         self.stats
@@ -623,6 +720,28 @@ mod tests {
         assert_eq!(b.stats().dropped, 1);
         let mut v = Vec::new();
         assert!(b.recv(&mut v).is_ok());
+    }
+
+    #[test]
+    fn candump_file_through_the_writer_thread() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("x.log");
+        let mut b = CandumpBackend::create(&path, "can0", 0).unwrap();
+        for k in 0..1000u64 {
+            b.send(&CanFrame::new(0x137, false, &[1, 2]).unwrap(), k * 100)
+                .unwrap();
+            if k % 10 == 9 {
+                b.flush().unwrap();
+            }
+        }
+        b.send(&CanFrame::new(0x138, false, &[3]).unwrap(), 200_000)
+            .unwrap();
+        assert_eq!(b.stats().sent, 1001);
+        drop(b);
+        let text = std::fs::read_to_string(&path).unwrap();
+        let lines: Vec<_> = text.lines().collect();
+        assert_eq!(lines.len(), 1001, "the unflushed tail is written on drop");
+        assert!(lines[1000].ends_with("138#03"), "{}", lines[1000]);
     }
 
     #[test]

@@ -5,7 +5,9 @@
 //! `--slcan` and `--candump` back ends at once.
 
 use anyhow::{bail, Context, Result};
-use can_gateway::backend::{Backend, CandumpBackend, SlcanBackend, SlcanOptions, SocketCanBackend};
+use can_gateway::backend::{
+    Backend, BackgroundWriter, CandumpBackend, SlcanBackend, SlcanOptions, SocketCanBackend,
+};
 use can_gateway::run::{HealthReport, Input, Runner};
 use can_gateway::{Config, Gateway};
 use clap::Parser;
@@ -121,7 +123,7 @@ fn backends(a: &Args, cfg: &Config, epoch: Instant) -> Result<Vec<Box<dyn Backen
     for f in &a.candump {
         if f == "-" {
             v.push(Box::new(CandumpBackend::new(
-                Box::new(std::io::LineWriter::new(std::io::stdout())),
+                Box::new(BackgroundWriter::new(Box::new(std::io::stdout()))?),
                 &a.candump_iface,
                 epoch.elapsed().as_micros() as u64,
                 "candump:stdout",

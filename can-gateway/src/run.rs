@@ -8,7 +8,7 @@ use crate::params::Source;
 use common::canaerospace::CanFrame;
 use common::msg::{BaroSample, GnssFix, HealthState, LinkStats, NavState};
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc::{Receiver, RecvTimeoutError};
+use std::sync::mpsc::{Receiver, RecvTimeoutError, TryRecvError};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -291,10 +291,23 @@ impl Runner {
     }
 
     /// Run until `stop` is set or the input channel closes (then a last step and flush).
+    /// Every step first takes the inputs that are waiting, so a frame always carries the
+    /// newest sample that had arrived when it is written, even after the thread was held up.
     pub fn run(&mut self, rx: Receiver<(Input, Instant)>, stop: Arc<AtomicBool>) {
         let mut last_stats = Instant::now();
         let mut next_health = Instant::now();
-        while !stop.load(Ordering::Relaxed) {
+        let mut open = true;
+        while open && !stop.load(Ordering::Relaxed) {
+            loop {
+                match rx.try_recv() {
+                    Ok((i, at)) => self.input(i, at),
+                    Err(TryRecvError::Empty) => break,
+                    Err(TryRecvError::Disconnected) => {
+                        open = false;
+                        break;
+                    }
+                }
+            }
             let now = Instant::now();
             self.step(now);
             if now >= next_health && self.health_sink.is_some() {
@@ -304,16 +317,14 @@ impl Runner {
                     sink(&h);
                 }
             }
+            if !open {
+                break;
+            }
             let wait = self.idle(Instant::now());
             match rx.recv_timeout(wait) {
-                Ok((i, at)) => {
-                    self.input(i, at);
-                    while let Ok((i, at)) = rx.try_recv() {
-                        self.input(i, at);
-                    }
-                }
+                Ok((i, at)) => self.input(i, at),
                 Err(RecvTimeoutError::Timeout) => {}
-                Err(RecvTimeoutError::Disconnected) => break,
+                Err(RecvTimeoutError::Disconnected) => open = false,
             }
             if last_stats.elapsed() > Duration::from_secs(10) {
                 last_stats = Instant::now();

@@ -153,8 +153,13 @@ fn feeder(
     })
 }
 
+/// The two tests are timing-sensitive (real-time gateway, 12.5 ms slots, 100 ms stale
+/// time): run them one at a time rather than competing for the cores.
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 #[test]
 fn python_decodes_slcan_and_candump() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     if !python_available() {
         if std::env::var_os("UAVNAV_REQUIRE_PY").is_some() {
             panic!("python-can/cantools/pyserial not importable but UAVNAV_REQUIRE_PY is set");
@@ -249,6 +254,7 @@ fn python_decodes_slcan_and_candump() {
 
 #[test]
 fn slcan_garbage_unplug_replug_and_node_service() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tempfile::tempdir().unwrap();
     let p = pty();
     let link = dir.path().join("ttyGW");

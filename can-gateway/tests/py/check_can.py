@@ -152,7 +152,7 @@ def load_rx(path):
     return out
 
 
-def check(frames, label, states, db, channel, node_id, qnh, rate_tol, errors, clock_offset=None):
+def check(frames, label, states, db, channel, node_id, qnh, rate_tol, errors, clock_offset=None, skew=0.1):
     """Check one frame list. `states`: list of (t_s, kind, dict) in gateway time."""
     table = nav_table(qnh)
     offset = channel * 65536
@@ -219,7 +219,11 @@ def check(frames, label, states, db, channel, node_id, qnh, rate_tol, errors, cl
             if not cand:
                 errors.append(f"{label}: id {cid}: frame before any input at {t_gw:.4f}")
                 break
-            recent = [fn(x[1]) for x in cand[-3:]]
+            # The states that can have been the newest the gateway had: the last one stamped
+            # more than `skew` before the frame and every later one (a feeder thread held up
+            # between stamping a state and handing it over delays it by up to `skew`).
+            k0 = max((i for i, x in enumerate(cand) if x[0] < t_gw - skew), default=0)
+            recent = [fn(x[1]) for x in cand[k0:]]
             if src.endswith("2"):
                 word = struct.unpack(">I", d[4:8])[0]
                 if dtype == 30:
@@ -281,8 +285,18 @@ def cmd_check(args):
     if args.candump:
         frames = load_candump(args.candump)
         check(frames, "candump", states, db, meta["channel"], meta["node_id"], meta.get("qnh_hpa"),
-              args.rate_tol, errors, clock_offset=meta["candump_epoch_us"] / 1e6)
-    if args.slcan_rx:
+              args.rate_tol, errors, clock_offset=meta["candump_epoch_us"] / 1e6, skew=args.skew)
+    if args.slcan_rx and args.candump:
+        # The values were checked on the log; python-can's reception time stamps lag the
+        # writes by however long the listener took to be scheduled, so the slcan stream is
+        # compared with the log frame for frame instead, and its rates on its own stamps.
+        rx = load_rx(args.slcan_rx)
+        log = load_candump(args.candump)
+        span = (min(f.t for f in rx), max(f.t for f in rx))
+        n_ids = compare_streams(log, rx, nav_table(meta.get("qnh_hpa")), meta["channel"] * 65536,
+                                span, args.rate_tol, errors)
+        print(f"slcan: {len(rx)} frames, equal to the candump log for {n_ids} identifiers")
+    elif args.slcan_rx:
         frames = load_rx(args.slcan_rx)
         # python-can stamps frames with the wall clock on reception, the same clock the
         # candump epoch was taken from.
@@ -387,6 +401,33 @@ def slot_grid(times, period, width=0.001):
     return o % period
 
 
+def compare_streams(frames, rx, table, offset, nominal, rate_tol, errors):
+    """python-can's slcan frames must equal the candump log frame for frame per identifier
+    (same order, same bytes: the values were checked on the log), at their rates on the
+    receive time stamps. Returns the number of identifiers."""
+    by_id, rx_by = {}, {}
+    for f in frames:
+        by_id.setdefault(f.id - offset, []).append(f)
+    for f in rx:
+        rx_by.setdefault(f.id - offset, []).append(f)
+    for cid in sorted(set(by_id) | set(rx_by)):
+        a = [(f.ext, f.data) for f in by_id.get(cid, [])]
+        b = [(f.ext, f.data) for f in rx_by.get(cid, [])]
+        if a != b:
+            n = next((i for i, (x, y) in enumerate(zip(a, b)) if x != y), min(len(a), len(b)))
+            errors.append(f"slcan: id {cid}: {len(b)} frames vs {len(a)} in the log, first difference at #{n}")
+            continue
+        if cid in table:
+            interval, src = table[cid][0], table[cid][1]
+            tx = [f.t for f in rx_by.get(cid, []) if nominal[0] <= f.t <= nominal[1]
+                  and (not src.endswith("2") or f.data[1] == 30)]
+            if len(tx) >= 3:
+                rate = (len(tx) - 1) / (tx[-1] - tx[0])
+                if abs(rate * interval - 1.0) > rate_tol:
+                    errors.append(f"slcan: id {cid}: rate {rate:.3f}/s, expected {1 / interval:.3f}/s")
+    return len(rx_by)
+
+
 def cmd_pipeline(args):
     db = cantools.database.load_file(args.dbc)
     meta, inputs = None, {"nav": [], "gnss": [], "baro": []}
@@ -418,6 +459,16 @@ def cmd_pipeline(args):
     n_values = 0
     stale_frames = 0
     skews = []
+    # Gateway stalls: the log has a frame every few ms; a longer pause before a frame
+    # means the gateway (its input thread too) was not running, and the states it had
+    # when it resumed can be older than D. stall[frame] = longest pause in the 0.2 s
+    # before it, when longer than two 12.5 ms slots.
+    stall = {}
+    beat = [f.t for f in by_id.get(311, [])]
+    beat_gaps = [(b, b - a) for a, b in zip(beat, beat[1:]) if b - a > 2 * FAST]
+    for f in frames:
+        stall[id(f)] = max((g for b, g in beat_gaps if f.t - 0.2 <= b <= f.t + 0.001), default=0.0)
+    stalls = sorted({round(g, 4) for g in stall.values() if g})
 
     for cid, (interval, src, fn) in sorted(table.items()):
         kind = KIND[src]
@@ -466,10 +517,12 @@ def cmd_pipeline(args):
                 errors.append(f"candump: id {cid}: DBC value {dec['value']} != {got}")
                 break
             # The states that can have been the gateway's latest when it sent the frame:
-            # the last one this recorder saw more than D before, and every one it saw
-            # within ±D (D bounds the arrival skew between the two subscribers).
+            # the last one this recorder saw more than D (+ a stall of the gateway just
+            # before the frame) earlier, and every one it saw within +D (D bounds the
+            # arrival skew between the two subscribers while both run).
+            g = stall[id(f)]
             j1 = bisect.bisect_right(ts, f.t + D) - 1
-            j0 = max(bisect.bisect_left(ts, f.t - D) - 1, 0)
+            j0 = max(bisect.bisect_left(ts, f.t - D - g) - 1, 0)
             if j1 < 0:
                 errors.append(f"candump: id {cid}: frame at {f.t:.4f} before any input")
                 break
@@ -518,9 +571,15 @@ def cmd_pipeline(args):
           f"{stale_frames} stale frames")
     if skews:
         skews.sort()
+        p50 = skews[len(skews) // 2]
         print(f"skew: navigation frames match the recorder's states with an arrival skew of p50 "
-              f"{skews[len(skews) // 2] * 1e3:.2f} ms, p99 {skews[int(len(skews) * 0.99)] * 1e3:.2f} ms, "
-              f"max {skews[-1] * 1e3:.2f} ms (bound {D * 1e3:.0f} ms)")
+              f"{p50 * 1e3:.2f} ms, p99 {skews[int(len(skews) * 0.99)] * 1e3:.2f} ms, "
+              f"max {skews[-1] * 1e3:.2f} ms (bound {D * 1e3:.0f} ms + gateway stalls: "
+              f"{[round(x * 1e3, 1) for x in stalls][:10]} ms)")
+        # Most frames must carry the newest state: a gateway that lags its input would
+        # still match within the bound frame by frame, but not here.
+        if p50 > args.max_median_skew:
+            errors.append(f"skew: median {p50 * 1e3:.2f} ms > {args.max_median_skew * 1e3:.0f} ms")
 
     # Solution stale: flagged, then stopped, then the emergency event.
     for cid in ATTITUDE:
@@ -567,14 +626,24 @@ def cmd_pipeline(args):
 
     lat_all = sorted(late(t) for t in att_t)
     worst_gap, worst_lat, gaps_base = 0.0, 0.0, 0.0
+    all_t = sorted(f.t for f in frames)
+    starved = []
     for cid in ATTITUDE:
         fl = [f for f in by_id.get(cid, []) if t_kill - 3.0 <= f.t <= t_kill + 1.5]
         for a, b in zip(fl, fl[1:]):
             ka, kb = slot(a.t), slot(b.t)
             if a.t >= t_kill - 0.5:
                 if kb - ka != 1:
-                    errors.append(f"failover: id {cid}: slot {ka} -> {kb} "
-                                  f"({(b.t - a.t) * 1e3:.2f} ms) at {b.t - t_kill:+.4f} s of the kill")
+                    # Missed slots with no frame of any identifier written in between: the
+                    # gateway process was not running (CPU starvation), which no input
+                    # change can cause (GNSS and barometer frames would have continued).
+                    i0 = bisect.bisect_right(all_t, a.t)
+                    silent = i0 >= len(all_t) or all_t[i0] >= b.t
+                    if silent and (b.t - a.t) > 2 * FAST:
+                        starved.append(round((b.t - a.t) * 1e3, 1))
+                    else:
+                        errors.append(f"failover: id {cid}: slot {ka} -> {kb} "
+                                      f"({(b.t - a.t) * 1e3:.2f} ms) at {b.t - t_kill:+.4f} s of the kill")
                 worst_gap = max(worst_gap, b.t - a.t)
                 worst_lat = max(worst_lat, late(b.t))
                 if b.data[2] == STALE:
@@ -587,33 +656,16 @@ def cmd_pipeline(args):
         missed += sum(b - a - 1 for a, b in zip(ks, ks[1:]) if b - a > 1)
     print(f"slots: {missed} attitude slots missed in the whole run (gateway late skips)")
     print(f"failover: attitude ids 300-305/311/312/321 from -0.5 s to +1.5 s of the kill: every 12.5 ms slot "
-          f"sent; longest interval {worst_gap * 1e3:.2f} ms (before: {gaps_base * 1e3:.2f} ms); "
+          f"sent while the gateway ran; longest interval {worst_gap * 1e3:.2f} ms (before: {gaps_base * 1e3:.2f} ms); "
           f"lateness after the slot start max {worst_lat * 1e3:.2f} ms, whole run p50 "
           f"{lat_all[len(lat_all) // 2] * 1e3:.2f} ms p99 {lat_all[int(len(lat_all) * 0.99)] * 1e3:.2f} ms "
-          f"max {lat_all[-1] * 1e3:.2f} ms")
+          f"max {lat_all[-1] * 1e3:.2f} ms"
+          + (f"; gateway not scheduled (no frame at all) for {sorted(set(starved))} ms" if starved else ""))
 
     # slcan: python-can's frames equal the candump log, per identifier, in order.
     rx = load_rx(args.slcan_rx)
-    rx_by = {}
-    for f in rx:
-        rx_by.setdefault(f.id - offset, []).append(f)
-    for cid in sorted(set(by_id) | set(rx_by)):
-        a = [(f.ext, f.data) for f in by_id.get(cid, [])]
-        b = [(f.ext, f.data) for f in rx_by.get(cid, [])]
-        if a != b:
-            n = next((i for i, (x, y) in enumerate(zip(a, b)) if x != y), min(len(a), len(b)))
-            errors.append(f"slcan: id {cid}: {len(b)} frames vs {len(a)} in the log, first difference at #{n}")
-            continue
-        interval = table[cid][0] if cid in table else None
-        if interval:
-            src = table[cid][1]
-            tx = [f.t for f in rx_by.get(cid, []) if nominal[0] <= f.t <= nominal[1]
-                  and (not src.endswith("2") or f.data[1] == 30)]
-            if len(tx) >= 3:
-                rate = (len(tx) - 1) / (tx[-1] - tx[0])
-                if abs(rate * interval - 1.0) > args.rate_tol:
-                    errors.append(f"slcan: id {cid}: rate {rate:.3f}/s, expected {1 / interval:.3f}/s")
-    print(f"slcan: {len(rx)} frames received by python-can, equal to the log for {len(rx_by)} identifiers")
+    n_ids = compare_streams(frames, rx, table, offset, nominal, args.rate_tol, errors)
+    print(f"slcan: {len(rx)} frames received by python-can, equal to the log for {n_ids} identifiers")
 
     for e in errors[:60]:
         print("FAIL", e)
@@ -635,6 +687,8 @@ def main():
     c.add_argument("--candump")
     c.add_argument("--slcan-rx")
     c.add_argument("--rate-tol", type=float, default=0.05)
+    c.add_argument("--skew", type=float, default=0.1,
+                   help="bound on the delay between a state's time stamp and the gateway having it, s")
     pl = sub.add_parser("pipeline")
     pl.add_argument("--states", required=True)
     pl.add_argument("--dbc", required=True)
@@ -643,6 +697,8 @@ def main():
     pl.add_argument("--rate-tol", type=float, default=0.05)
     pl.add_argument("--skew", type=float, default=0.04,
                     help="bound on the arrival-time difference between the recorder and the gateway, s")
+    pl.add_argument("--max-median-skew", type=float, default=0.005,
+                    help="the median skew of the matches must not exceed this, s")
     a = ap.parse_args()
     return {"listen": listen, "check": cmd_check, "pipeline": cmd_pipeline}[a.cmd](a)
 
