@@ -71,6 +71,10 @@ use crate::keys::{Keys, NameError};
 pub const ZENOH_RUNTIME_DEFAULT: &str = "(rx: (handover: net), tx: (handover: net), \
 acc: (handover: net), app: (handover: net), net: (worker_threads: 1))";
 
+/// How long (µs) a droppable sample may wait for a free transmission batch before it is
+/// dropped, in the configuration [`BusArgs::to_config`] builds when no file is given.
+pub const DROP_WAIT_US: u64 = 5_000;
+
 /// Prepare a uavnav process for Zenoh; call it first in `main`, before any thread is
 /// started (it may set an environment variable). Sets `ZENOH_RUNTIME` to
 /// [`ZENOH_RUNTIME_DEFAULT`] unless the user set it; an empty value (or `()`) selects
@@ -198,6 +202,22 @@ impl BusArgs {
         } else if self.zenoh_config.is_none() && self.mode == Mode::Peer {
             c.insert_json5("listen/endpoints", r#"["tcp/127.0.0.1:0"]"#)
                 .map_err(zerr)?;
+        }
+        if self.zenoh_config.is_none() {
+            // Transmission queues: Zenoh's default of 2 batches per priority with 1 ms of
+            // waiting before a droppable sample is dropped lost sensor and nav samples on a
+            // loaded 2-core machine (a few per 30 s at 1 kHz) with no network congestion at
+            // all, only a busy CPU. 16 batches (the maximum) and 5 ms ride out scheduling
+            // delays while still dropping, not blocking, under real congestion.
+            for prio in ["real_time", "interactive_high", "interactive_low", "data_high"] {
+                c.insert_json5(&format!("transport/link/tx/queue/size/{prio}"), "16")
+                    .map_err(zerr)?;
+            }
+            c.insert_json5(
+                "transport/link/tx/queue/congestion_control/drop/wait_before_drop",
+                &j(&DROP_WAIT_US),
+            )
+            .map_err(zerr)?;
         }
         if self.multicast_scouting || self.zenoh_config.is_none() {
             c.insert_json5(

@@ -51,8 +51,11 @@ struct DemoArgs {
     /// Replay this file (replay CSV v1) instead of the simulator.
     #[arg(long, value_name = "FILE")]
     replay: Option<PathBuf>,
-    /// Read the emulated sensor board (IBL over TCP at HOST:PORT) instead of the simulator.
-    #[arg(long, value_name = "HOST:PORT")]
+    /// Read the sensor board's IBL stream instead of the simulator: `HOST:PORT` of a running
+    /// (emulated) board, or `qemu` to start the firmware in QEMU fed with the simulated
+    /// flight's raw device words (needs qemu-system-arm and the HIL image, see
+    /// firmware/README.md).
+    #[arg(long, value_name = "HOST:PORT|qemu")]
     firmware: Option<String>,
     /// Simulator scenario.
     #[arg(long, default_value = "circuit")]
@@ -160,6 +163,7 @@ fn demo(a: DemoArgs) -> anyhow::Result<()> {
         speed: a.speed,
         ..Default::default()
     };
+    uavnav_deploy::demo::preflight(&opts).map_err(anyhow::Error::msg)?;
     let hub = format!("tcp/127.0.0.1:{}", free_port()?);
     let bus_args = BusArgs {
         vehicle: opts.vehicle.clone(),
