@@ -209,7 +209,12 @@ impl BusArgs {
             // loaded 2-core machine (a few per 30 s at 1 kHz) with no network congestion at
             // all, only a busy CPU. 16 batches (the maximum) and 5 ms ride out scheduling
             // delays while still dropping, not blocking, under real congestion.
-            for prio in ["real_time", "interactive_high", "interactive_low", "data_high"] {
+            for prio in [
+                "real_time",
+                "interactive_high",
+                "interactive_low",
+                "data_high",
+            ] {
                 c.insert_json5(&format!("transport/link/tx/queue/size/{prio}"), "16")
                     .map_err(zerr)?;
             }
