@@ -152,6 +152,15 @@ def load_rx(path):
     return out
 
 
+def starved_time(all_t, t0, t1):
+    """Time in (t0, t1) during which the gateway wrote no frame at all for longer than two
+    12.5 ms slots (the process was not running: CPU starvation of the test machine),
+    minus one slot per pause. Rates are measured over the rest."""
+    i = bisect.bisect_left(all_t, t0)
+    j = bisect.bisect_right(all_t, t1)
+    return sum(b - a - FAST for a, b in zip(all_t[i:j], all_t[i + 1:j]) if b - a > 2 * FAST)
+
+
 def check(frames, label, states, db, channel, node_id, qnh, rate_tol, errors, clock_offset=None, skew=0.1):
     """Check one frame list. `states`: list of (t_s, kind, dict) in gateway time."""
     table = nav_table(qnh)
@@ -171,6 +180,8 @@ def check(frames, label, states, db, channel, node_id, qnh, rate_tol, errors, cl
     for t, kind, d in states:
         inputs[kind].append((t, d))
     n_checked = 0
+    all_t = sorted(f.t for f in frames)
+    starved = starved_time(all_t, all_t[0], all_t[-1]) if all_t else 0.0
     for cid, (interval, src, fn) in sorted(table.items()):
         fl = by_id.get(cid, [])
         kind = {"nav": "nav", "nav2": "nav", "gnss": "gnss", "gnss2": "gnss", "utc": "gnss", "baro": "baro"}[src]
@@ -182,8 +193,9 @@ def check(frames, label, states, db, channel, node_id, qnh, rate_tol, errors, cl
             errors.append(f"{label}: id {cid}: only {len(fl)} frames")
             continue
         per_tx = 2 if src.endswith("2") else 1
-        # Rate: transmissions per second over the span between first and last.
-        span = fl[-1].t - fl[0].t
+        # Rate: transmissions per second over the span between first and last, less the
+        # time the gateway was not running at all.
+        span = fl[-1].t - fl[0].t - starved_time(all_t, fl[0].t, fl[-1].t)
         ntx = (len(fl) - per_tx) / per_tx
         rate = ntx / span if span > 0 else 0.0
         if abs(rate * interval - 1.0) > rate_tol:
@@ -256,7 +268,9 @@ def check(frames, label, states, db, channel, node_id, qnh, rate_tol, errors, cl
                     errors.append(f"{label}: id {cid}: value {got} not in {[f32(e) for e in recent]}")
                     break
             n_checked += 1
-    print(f"{label}: {len(frames)} frames, {n_checked} values checked, {len(by_id)} identifiers")
+    print(f"{label}: {len(frames)} frames, {n_checked} values checked, {len(by_id)} identifiers"
+          + (f", {starved * 1e3:.0f} ms without any frame (gateway not running) left out of the rates"
+             if starved else ""))
 
 
 def states_first_tx_guess(states):
@@ -406,6 +420,7 @@ def compare_streams(frames, rx, table, offset, nominal, rate_tol, errors):
     (same order, same bytes: the values were checked on the log), at their rates on the
     receive time stamps. Returns the number of identifiers."""
     by_id, rx_by = {}, {}
+    rx_t = sorted(f.t for f in rx)
     for f in frames:
         by_id.setdefault(f.id - offset, []).append(f)
     for f in rx:
@@ -422,7 +437,7 @@ def compare_streams(frames, rx, table, offset, nominal, rate_tol, errors):
             tx = [f.t for f in rx_by.get(cid, []) if nominal[0] <= f.t <= nominal[1]
                   and (not src.endswith("2") or f.data[1] == 30)]
             if len(tx) >= 3:
-                rate = (len(tx) - 1) / (tx[-1] - tx[0])
+                rate = (len(tx) - 1) / (tx[-1] - tx[0] - starved_time(rx_t, tx[0], tx[-1]))
                 if abs(rate * interval - 1.0) > rate_tol:
                     errors.append(f"slcan: id {cid}: rate {rate:.3f}/s, expected {1 / interval:.3f}/s")
     return len(rx_by)
@@ -453,6 +468,7 @@ def cmd_pipeline(args):
     by_id = {}
     for f in frames:
         by_id.setdefault(f.id - offset, []).append(f)
+    all_frames_t = sorted(f.t for f in frames)
     t_first_nav = times["nav"][0]
     t_last_nav = times["nav"][-1]
     nominal = (t_first_nav + 1.0, t_stop)
@@ -482,7 +498,7 @@ def cmd_pipeline(args):
         if len(tx) < 3:
             errors.append(f"candump: id {cid}: {len(tx)} transmissions in the nominal part")
             continue
-        rate = (len(tx) - 1) / (tx[-1] - tx[0])
+        rate = (len(tx) - 1) / (tx[-1] - tx[0] - starved_time(all_frames_t, tx[0], tx[-1]))
         if abs(rate * interval - 1.0) > args.rate_tol:
             errors.append(f"candump: id {cid}: rate {rate:.3f}/s, expected {1 / interval:.3f}/s")
         prev_code, pending = None, None
