@@ -152,13 +152,16 @@ def load_rx(path):
     return out
 
 
-def starved_time(all_t, t0, t1):
-    """Time in (t0, t1) during which the gateway wrote no frame at all for longer than two
-    12.5 ms slots (the process was not running: CPU starvation of the test machine),
-    minus one slot per pause. Rates are measured over the rest."""
+def starved_time(all_t, t0, t1, interval=FAST):
+    """Time in (t0, t1) lost to pauses in which the gateway wrote no frame at all for
+    longer than two 12.5 ms slots and than `interval` (the process was not running: CPU
+    starvation of the test machine): the transmissions of an identifier with that
+    interval skipped in such a pause take (pause - interval). Rates are measured over
+    the rest."""
     i = bisect.bisect_left(all_t, t0)
     j = bisect.bisect_right(all_t, t1)
-    return sum(b - a - FAST for a, b in zip(all_t[i:j], all_t[i + 1:j]) if b - a > 2 * FAST)
+    return sum(b - a - interval for a, b in zip(all_t[i:j], all_t[i + 1:j])
+               if b - a > max(2 * FAST, interval))
 
 
 def check(frames, label, states, db, channel, node_id, qnh, rate_tol, errors, clock_offset=None, skew=0.1):
@@ -195,7 +198,7 @@ def check(frames, label, states, db, channel, node_id, qnh, rate_tol, errors, cl
         per_tx = 2 if src.endswith("2") else 1
         # Rate: transmissions per second over the span between first and last, less the
         # time the gateway was not running at all.
-        span = fl[-1].t - fl[0].t - starved_time(all_t, fl[0].t, fl[-1].t)
+        span = fl[-1].t - fl[0].t - starved_time(all_t, fl[0].t, fl[-1].t, interval)
         ntx = (len(fl) - per_tx) / per_tx
         rate = ntx / span if span > 0 else 0.0
         if abs(rate * interval - 1.0) > rate_tol:
@@ -415,12 +418,12 @@ def slot_grid(times, period, width=0.001):
     return o % period
 
 
-def compare_streams(frames, rx, table, offset, nominal, rate_tol, errors):
+def compare_streams(frames, rx, table, offset, nominal, rate_tol, errors, skip_rate=()):
     """python-can's slcan frames must equal the candump log frame for frame per identifier
     (same order, same bytes: the values were checked on the log), at their rates on the
     receive time stamps. Returns the number of identifiers."""
     by_id, rx_by = {}, {}
-    rx_t = sorted(f.t for f in rx)
+    log_t = sorted(f.t for f in frames)
     for f in frames:
         by_id.setdefault(f.id - offset, []).append(f)
     for f in rx:
@@ -432,12 +435,14 @@ def compare_streams(frames, rx, table, offset, nominal, rate_tol, errors):
             n = next((i for i, (x, y) in enumerate(zip(a, b)) if x != y), min(len(a), len(b)))
             errors.append(f"slcan: id {cid}: {len(b)} frames vs {len(a)} in the log, first difference at #{n}")
             continue
-        if cid in table:
+        if cid in table and cid not in skip_rate:
             interval, src = table[cid][0], table[cid][1]
             tx = [f.t for f in rx_by.get(cid, []) if nominal[0] <= f.t <= nominal[1]
                   and (not src.endswith("2") or f.data[1] == 30)]
             if len(tx) >= 3:
-                rate = (len(tx) - 1) / (tx[-1] - tx[0] - starved_time(rx_t, tx[0], tx[-1]))
+                # Less the time the gateway did not run (seen in the log: a held-up
+                # listener only delays its reception stamps, then reads a burst).
+                rate = (len(tx) - 1) / (tx[-1] - tx[0] - starved_time(log_t, tx[0], tx[-1], interval))
                 if abs(rate * interval - 1.0) > rate_tol:
                     errors.append(f"slcan: id {cid}: rate {rate:.3f}/s, expected {1 / interval:.3f}/s")
     return len(rx_by)
@@ -455,9 +460,29 @@ def cmd_pipeline(args):
             for kind in inputs:
                 if kind in d:
                     inputs[kind].append((d["t"], d[kind]))
+    # Order by sensor time. `times` (recorded arrival, made monotonic) bounds how old the
+    # gateway's state can be; `early` bounds how new: the recorder itself can be held up
+    # (its arrival stamps then lag), so a state is taken as available from sensor time +
+    # the smallest pipeline latency seen within 2 s (the simulator runs in real time).
+    early = {}
     for kind in inputs:
-        inputs[kind].sort(key=lambda x: x[0])
-    times = {k: [t for t, _ in v] for k, v in inputs.items()}
+        inputs[kind].sort(key=lambda x: (x[1].get("t_us", 0), x[0]))
+        lat = [t - d.get("t_us", 0) / 1e6 for t, d in inputs[kind]]
+        tus = [d.get("t_us", 0) / 1e6 for _, d in inputs[kind]]
+        e, lo = [], 0
+        for i in range(len(lat)):
+            while tus[lo] < tus[i] - 2.0:
+                lo += 1
+            hi = bisect.bisect_right(tus, tus[i] + 2.0)
+            e.append(min(inputs[kind][i][0], tus[i] + min(lat[lo:hi])))
+        early[kind] = e
+    times = {}
+    for k, v in inputs.items():
+        m, out = -1e300, []
+        for t, _ in v:
+            m = max(m, t)
+            out.append(m)
+        times[k] = out
     channel, node_id, qnh = meta["channel"], meta["node_id"], meta.get("qnh_hpa")
     t_kill, t_stop = meta["t_kill"], meta["t_stop"]
     D = args.skew
@@ -498,8 +523,14 @@ def cmd_pipeline(args):
         if len(tx) < 3:
             errors.append(f"candump: id {cid}: {len(tx)} transmissions in the nominal part")
             continue
-        rate = (len(tx) - 1) / (tx[-1] - tx[0] - starved_time(all_frames_t, tx[0], tx[-1]))
-        if abs(rate * interval - 1.0) > args.rate_tol:
+        rate = (len(tx) - 1) / (tx[-1] - tx[0] - starved_time(all_frames_t, tx[0], tx[-1], interval))
+        partial = cid == 1069 and not all(n.get("mag_earth_ut") for t, n in inputs["nav"]
+                                          if nominal[0] <= t <= nominal[1])
+        if partial:
+            # 1069 exists only while the selected estimator estimates the Earth field.
+            print(f"candump: id 1069 at {rate:.3f}/s: the selected estimator had no Earth field "
+                  f"for part of the run, rate not checked")
+        elif abs(rate * interval - 1.0) > args.rate_tol:
             errors.append(f"candump: id {cid}: rate {rate:.3f}/s, expected {1 / interval:.3f}/s")
         prev_code, pending = None, None
         stale_s, timeout_s = AGES[kind]
@@ -536,14 +567,18 @@ def cmd_pipeline(args):
             # the last one this recorder saw more than D (+ a stall of the gateway just
             # before the frame) earlier, and every one it saw within +D (D bounds the
             # arrival skew between the two subscribers while both run).
+            # The value may come from a state up to --value-skew older (the gateway's input
+            # path can be held up while its sender runs); the median check below keeps
+            # that the exception.
             g = stall[id(f)]
-            j1 = bisect.bisect_right(ts, f.t + D) - 1
-            j0 = max(bisect.bisect_left(ts, f.t - D - g) - 1, 0)
+            j1 = bisect.bisect_right(early[kind], f.t + D) - 1
+            j0 = max(bisect.bisect_left(ts, f.t - max(D, args.value_skew) - g) - 1, 0)
+            js = max(bisect.bisect_left(ts, f.t - D - g) - 1, 0)
             if j1 < 0:
                 errors.append(f"candump: id {cid}: frame at {f.t:.4f} before any input")
                 break
             newest_age = f.t - ts[j1]
-            oldest_age = f.t - ts[j0]
+            oldest_age = f.t - ts[js]
             if newest_age - D > timeout_s:
                 errors.append(f"candump: id {cid}: sent {newest_age:.3f} s after the last input (timeout {timeout_s} s)")
                 break
@@ -680,7 +715,9 @@ def cmd_pipeline(args):
 
     # slcan: python-can's frames equal the candump log, per identifier, in order.
     rx = load_rx(args.slcan_rx)
-    n_ids = compare_streams(frames, rx, table, offset, nominal, args.rate_tol, errors)
+    mag_partial = not all(n.get("mag_earth_ut") for t, n in inputs["nav"] if nominal[0] <= t <= nominal[1])
+    n_ids = compare_streams(frames, rx, table, offset, nominal, args.rate_tol, errors,
+                            skip_rate=(1069,) if mag_partial else ())
     print(f"slcan: {len(rx)} frames received by python-can, equal to the log for {n_ids} identifiers")
 
     for e in errors[:60]:
@@ -713,6 +750,8 @@ def main():
     pl.add_argument("--rate-tol", type=float, default=0.05)
     pl.add_argument("--skew", type=float, default=0.04,
                     help="bound on the arrival-time difference between the recorder and the gateway, s")
+    pl.add_argument("--value-skew", type=float, default=0.1,
+                    help="a value may come from a state recorded up to this long before the frame, s")
     pl.add_argument("--max-median-skew", type=float, default=0.005,
                     help="the median skew of the matches must not exceed this, s")
     a = ap.parse_args()
