@@ -22,7 +22,9 @@ pub struct EskfParams {
     pub gnss_delay_s: f64,
     /// Gyro white noise (angle random walk), rad/s/√Hz. ADXRS453: 0.9 °/√h.
     pub gyro_noise: f64,
-    /// Accelerometer white noise (velocity random walk), m/s²/√Hz. FXOS8700: 99 µg/√Hz.
+    /// Accelerometer white noise (velocity random walk), m/s²/√Hz. Default 0.01
+    /// (≈ 1 mg/√Hz): ten times the FXOS8700 data-sheet 99 µg/√Hz, which leaves out the
+    /// engine vibration the sensor sees in flight (EQUATIONS.md §10).
     pub accel_noise: f64,
     /// Gyro bias random walk, rad/s/√s (16 °/h bias stability reached in ≈ 400 s).
     pub gyro_bias_rw: f64,
@@ -131,8 +133,8 @@ impl Default for EskfParams {
             gnss_delay_s: 0.0,
             // 0.9 °/√h = 0.015 °/√s.
             gyro_noise: 0.9_f64.to_radians() / 60.0,
-            // 99 µg/√Hz.
-            accel_noise: 99e-6 * 9.806_65,
+            // FXOS8700 99 µg/√Hz plus vibration (EQUATIONS.md §10).
+            accel_noise: 0.01,
             gyro_bias_rw: 16.0_f64.to_radians() / 3600.0 / 20.0,
             accel_bias_rw: 2e-4,
             baro_offset_rw: 0.05,
