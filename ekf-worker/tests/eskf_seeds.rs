@@ -127,3 +127,33 @@ fn uncalibrated_sensors() {
         );
     }
 }
+
+/// 51 GNSS outages of 30 s spread over the three calibrated flights (starts 200 + 45·k s,
+/// k = 0…16, up to nine per run with 60 s of GNSS between them): a single outage per seed
+/// ranks estimators poorly (EQUATIONS.md §10), this set pins the typical dead-reckoning
+/// error (7.3 m RMS, 17.4 m max here; `ekf-worker replay` on the same flights with one
+/// more outage per seed 7.4 / 17.3 m, PX4 EKF2 10.2 / 21.5 m).
+#[test]
+fn spread_outages_calibrated() {
+    let mut ends = Vec::new();
+    for seed in [1u64, 2, 3] {
+        for first in [200.0, 245.0] {
+            let at: Vec<(f64, f64)> = (0..9)
+                .map(|k| (first + 90.0 * k as f64, 30.0))
+                .filter(|(a, d)| a + d < 990.0)
+                .collect();
+            let st = run_with(circuit(seed), EskfParams::default(), &at, 60.0, true);
+            assert!(st.valid_at_end, "seed {seed}: {}", st.report(""));
+            ends.extend(st.outage_end_h.iter().copied());
+        }
+    }
+    let n = ends.len() as f64;
+    let rms = (ends.iter().map(|e| e * e).sum::<f64>() / n).sqrt();
+    let max = ends.iter().copied().fold(0.0f64, f64::max);
+    eprintln!(
+        "{} outages of 30 s: end error {rms:.2} m RMS, {max:.2} m max: {ends:.1?}",
+        ends.len()
+    );
+    assert!(ends.iter().all(|e| e.is_finite()), "{ends:?}");
+    assert!(rms <= 11.0 && max <= 25.0, "rms {rms} max {max}: {ends:?}");
+}

@@ -180,7 +180,7 @@ pub fn run_with(
                 let e_d = -(s.height_m - tr.h_m);
                 let e_h = e_n.hypot(e_e);
                 for (i, (a, d)) in outages.iter().enumerate() {
-                    if t < a + d && t + 0.1 >= a + d {
+                    if t < a + d && t + 0.1 + 1e-6 >= a + d {
                         st.outage_end_h[i] = e_h;
                     }
                 }
