@@ -33,10 +33,11 @@ use common::msg::{
 use common::slcan::{Bitrate, Command as Slcan};
 use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use support::{pty, relink, Adapter};
+use testkit::{dump_logs, free_port, zenoh_bin, Procs};
 
 const NODE_ID: u8 = 7;
 const QNH_HPA: f64 = 1020.0;
@@ -52,16 +53,6 @@ fn skip(why: &str) {
     eprintln!("SKIPPED: {why} (set UAVNAV_REQUIRE_PY=1 to make this an error)");
 }
 
-fn bin_dir() -> PathBuf {
-    match std::env::var_os("UAVNAV_BIN_DIR") {
-        Some(d) => PathBuf::from(d),
-        None => Path::new(env!("CARGO_BIN_EXE_can-gateway"))
-            .parent()
-            .unwrap()
-            .to_path_buf(),
-    }
-}
-
 fn python_available() -> bool {
     Command::new("python3")
         .args(["-c", "import can, cantools, serial"])
@@ -73,14 +64,6 @@ fn python_available() -> bool {
 
 fn py_script() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/py/check_can.py")
-}
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
 }
 
 /// Wall clock (Unix s) of a monotonic instant, through one reference pair taken at start —
@@ -110,78 +93,6 @@ impl Clock {
     }
 }
 
-struct Procs(Vec<(String, Child)>);
-
-impl Procs {
-    fn spawn(&mut self, name: &str, exe: &Path, args: &[String], dir: &Path) {
-        let log = std::fs::File::create(dir.join(format!("{name}.log"))).unwrap();
-        let child = Command::new(exe)
-            .args(args)
-            .env("RUST_LOG", "info,zenoh=warn")
-            .stdin(Stdio::null())
-            .stdout(log.try_clone().unwrap())
-            .stderr(log)
-            .spawn()
-            .unwrap_or_else(|e| panic!("{}: {e}", exe.display()));
-        self.0.push((name.into(), child));
-    }
-    fn signal(&mut self, name: &str, sig: nix::sys::signal::Signal) {
-        let (_, c) = self.0.iter().find(|(n, _)| n == name).unwrap();
-        nix::sys::signal::kill(nix::unistd::Pid::from_raw(c.id() as i32), sig).unwrap();
-    }
-    /// SIGKILL and reap.
-    fn kill(&mut self, name: &str) {
-        if let Some(i) = self.0.iter().position(|(n, _)| n == name) {
-            let (_, mut c) = self.0.remove(i);
-            let _ = c.kill();
-            let _ = c.wait();
-        }
-    }
-    /// The first process that has exited, with its status.
-    fn exited(&mut self) -> Option<String> {
-        self.0.iter_mut().find_map(|(n, c)| {
-            c.try_wait()
-                .ok()
-                .flatten()
-                .map(|st| format!("{n} exited ({st})"))
-        })
-    }
-    fn wait(&mut self, name: &str, timeout: Duration) -> Option<std::process::ExitStatus> {
-        let i = self.0.iter().position(|(n, _)| n == name)?;
-        let t0 = Instant::now();
-        while t0.elapsed() < timeout {
-            if let Ok(Some(st)) = self.0[i].1.try_wait() {
-                self.0.remove(i);
-                return Some(st);
-            }
-            std::thread::sleep(Duration::from_millis(20));
-        }
-        None
-    }
-}
-
-impl Drop for Procs {
-    fn drop(&mut self) {
-        for (_, c) in &mut self.0 {
-            let _ = c.kill();
-            let _ = c.wait();
-        }
-    }
-}
-
-fn dump_logs(dir: &Path) {
-    for e in std::fs::read_dir(dir).unwrap().flatten() {
-        if e.path().extension().is_some_and(|x| x == "log") && !e.path().ends_with("out.log") {
-            let t = std::fs::read_to_string(e.path()).unwrap_or_default();
-            let tail: Vec<_> = t.lines().rev().take(12).collect();
-            eprintln!("---- {}", e.path().display());
-            for l in tail.into_iter().rev() {
-                eprintln!("{l}");
-            }
-        }
-    }
-}
-
 /// What the test's own subscribers saw.
 #[derive(Default)]
 struct Seen {
@@ -204,9 +115,9 @@ fn wait_for(
 ) {
     let t0 = Instant::now();
     while !f() {
-        if let Some(dead) = procs.exited() {
+        if let Some((name, st)) = procs.exited() {
             dump_logs(dir);
-            panic!("{dead} while waiting for {what}");
+            panic!("{name} exited ({st}) while waiting for {what}");
         }
         if t0.elapsed() > timeout {
             dump_logs(dir);
@@ -219,37 +130,15 @@ fn wait_for(
 #[test]
 fn simulator_pipeline_gateway_python() {
     let t_test = Instant::now();
-    let bins = bin_dir();
-    let sp = bins.join("sensor-publisher");
-    let ekf = bins.join("ekf-worker");
     let gw = PathBuf::from(env!("CARGO_BIN_EXE_can-gateway"));
-    if !sp.exists() || !ekf.exists() {
-        skip(&format!(
-            "{} or {} not built (cargo build -p sensor-publisher -p ekf-worker, or set UAVNAV_BIN_DIR)",
-            sp.display(),
-            ekf.display()
-        ));
-        return;
-    }
-    // A build without the `zenoh` feature lacks the pipeline commands.
-    let help = |exe: &Path| -> String {
-        Command::new(exe)
-            .arg("--help")
-            .output()
-            .map(|o| String::from_utf8_lossy(&o.stdout).into_owned())
-            .unwrap_or_default()
+    // Both must be Zenoh builds beside this test (or in UAVNAV_BIN_DIR).
+    let (sp, ekf) = match (zenoh_bin("sensor-publisher"), zenoh_bin("ekf-worker")) {
+        (Ok(sp), Ok(ekf)) => (sp, ekf),
+        (Err(e), _) | (_, Err(e)) => {
+            skip(&e);
+            return;
+        }
     };
-    let ekf_help = help(&ekf);
-    let has_pipeline = ekf_help.contains("run") && ekf_help.contains("select");
-    if !has_pipeline || !help(&sp).contains("--connect") {
-        skip(&format!(
-            "{} / {} built without the `zenoh` feature (no `run`/`select`/`--connect`): \
-             cargo build -p sensor-publisher -p ekf-worker",
-            ekf.display(),
-            sp.display()
-        ));
-        return;
-    }
     if !python_available() {
         skip("python3 with python-can, cantools and pyserial not available (pip install python-can cantools pyserial)");
         return;
@@ -391,7 +280,7 @@ fn simulator_pipeline_gateway_python() {
             hub.clone(),
         ]);
     };
-    let mut procs = Procs(Vec::new());
+    let mut procs = Procs::new();
     let candump = d.join("out.log");
     let mut a: Vec<String> = vec!["--slcan".into(), link.display().to_string()];
     a.extend(["--candump".into(), candump.display().to_string()]);
@@ -459,8 +348,8 @@ fn simulator_pipeline_gateway_python() {
 
     // Stop the gateway (SIGINT: it flushes its log), then the listener.
     procs.signal("can-gateway", nix::sys::signal::Signal::SIGINT);
-    let st = procs.wait("can-gateway", Duration::from_secs(10));
-    assert!(st.is_some_and(|s| s.success()), "gateway exit {st:?}");
+    let st = procs.wait_exit("can-gateway", Duration::from_secs(10));
+    assert!(st.success(), "gateway exit {st}");
     std::thread::sleep(Duration::from_millis(300));
     nix::sys::signal::kill(
         nix::unistd::Pid::from_raw(listener.id() as i32),

@@ -35,9 +35,9 @@
 
 use std::collections::BTreeMap;
 use std::io::Write;
-use std::net::{TcpListener, TcpStream};
+use std::net::TcpStream;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -46,6 +46,7 @@ use ::common::ibl::{Assembled, IblAssembler, IblDecoder};
 use ::common::msg::{Heartbeat, LinkStats, NavState, SolutionStatus};
 use ekf_worker::estimator::{Estimator, ParamValue};
 use sensor_publisher::sim::{self, ScenarioConfig, ScenarioKind, SimEvent, Simulation};
+use testkit::{free_port, wait_for, zenoh_bin, Procs};
 use uavnav_firmware::app::AppConfig;
 use uavnav_firmware::hil::{handle_record, hil_app, Decoder, HilStats};
 
@@ -101,14 +102,6 @@ const VEHICLE: &str = "qemu-pipe";
 const WORKER_ID: &str = "eskf-board";
 const PUBLISHER_NODE: &str = "board";
 
-struct Kill(Child);
-impl Drop for Kill {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
 fn have_qemu() -> bool {
     Command::new("qemu-system-arm")
         .arg("--version")
@@ -149,48 +142,6 @@ fn firmware_elf() -> PathBuf {
         .expect("run cargo");
     assert!(st.success(), "firmware build failed");
     target_dir.join("thumbv7em-none-eabihf/release/board")
-}
-
-/// `name` from `UAVNAV_BIN_DIR`, or the profile directory of this test binary
-/// (`target/<profile>/deps/qemu_pipeline-…` → `target/<profile>/name`), checked to be
-/// built with Zenoh (`probe` is a command line whose help must mention `--connect`).
-fn sibling_binary(name: &str, probe: &[&str]) -> PathBuf {
-    let dir = match std::env::var_os("UAVNAV_BIN_DIR") {
-        Some(d) => PathBuf::from(d),
-        None => std::env::current_exe()
-            .ok()
-            .and_then(|e| e.parent()?.parent().map(Path::to_path_buf))
-            .expect("locate the target directory"),
-    };
-    let p = dir.join(name);
-    assert!(
-        p.is_file(),
-        "{} not found: this test runs the real `{name}` binary. Build it first \
-         (`cargo build -p sensor-publisher -p ekf-worker`; `cargo test --workspace` does) \
-         or point UAVNAV_BIN_DIR at the directory holding it",
-        p.display()
-    );
-    let help = Command::new(&p)
-        .args(probe)
-        .output()
-        .map(|o| String::from_utf8_lossy(&o.stdout).into_owned())
-        .unwrap_or_default();
-    assert!(
-        help.contains("--connect"),
-        "{} was built without Zenoh (`{name} {}` has no `--connect`): rebuild it with its \
-         default features (`cargo build -p {name}`)",
-        p.display(),
-        probe.join(" ")
-    );
-    p
-}
-
-fn free_port() -> u16 {
-    TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
 }
 
 fn config() -> ScenarioConfig {
@@ -436,43 +387,6 @@ fn print_diff(what: &str, d: &Diff) {
     );
 }
 
-fn spawn(dir: &Path, name: &'static str, exe: &Path, args: &[String]) -> Kill {
-    let log = std::fs::File::create(dir.join(format!("{name}.log"))).unwrap();
-    let child = Command::new(exe)
-        .args(args)
-        .env("RUST_LOG", "info,zenoh=warn")
-        .stdin(Stdio::null())
-        .stdout(log.try_clone().unwrap())
-        .stderr(log)
-        .spawn()
-        .unwrap_or_else(|e| panic!("start {}: {e}", exe.display()));
-    Kill(child)
-}
-
-fn dump_logs(dir: &Path) {
-    if let Ok(rd) = std::fs::read_dir(dir) {
-        for e in rd.flatten() {
-            let t = std::fs::read_to_string(e.path()).unwrap_or_default();
-            let tail: Vec<_> = t.lines().rev().take(20).collect();
-            eprintln!("---- {} (last lines)", e.path().display());
-            for l in tail.into_iter().rev() {
-                eprintln!("{l}");
-            }
-        }
-    }
-}
-
-fn wait_for(dir: &Path, what: &str, timeout: Duration, mut f: impl FnMut() -> bool) {
-    let t0 = Instant::now();
-    while !f() {
-        if t0.elapsed() > timeout {
-            dump_logs(dir);
-            panic!("timed out after {timeout:?} waiting for {what}");
-        }
-        std::thread::sleep(Duration::from_millis(50));
-    }
-}
-
 fn connect_retry(port: u16, timeout: Duration) -> TcpStream {
     let t0 = Instant::now();
     loop {
@@ -496,8 +410,8 @@ fn qemu_board_through_publisher_and_worker_matches_host_path() {
         eprintln!("qemu-system-arm not installed: QEMU pipeline test skipped");
         return;
     }
-    let publisher = sibling_binary("sensor-publisher", &["--help"]);
-    let worker = sibling_binary("ekf-worker", &["run", "--help"]);
+    let publisher = zenoh_bin("sensor-publisher").unwrap_or_else(|e| panic!("{e}"));
+    let worker = zenoh_bin("ekf-worker").unwrap_or_else(|e| panic!("{e}"));
     let elf = firmware_elf();
     let t_test = Instant::now();
 
@@ -572,8 +486,8 @@ fn qemu_board_through_publisher_and_worker_matches_host_path() {
         v
     };
     let s = |x: &str| x.to_string();
-    let _worker = spawn(
-        &dir,
+    let mut procs = Procs::new();
+    procs.spawn(
         "ekf-worker",
         &worker,
         &bus_args(vec![
@@ -585,23 +499,26 @@ fn qemu_board_through_publisher_and_worker_matches_host_path() {
             s("--param"),
             format!("gnss_delay_s={GNSS_DELAY_S}"),
         ]),
+        &dir,
     );
     // The board: IBL (USART1) waits for its reader, so no frame goes out unread.
-    let qemu_log = std::fs::File::create(dir.join("qemu.log")).unwrap();
-    let _qemu = Kill(
-        Command::new("qemu-system-arm")
-            .args(["-M", "netduinoplus2", "-nographic", "-monitor", "none"])
-            .arg("-kernel")
-            .arg(&elf)
-            .arg("-serial")
-            .arg(format!("tcp:127.0.0.1:{p_ibl},server=on,wait=on"))
-            .arg("-serial")
-            .arg(format!("tcp:127.0.0.1:{p_hil},server=on,wait=off"))
-            .stdin(Stdio::null())
-            .stdout(qemu_log.try_clone().unwrap())
-            .stderr(qemu_log)
-            .spawn()
-            .expect("start qemu"),
+    procs.spawn(
+        "qemu",
+        Path::new("qemu-system-arm"),
+        &[
+            s("-M"),
+            s("netduinoplus2"),
+            s("-nographic"),
+            s("-monitor"),
+            s("none"),
+            s("-kernel"),
+            elf.display().to_string(),
+            s("-serial"),
+            format!("tcp:127.0.0.1:{p_ibl},server=on,wait=on"),
+            s("-serial"),
+            format!("tcp:127.0.0.1:{p_hil},server=on,wait=off"),
+        ],
+        &dir,
     );
     // Let QEMU listen before the publisher's first connection attempt.
     wait_for(
@@ -613,8 +530,7 @@ fn qemu_board_through_publisher_and_worker_matches_host_path() {
                 .is_ok_and(|t| t.contains("waiting for connection"))
         },
     );
-    let _publisher = spawn(
-        &dir,
+    procs.spawn(
         "sensor-publisher",
         &publisher,
         &bus_args(vec![
@@ -623,6 +539,7 @@ fn qemu_board_through_publisher_and_worker_matches_host_path() {
             s("--node"),
             s(PUBLISHER_NODE),
         ]),
+        &dir,
     );
     // Worker up (answers its status query) and publisher connected to the board.
     let status_key = bus.keys().cmd(WORKER_ID, "status");

@@ -7,8 +7,7 @@
 
 use std::io::{Read, Write};
 use std::net::TcpStream;
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command as Proc, Stdio};
+use std::path::Path;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -18,48 +17,7 @@ use common::msg::{name, HealthState, NavState, NodeRole, SolutionStatus};
 use ground_station::command::{self, Command, CommandGate};
 use ground_station::monitor::{serve_with_commands, MonitorState};
 use serde_json::{json, Value};
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
-fn sibling_bin(name: &str) -> PathBuf {
-    // `UAVNAV_BIN_DIR` overrides the directory (a copy of the binaries, when the target
-    // directory is shared with builds of other feature sets).
-    let dir = match std::env::var_os("UAVNAV_BIN_DIR") {
-        Some(d) => PathBuf::from(d),
-        None => {
-            let exe = std::env::current_exe().unwrap();
-            exe.parent().and_then(Path::parent).unwrap().to_path_buf()
-        }
-    };
-    let p = dir.join(name);
-    assert!(
-        p.exists(),
-        "{} is missing: build it first with `cargo build -p sensor-publisher -p ekf-worker`",
-        p.display()
-    );
-    let help = Proc::new(&p).arg("--help").output().unwrap();
-    let help = String::from_utf8_lossy(&help.stdout);
-    assert!(
-        !name.contains("ekf-worker") || (help.contains("run") && help.contains("select")),
-        "{} was built without its `zenoh` feature (no `run`/`select`): rebuild it with `cargo build -p ekf-worker`",
-        p.display()
-    );
-    p
-}
-
-struct Kill(Child);
-impl Drop for Kill {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
+use testkit::{free_port, zenoh_bin, Procs};
 
 fn http(addr: std::net::SocketAddr, method: &str, path: &str, body: &Value) -> (u16, Value) {
     let b = body.to_string();
@@ -107,16 +65,13 @@ fn web_commands_are_refused_until_unlocked_then_reach_the_selector() {
         }))
         .unwrap();
     let dir = tempfile::tempdir().unwrap();
-    let log = std::fs::File::create(dir.path().join("selector.log")).unwrap();
-    let _selector = Kill(
-        Proc::new(sibling_bin("ekf-worker"))
-            .args(["select", "--mode", "client", "--connect", &ep])
-            .env("RUST_LOG", "info,zenoh=warn")
-            .stdin(Stdio::null())
-            .stdout(log.try_clone().unwrap())
-            .stderr(log)
-            .spawn()
-            .unwrap(),
+    let mut procs = Procs::new();
+    let selector = zenoh_bin("ekf-worker").unwrap_or_else(|e| panic!("{e}"));
+    procs.spawn(
+        "selector",
+        &selector,
+        &["select", "--mode", "client", "--connect", &ep],
+        dir.path(),
     );
     // Two candidates publishing solutions (the selector learns them from nav/<id>), with
     // the liveliness tokens and heartbeats a worker has.

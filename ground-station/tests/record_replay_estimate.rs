@@ -32,7 +32,6 @@
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -41,91 +40,7 @@ use common::msg::{BaroSample, GnssFix, ImuSample, MagSample, NavState};
 use common::replay::ReplayRecord;
 use common::wire::{self, HEADER_LEN};
 use ground_station::mcap_io::{self, Recorded};
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
-/// A binary of another package in this target directory (`target/debug/deps/<test>` →
-/// `target/debug/<name>`).
-fn sibling_bin(name: &str) -> PathBuf {
-    // `UAVNAV_BIN_DIR` overrides the directory (a copy of the binaries, when the target
-    // directory is shared with builds of other feature sets).
-    let dir = match std::env::var_os("UAVNAV_BIN_DIR") {
-        Some(d) => PathBuf::from(d),
-        None => {
-            let exe = std::env::current_exe().unwrap();
-            exe.parent().and_then(Path::parent).unwrap().to_path_buf()
-        }
-    };
-    let p = dir.join(name);
-    assert!(
-        p.exists(),
-        "{} is missing: build it first with `cargo build -p sensor-publisher -p ekf-worker`",
-        p.display()
-    );
-    let help = Command::new(&p).arg("--help").output().unwrap();
-    let help = String::from_utf8_lossy(&help.stdout);
-    assert!(
-        !name.contains("ekf-worker") || (help.contains("run") && help.contains("select")),
-        "{} was built without its `zenoh` feature (no `run`/`select`): rebuild it with `cargo build -p ekf-worker`",
-        p.display()
-    );
-    p
-}
-
-/// Child processes, killed (by their own pid) when the test ends.
-struct Procs(Vec<(String, Child)>);
-
-impl Procs {
-    fn spawn(&mut self, name: &str, exe: &Path, args: &[&str], log_dir: &Path) {
-        let log = std::fs::File::create(log_dir.join(format!("{name}.log"))).unwrap();
-        let c = Command::new(exe)
-            .args(args)
-            .env("RUST_LOG", "info,zenoh=warn")
-            .stdin(Stdio::null())
-            .stdout(log.try_clone().unwrap())
-            .stderr(log)
-            .spawn()
-            .unwrap_or_else(|e| panic!("cannot start {}: {e}", exe.display()));
-        self.0.push((name.into(), c));
-    }
-    fn child(&mut self, name: &str) -> &mut Child {
-        &mut self.0.iter_mut().find(|(n, _)| n == name).unwrap().1
-    }
-    fn wait_exit(&mut self, name: &str, timeout: Duration) -> std::process::ExitStatus {
-        let t0 = Instant::now();
-        loop {
-            if let Some(s) = self.child(name).try_wait().unwrap() {
-                return s;
-            }
-            assert!(t0.elapsed() < timeout, "{name} did not exit in {timeout:?}");
-            std::thread::sleep(Duration::from_millis(50));
-        }
-    }
-    fn interrupt(&mut self, name: &str) {
-        let pid = self.child(name).id().to_string();
-        let ok = Command::new("kill")
-            .args(["-INT", &pid])
-            .status()
-            .unwrap()
-            .success();
-        assert!(ok, "kill -INT {pid} failed");
-    }
-}
-
-impl Drop for Procs {
-    fn drop(&mut self) {
-        for (_, c) in &mut self.0 {
-            let _ = c.kill();
-            let _ = c.wait();
-        }
-    }
-}
+use testkit::{free_port, zenoh_bin, Procs, Signal};
 
 fn log_of(dir: &Path, name: &str) -> String {
     std::fs::read_to_string(dir.join(format!("{name}.log"))).unwrap_or_default()
@@ -225,8 +140,8 @@ fn recorded_raw_topics_reproduce_the_live_estimates_bit_for_bit() {
 
 fn attempt() -> Result<(), String> {
     let t_test = Instant::now();
-    let publisher = sibling_bin("sensor-publisher");
-    let worker = sibling_bin("ekf-worker");
+    let publisher = zenoh_bin("sensor-publisher").unwrap_or_else(|e| panic!("{e}"));
+    let worker = zenoh_bin("ekf-worker").unwrap_or_else(|e| panic!("{e}"));
     let ground = PathBuf::from(env!("CARGO_BIN_EXE_uavnav-ground"));
     let dir = tempfile::tempdir().unwrap();
     let rt = tokio::runtime::Builder::new_multi_thread()
@@ -250,7 +165,7 @@ fn attempt() -> Result<(), String> {
         }))
         .unwrap();
     let client = ["--mode", "client", "--connect", ep.as_str()];
-    let mut procs = Procs(Vec::new());
+    let mut procs = Procs::new();
     let workers = [("eskf", "eskf-a"), ("thesis", "thesis-a")];
     for (variant, id) in workers {
         // 50 solutions per second of sensor time (fewer messages for the recorder).
@@ -313,7 +228,7 @@ fn attempt() -> Result<(), String> {
         let v = r.into_iter().find_map(|(_, v)| v.ok()).expect("status");
         status.insert(id, v);
     }
-    procs.interrupt("recorder");
+    procs.signal("recorder", Signal::SIGINT);
     let st = procs.wait_exit("recorder", Duration::from_secs(20));
     assert!(st.success(), "{}", log_of(dir.path(), "recorder"));
 

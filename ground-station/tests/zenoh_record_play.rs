@@ -11,14 +11,7 @@ use common::keys::RawTopic;
 use common::msg::{ClipFlags, FixType, GnssFix, ImuData, ImuSample};
 use common::replay::ReplayRecord;
 use ground_station::{live, mcap_io};
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
+use testkit::free_port;
 
 fn imu(i: u64) -> ImuSample {
     ImuSample {

@@ -3,7 +3,6 @@
 #![allow(dead_code)]
 
 use std::path::PathBuf;
-use std::process::{Child, Command, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
@@ -27,20 +26,12 @@ pub struct Rig {
     pub bus: Bus,
     pub hub: String,
     pub dir: tempfile::TempDir,
-    pub procs: Vec<(String, Child)>,
+    pub procs: testkit::Procs,
     pub seen: Arc<Mutex<Vec<Seen>>>,
     stop: Arc<AtomicBool>,
     feeder: Option<JoinHandle<()>>,
     _sub: Vec<Box<dyn Send>>,
     pub vehicle: String,
-}
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
 }
 
 pub fn exe() -> PathBuf {
@@ -56,7 +47,7 @@ impl Rig {
             .enable_all()
             .build()
             .unwrap();
-        let hub = format!("tcp/127.0.0.1:{}", free_port());
+        let hub = format!("tcp/127.0.0.1:{}", testkit::free_port());
         let bus = rt
             .block_on(Bus::open(&BusArgs {
                 vehicle: vehicle.into(),
@@ -85,7 +76,7 @@ impl Rig {
             bus,
             hub,
             dir: tempfile::tempdir().unwrap(),
-            procs: Vec::new(),
+            procs: testkit::Procs::new(),
             seen,
             stop,
             feeder,
@@ -187,46 +178,22 @@ impl Rig {
 
     /// Start `ekf-worker ARGS… <bus options>` as process `name`.
     pub fn spawn(&mut self, name: &str, args: &[&str]) {
-        let log = std::fs::File::options()
-            .create(true)
-            .append(true)
-            .open(self.dir.path().join(format!("{name}.log")))
-            .unwrap();
-        let child = Command::new(exe())
-            .args(args)
-            .args(self.bus_args())
-            .env("RUST_LOG", "info,zenoh=warn")
-            .stdin(Stdio::null())
-            .stdout(log.try_clone().unwrap())
-            .stderr(log)
-            .spawn()
-            .unwrap();
-        self.procs.push((name.into(), child));
+        let mut all: Vec<String> = args.iter().map(|a| a.to_string()).collect();
+        all.extend(self.bus_args());
+        self.procs.spawn(name, &exe(), &all, self.dir.path());
     }
 
     pub fn spawn_worker(&mut self, id: &str) {
         self.spawn(id, &["run", "--variant", "thesis", "--id", id]);
     }
 
-    pub fn pid(&self, name: &str) -> Option<i32> {
-        self.procs
-            .iter()
-            .find(|(n, _)| n == name)
-            .map(|(_, c)| c.id() as i32)
-    }
-
     pub fn signal(&self, name: &str, sig: nix::sys::signal::Signal) {
-        let pid = self.pid(name).expect("no such process");
-        nix::sys::signal::kill(nix::unistd::Pid::from_raw(pid), sig).unwrap();
+        self.procs.signal(name, sig);
     }
 
     /// SIGKILL `name` and reap it.
     pub fn kill(&mut self, name: &str) {
-        if let Some(i) = self.procs.iter().position(|(n, _)| n == name) {
-            let (_, mut c) = self.procs.remove(i);
-            let _ = c.kill();
-            let _ = c.wait();
-        }
+        self.procs.kill(name);
     }
 
     /// Query a JSON command; `None` on no reply / error.
@@ -299,14 +266,6 @@ impl Rig {
 impl Drop for Rig {
     fn drop(&mut self) {
         self.stop.store(true, Ordering::Relaxed);
-        for (_, c) in &mut self.procs {
-            let _ = nix::sys::signal::kill(
-                nix::unistd::Pid::from_raw(c.id() as i32),
-                nix::sys::signal::Signal::SIGCONT,
-            );
-            let _ = c.kill();
-            let _ = c.wait();
-        }
         if let Some(f) = self.feeder.take() {
             let _ = f.join();
         }
