@@ -5,7 +5,7 @@
 use common::msg::GnssFix;
 use nalgebra::Vector3;
 
-use super::fuse::{self, ErrVec, HRow, GP, POS, TH, VEL};
+use super::fuse::{self, ErrVec, HRow, BH, GP, POS, TH, VEL};
 use super::{skew, Eskf, GnssMeas, Ratio, YawSource};
 use crate::estimator::InputError;
 use common::geo::CurvilinearNed as Origin;
@@ -104,6 +104,45 @@ impl Eskf {
         Ok(())
     }
 
+    /// Covariance of position, GNSS error and barometer offset after the state was
+    /// reset to a fix (`p̂ = z − R l`, `ê_g = 0`, `b̂_h` shifted to keep the barometer's
+    /// height). With `z = p + e_g + w` the errors are `p̃ = e_g + w`, `ẽ_g = −e_g`, so
+    /// per axis `P_pp = σ_gm² + σ_w²`, `P_pe = −σ_gm²`, `P_ee = σ_gm²` (σ_w² what the
+    /// reported accuracy leaves after the correlated part, as in the fusion). The
+    /// barometer (`z_b = −p_D + b_h`, `fuse_baro`) kept its height, so
+    /// `b̃_h = p̃_D + ε` with `ε` the barometer's noise: `P_bb = P_DD + σ_b²`,
+    /// `P_bD = P_DD`, `P_be = P_De`. Leaving `p` and `e_g` uncorrelated instead would
+    /// tell the next fixes that their sum is uncertain by √2·σ and shrink σ_p to
+    /// σ/√2 — an over-confident position (see EQUATIONS.md §10).
+    fn reset_pos_cov(&mut self, m: &GnssMeas) {
+        let pr = &self.params;
+        let gm = [pr.gnss_gm_h_sd, pr.gnss_gm_h_sd, pr.gnss_gm_v_sd].map(|s| s.max(0.01).powi(2));
+        let acc = [m.hacc, m.hacc, m.vacc];
+        let wmin = [
+            pr.gnss_pos_noise_min,
+            pr.gnss_pos_noise_min,
+            pr.gnss_hgt_noise_min,
+        ];
+        let baro = pr.baro_noise.powi(2);
+        fuse::reset_block(&mut self.p, POS, 3, 0.0);
+        fuse::reset_block(&mut self.p, GP, 3, 0.0);
+        fuse::reset_block(&mut self.p, BH, 1, 0.0);
+        for k in 0..3 {
+            let white = (acc[k].powi(2) - gm[k]).max(wmin[k].powi(2));
+            let ppp = gm[k] + white;
+            self.p[(POS + k, POS + k)] = ppp;
+            self.p[(GP + k, GP + k)] = gm[k];
+            self.p[(POS + k, GP + k)] = -gm[k];
+            self.p[(GP + k, POS + k)] = -gm[k];
+        }
+        let pdd = self.p[(POS + 2, POS + 2)];
+        self.p[(BH, BH)] = pdd + baro;
+        self.p[(BH, POS + 2)] = pdd;
+        self.p[(POS + 2, BH)] = pdd;
+        self.p[(BH, GP + 2)] = -gm[2];
+        self.p[(GP + 2, BH)] = -gm[2];
+    }
+
     /// Reset position (and velocity if given) to a GNSS fix; the barometer offset is
     /// shifted so that the barometer stays consistent with the new height.
     fn reset_to_gnss(&mut self, m: &GnssMeas, vel: Option<Vector3<f64>>) {
@@ -113,19 +152,8 @@ impl Eskf {
         self.x.p = z - rl;
         let new_h = self.origin.h0_m() - self.x.p.z;
         self.x.bh += old_h - new_h;
-        let pbh = m.vacc * m.vacc + self.params.baro_noise.powi(2);
-        fuse::reset_block(&mut self.p, POS, 2, m.hacc * m.hacc);
-        fuse::reset_block(&mut self.p, POS + 2, 1, m.vacc * m.vacc);
-        fuse::reset_block(&mut self.p, super::fuse::BH, 1, pbh);
         self.x.eg = Vector3::zeros();
-        let gm = [
-            self.params.gnss_gm_h_sd,
-            self.params.gnss_gm_h_sd,
-            self.params.gnss_gm_v_sd,
-        ];
-        for (k, sd) in gm.iter().enumerate() {
-            fuse::reset_block(&mut self.p, GP + k, 1, sd.max(0.01).powi(2));
-        }
+        self.reset_pos_cov(m);
         self.resets.pos_ne = self.resets.pos_ne.wrapping_add(1);
         self.resets.pos_d = self.resets.pos_d.wrapping_add(1);
         if let Some(v) = vel {
@@ -239,11 +267,17 @@ impl Eskf {
         };
         let mut nu_v = Vector3::zeros();
         let mut ratio_v = 0.0f64;
+        // One reported speed accuracy for every axis (PX4 EKF2 `gps_control.cpp`
+        // inflates the vertical by 1.5²; on the simulator's receiver, whose vertical
+        // error is 1.5× the horizontal, that made the velocity worse: 0.0499 → 0.0536
+        // m/s RMS over 40 circuits).
+        let sv = m.sacc * m.sacc;
+        let vel_var = [sv; 3];
         if let Some(v) = vel {
             nu_v = v - (self.x.v + vl);
             for i in 0..n_vel {
                 let h = row(VEL, i, &h_th_v);
-                let s = fuse::innovation_variance(&self.p, &h, m.sacc * m.sacc);
+                let s = fuse::innovation_variance(&self.p, &h, vel_var[i]);
                 ratio_v = ratio_v.max(fuse::test_ratio(nu_v[i], s, self.params.gnss_vel_gate));
             }
             self.set_ratio(Ratio::GnssVel, ratio_v, m.t_us);
@@ -275,7 +309,8 @@ impl Eskf {
             if (m.t_us - since) as f64 * 1e-6 > timeout {
                 if let Some(v) = vel {
                     self.x.v = v;
-                    fuse::reset_block(&mut self.p, VEL, 3, m.sacc * m.sacc);
+                    fuse::reset_block(&mut self.p, VEL, 2, vel_var[0]);
+                    fuse::reset_block(&mut self.p, VEL + 2, 1, vel_var[2]);
                     self.resets.vel_ne = self.resets.vel_ne.wrapping_add(1);
                     self.resets.vel_d = self.resets.vel_d.wrapping_add(1);
                     self.vel_reject_since = None;
@@ -290,7 +325,7 @@ impl Eskf {
         if vel_ok {
             for i in 0..n_vel {
                 let h = row(VEL, i, &h_th_v);
-                fuse::fuse_scalar(&mut self.p, &mut dx, &h, nu_v[i], m.sacc * m.sacc);
+                fuse::fuse_scalar(&mut self.p, &mut dx, &h, nu_v[i], vel_var[i]);
             }
             self.t_gnss_vel_fused = Some(m.t_us);
         }
