@@ -368,16 +368,21 @@ fn handle(
     let mut parts = line.split_whitespace();
     let method = parts.next().unwrap_or("");
     let path = parts.next().unwrap_or("");
+    // The body is read whatever the method: closing the socket with unread request
+    // bytes makes the kernel answer with a reset, which can destroy the response
+    // before the client has read it.
+    let body_in = if content_length <= MAX_BODY {
+        let mut b = vec![0u8; content_length];
+        std::io::Read::read_exact(&mut r, &mut b)?;
+        Some(b)
+    } else {
+        None
+    };
     let (status, ctype, body) = if method == "POST" && post.is_some() {
-        let (code, v) = if content_length > MAX_BODY {
-            (413, json!({"ok": false, "error": "body too large"}))
-        } else {
-            let mut b = vec![0u8; content_length];
-            std::io::Read::read_exact(&mut r, &mut b)?;
-            match post {
-                Some(p) => p(path, &b),
-                None => (500, json!({})),
-            }
+        let (code, v) = match (&body_in, post) {
+            (None, _) => (413, json!({"ok": false, "error": "body too large"})),
+            (Some(b), Some(p)) => p(path, b),
+            (Some(_), None) => (500, json!({})),
         };
         (status_text(code), "application/json", v.to_string())
     } else if method != "GET" {
@@ -529,5 +534,21 @@ mod tests {
         assert!(r.contains("<canvas") && !r.contains("src=\"http"));
         assert!(get("POST /api/state HTTP/1.1\r\n\r\n").starts_with("HTTP/1.1 405"));
         assert!(get("GET /nope HTTP/1.1\r\n\r\n").starts_with("HTTP/1.1 404"));
+        // A GET whose body arrives after its headers gets the whole response. The
+        // server reads every declared body before answering: closing a socket with
+        // request bytes unread makes the kernel send a reset, which made the unlock
+        // test's client (headers and body in separate writes) fail now and then with
+        // "connection reset" (timing-dependent; this checks the late-body path).
+        for _ in 0..3 {
+            let mut c = TcpStream::connect(srv.addr).unwrap();
+            c.write_all(b"GET /api/state HTTP/1.1\r\nContent-Length: 2\r\n\r\n")
+                .unwrap();
+            std::thread::sleep(Duration::from_millis(30));
+            c.write_all(b"{}").unwrap();
+            std::thread::sleep(Duration::from_millis(30));
+            let mut r = String::new();
+            std::io::Read::read_to_string(&mut c, &mut r).unwrap();
+            assert!(r.ends_with("{\"x\":1}"), "{r}");
+        }
     }
 }
