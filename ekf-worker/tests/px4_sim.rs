@@ -10,63 +10,13 @@
 //! the whole circuit it biases roll by ≈ 0.8° — see `src/px4.rs`.)
 #![cfg(feature = "px4")]
 
+mod eskf_support;
+
 use common::msg::{ImuData, NavFlags, NavState, SolutionStatus, Validate};
 use ekf_worker::estimator::{Estimator, InputError, ParamValue};
 use ekf_worker::px4::Px4Ekf;
-use nalgebra::{Matrix3, Vector3};
+use eskf_support::sim::{wrap_deg, Cal};
 use sensor_publisher::sim::{self, Fault, ScenarioConfig, SimEvent, TruthSample};
-
-struct Cal {
-    g_inv: Matrix3<f64>,
-    bg: Vector3<f64>,
-    a_ts: Matrix3<f64>,
-    ba: Vector3<f64>,
-    w_inv: Matrix3<f64>,
-    hard: Vector3<f64>,
-    decl_deg: f64,
-}
-
-fn m3(a: &[[f64; 3]; 3]) -> Matrix3<f64> {
-    Matrix3::from_fn(|i, j| a[i][j])
-}
-
-impl Cal {
-    fn of(s: &sim::Simulation) -> Self {
-        let c = s.true_calibration();
-        let e = c.mag_earth_ned_ut;
-        Self {
-            g_inv: m3(&c.gyro_stm).try_inverse().unwrap(),
-            bg: Vector3::from(c.gyro_bias_rad_s),
-            a_ts: m3(&c.accel_ts),
-            ba: Vector3::from(c.accel_bias_mps2),
-            w_inv: m3(&c.mag_soft_iron).try_inverse().unwrap(),
-            hard: Vector3::from(c.mag_hard_iron_ut),
-            decl_deg: e[1].atan2(e[0]).to_degrees(),
-        }
-    }
-    fn apply(&self, ev: &mut SimEvent) {
-        match ev {
-            SimEvent::Imu(s) => {
-                if let ImuData::Rate {
-                    gyro_rad_s,
-                    accel_mps2,
-                } = &mut s.data
-                {
-                    *gyro_rad_s = (self.g_inv * (Vector3::from(*gyro_rad_s) - self.bg)).into();
-                    *accel_mps2 = (self.a_ts * (Vector3::from(*accel_mps2) - self.ba)).into();
-                }
-            }
-            SimEvent::Mag(m) => {
-                m.field_ut = (self.w_inv * (Vector3::from(m.field_ut) - self.hard)).into();
-            }
-            _ => {}
-        }
-    }
-}
-
-fn wrap_deg(a: f64) -> f64 {
-    (a + 540.0).rem_euclid(360.0) - 180.0
-}
 
 /// Horizontal and vertical position error (m) of a state against the truth.
 fn pos_error(s: &NavState, tr: &TruthSample) -> (f64, f64) {

@@ -9,14 +9,15 @@
 //! into `target/hil` (a separate target dir, so the outer cargo's lock is not needed).
 
 mod common;
+mod qemu;
 
 use std::io::{Read, Write};
-use std::net::{TcpListener, TcpStream};
-use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use ::common::ibl::{IblDecoder, IblFrame, IblMessage};
+use qemu::{connect_retry, firmware_elf, qemu_available};
+use testkit::free_port;
 use uavnav_firmware::app::AppConfig;
 use uavnav_firmware::hil::{handle_record, hil_app, Decoder, HilStats};
 
@@ -28,66 +29,6 @@ impl Drop for Kill {
     fn drop(&mut self) {
         let _ = self.0.kill();
         let _ = self.0.wait();
-    }
-}
-
-fn have_qemu() -> bool {
-    Command::new("qemu-system-arm")
-        .arg("--version")
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .status()
-        .map(|s| s.success())
-        .unwrap_or(false)
-}
-
-fn firmware_elf() -> PathBuf {
-    if let Ok(p) = std::env::var("UAVNAV_FIRMWARE_ELF") {
-        return PathBuf::from(p);
-    }
-    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
-    let target_dir = root.join("target").join("hil");
-    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
-    let st = Command::new(cargo)
-        .current_dir(&root)
-        .args([
-            "build",
-            "-p",
-            "firmware",
-            "--release",
-            "--target",
-            "thumbv7em-none-eabihf",
-            "--features",
-            "board,hil",
-            "--bin",
-            "board",
-        ])
-        .env("CARGO_TARGET_DIR", &target_dir)
-        .status()
-        .expect("run cargo");
-    assert!(st.success(), "firmware build failed");
-    target_dir.join("thumbv7em-none-eabihf/release/board")
-}
-
-fn free_port() -> u16 {
-    TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
-fn connect(port: u16) -> TcpStream {
-    let t0 = Instant::now();
-    loop {
-        match TcpStream::connect(("127.0.0.1", port)) {
-            Ok(s) => return s,
-            Err(e) if t0.elapsed() < Duration::from_secs(10) => {
-                let _ = e;
-                std::thread::sleep(Duration::from_millis(50))
-            }
-            Err(e) => panic!("QEMU serial port {port}: {e}"),
-        }
     }
 }
 
@@ -130,11 +71,7 @@ fn floats(m: &IblMessage) -> Vec<f32> {
 
 #[test]
 fn qemu_firmware_matches_host_path() {
-    if !have_qemu() {
-        if std::env::var_os("UAVNAV_REQUIRE_QEMU").is_some() {
-            panic!("UAVNAV_REQUIRE_QEMU is set but qemu-system-arm is not installed");
-        }
-        eprintln!("qemu-system-arm not installed: QEMU HIL test skipped");
+    if !qemu_available("QEMU HIL test") {
         return;
     }
     let elf = firmware_elf();
@@ -160,8 +97,8 @@ fn qemu_firmware_matches_host_path() {
             .spawn()
             .expect("start qemu"),
     );
-    let mut ibl = connect(p_ibl);
-    let mut hil = connect(p_hil);
+    let mut ibl = connect_retry(p_ibl, Duration::from_secs(10));
+    let mut hil = connect_retry(p_hil, Duration::from_secs(10));
     let stream = common::record_stream(SECONDS * 1000 + 1);
     let expected = host_only(&stream);
 

@@ -33,11 +33,11 @@
 //!
 //! `cargo test -p firmware --test qemu_pipeline -- --nocapture` prints the numbers.
 
+mod qemu;
+
 use std::collections::BTreeMap;
 use std::io::Write;
-use std::net::TcpStream;
-use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
+use std::path::Path;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -45,6 +45,7 @@ use ::common::bus::{Bus, BusArgs};
 use ::common::ibl::{Assembled, IblAssembler, IblDecoder};
 use ::common::msg::{Heartbeat, LinkStats, NavState, SolutionStatus};
 use ekf_worker::estimator::{Estimator, ParamValue};
+use qemu::{connect_retry, firmware_elf, qemu_available};
 use sensor_publisher::sim::{self, ScenarioConfig, ScenarioKind, SimEvent, Simulation};
 use testkit::{free_port, wait_for, zenoh_bin, Procs};
 use uavnav_firmware::app::AppConfig;
@@ -101,48 +102,6 @@ const ZENOH_CONFIG: &str = r#"{
 const VEHICLE: &str = "qemu-pipe";
 const WORKER_ID: &str = "eskf-board";
 const PUBLISHER_NODE: &str = "board";
-
-fn have_qemu() -> bool {
-    Command::new("qemu-system-arm")
-        .arg("--version")
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .status()
-        .map(|s| s.success())
-        .unwrap_or(false)
-}
-
-fn workspace_root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
-}
-
-fn firmware_elf() -> PathBuf {
-    if let Ok(p) = std::env::var("UAVNAV_FIRMWARE_ELF") {
-        return PathBuf::from(p);
-    }
-    let root = workspace_root();
-    let target_dir = root.join("target").join("hil");
-    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
-    let st = Command::new(cargo)
-        .current_dir(&root)
-        .args([
-            "build",
-            "-p",
-            "firmware",
-            "--release",
-            "--target",
-            "thumbv7em-none-eabihf",
-            "--features",
-            "board,hil",
-            "--bin",
-            "board",
-        ])
-        .env("CARGO_TARGET_DIR", &target_dir)
-        .status()
-        .expect("run cargo");
-    assert!(st.success(), "firmware build failed");
-    target_dir.join("thumbv7em-none-eabihf/release/board")
-}
 
 fn config() -> ScenarioConfig {
     ScenarioConfig::new(SCENARIO, SEED)
@@ -387,27 +346,9 @@ fn print_diff(what: &str, d: &Diff) {
     );
 }
 
-fn connect_retry(port: u16, timeout: Duration) -> TcpStream {
-    let t0 = Instant::now();
-    loop {
-        match TcpStream::connect(("127.0.0.1", port)) {
-            Ok(s) => return s,
-            Err(e) if t0.elapsed() < timeout => {
-                let _ = e;
-                std::thread::sleep(Duration::from_millis(50))
-            }
-            Err(e) => panic!("QEMU HIL port {port}: {e}"),
-        }
-    }
-}
-
 #[test]
 fn qemu_board_through_publisher_and_worker_matches_host_path() {
-    if !have_qemu() {
-        if std::env::var_os("UAVNAV_REQUIRE_QEMU").is_some() {
-            panic!("UAVNAV_REQUIRE_QEMU is set but qemu-system-arm is not installed");
-        }
-        eprintln!("qemu-system-arm not installed: QEMU pipeline test skipped");
+    if !qemu_available("QEMU pipeline test") {
         return;
     }
     let publisher = zenoh_bin("sensor-publisher").unwrap_or_else(|e| panic!("{e}"));

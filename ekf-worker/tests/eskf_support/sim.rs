@@ -129,15 +129,35 @@ pub fn run_with(
     from_s: f64,
     calibrate: bool,
 ) -> Stats {
+    run_estimator(
+        cfg,
+        |cal| {
+            Box::new(Eskf::with_params(
+                "eskf-sim",
+                EskfParams {
+                    mag_declination_deg: cal.decl_deg,
+                    ..params
+                },
+            ))
+        },
+        outages,
+        from_s,
+        calibrate,
+    )
+}
+
+/// Run any estimator, made by `make` from the run's calibration (for its declination),
+/// on a simulated flight, with the statistics of [`run_with`].
+pub fn run_estimator(
+    cfg: ScenarioConfig,
+    make: impl FnOnce(&Cal) -> Box<dyn Estimator>,
+    outages: &[(f64, f64)],
+    from_s: f64,
+    calibrate: bool,
+) -> Stats {
     let s = sim::Simulation::new(cfg).unwrap();
     let cal = Cal::of(&s);
-    let mut f = Eskf::with_params(
-        "eskf-sim",
-        EskfParams {
-            mag_declination_deg: cal.decl_deg,
-            ..params
-        },
-    );
+    let mut f = make(&cal);
     let mut st = Stats {
         outage_end_h: vec![f64::NAN; outages.len()],
         ..Default::default()

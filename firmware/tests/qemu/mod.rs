@@ -1,0 +1,78 @@
+//! What the QEMU tests share: whether QEMU is there (and whether CI requires it), the
+//! board image built for the HIL mode, and connecting to a QEMU serial port.
+#![allow(dead_code)]
+
+use std::net::TcpStream;
+use std::path::PathBuf;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// `true` when `qemu-system-arm` runs. Without it: panics when `UAVNAV_REQUIRE_QEMU` is
+/// set (CI), otherwise says that `test` is skipped and returns `false`.
+pub fn qemu_available(test: &str) -> bool {
+    let ok = Command::new("qemu-system-arm")
+        .arg("--version")
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .status()
+        .map(|s| s.success())
+        .unwrap_or(false);
+    if !ok {
+        if std::env::var_os("UAVNAV_REQUIRE_QEMU").is_some() {
+            panic!("UAVNAV_REQUIRE_QEMU is set but qemu-system-arm is not installed");
+        }
+        eprintln!("qemu-system-arm not installed: {test} skipped");
+    }
+    ok
+}
+
+/// The workspace root.
+pub fn workspace_root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+/// The HIL board image: `UAVNAV_FIRMWARE_ELF`, or built with
+/// `cargo build -p firmware --release --target thumbv7em-none-eabihf --features board,hil --bin board`
+/// into `target/hil` (a separate target dir, so the outer cargo's lock is not needed).
+pub fn firmware_elf() -> PathBuf {
+    if let Ok(p) = std::env::var("UAVNAV_FIRMWARE_ELF") {
+        return PathBuf::from(p);
+    }
+    let root = workspace_root();
+    let target_dir = root.join("target").join("hil");
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    let st = Command::new(cargo)
+        .current_dir(&root)
+        .args([
+            "build",
+            "-p",
+            "firmware",
+            "--release",
+            "--target",
+            "thumbv7em-none-eabihf",
+            "--features",
+            "board,hil",
+            "--bin",
+            "board",
+        ])
+        .env("CARGO_TARGET_DIR", &target_dir)
+        .status()
+        .expect("run cargo");
+    assert!(st.success(), "firmware build failed");
+    target_dir.join("thumbv7em-none-eabihf/release/board")
+}
+
+/// Connect to a QEMU serial port (`-serial tcp:…,server`), retrying until `timeout`.
+pub fn connect_retry(port: u16, timeout: Duration) -> TcpStream {
+    let t0 = Instant::now();
+    loop {
+        match TcpStream::connect(("127.0.0.1", port)) {
+            Ok(s) => return s,
+            Err(e) if t0.elapsed() < timeout => {
+                let _ = e;
+                std::thread::sleep(Duration::from_millis(50))
+            }
+            Err(e) => panic!("QEMU serial port {port}: {e}"),
+        }
+    }
+}
