@@ -270,6 +270,9 @@ fn zenoh_input(
 }
 
 fn main() -> Result<()> {
+    // Zenoh's runtime layout before any thread exists (`common::bus::init_process`).
+    #[cfg(feature = "zenoh")]
+    common::bus::init_process();
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),

@@ -529,6 +529,9 @@ fn cmd_report(
 }
 
 fn main() -> anyhow::Result<()> {
+    // Zenoh's runtime layout before any thread exists (`common::bus::init_process`).
+    #[cfg(feature = "zenoh")]
+    common::bus::init_process();
     let cli = Cli::parse();
     let filter =
         tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into());
