@@ -57,6 +57,25 @@ fn cpu_ticks(pid: u32) -> Option<u64> {
 }
 
 /// Clock ticks per second of `/proc/<pid>/stat` (`getconf CLK_TCK`; 100 on Linux).
+/// Machine-wide CPU time from `/proc/stat`: (busy, steal, total) in ticks. Steal is
+/// time the hypervisor gave this VM's CPUs to someone else; on a virtual machine it
+/// shows when the host, not this pipeline, made the latency.
+fn machine_ticks() -> Option<(u64, u64, u64)> {
+    let s = std::fs::read_to_string("/proc/stat").ok()?;
+    let v: Vec<u64> = s
+        .lines()
+        .next()?
+        .split_whitespace()
+        .skip(1)
+        .filter_map(|x| x.parse().ok())
+        .collect();
+    // user nice system idle iowait irq softirq steal …
+    let get = |i: usize| v.get(i).copied().unwrap_or(0);
+    let total: u64 = v.iter().take(8).sum();
+    let busy = get(0) + get(1) + get(2) + get(5) + get(6);
+    Some((busy, get(7), total))
+}
+
 fn clk_tck() -> f64 {
     Command::new("getconf")
         .arg("CLK_TCK")
@@ -253,6 +272,7 @@ fn main() -> anyhow::Result<()> {
     let tck = clk_tck();
     let c0: Vec<Option<u64>> = procs.0.iter().map(|(_, c)| cpu_ticks(c.id())).collect();
     let me0 = cpu_ticks(std::process::id());
+    let m0 = machine_ticks();
     let w0 = Instant::now();
     measuring.store(true, Ordering::Relaxed);
     std::thread::sleep(Duration::from_secs_f64(a.duration));
@@ -260,6 +280,7 @@ fn main() -> anyhow::Result<()> {
     let wall = w0.elapsed().as_secs_f64();
     let c1: Vec<Option<u64>> = procs.0.iter().map(|(_, c)| cpu_ticks(c.id())).collect();
     let me1 = cpu_ticks(std::process::id());
+    let m1 = machine_ticks();
     stop.store(true, Ordering::Relaxed);
     let _ = feeder.join();
 
@@ -282,6 +303,22 @@ fn main() -> anyhow::Result<()> {
         "latency raw/imu → nav/selected (µs): p50 {:.0}  p90 {:.0}  p99 {:.0}  p99.9 {:.0}  max {:.0}",
         pct(&v, 0.5), pct(&v, 0.9), pct(&v, 0.99), pct(&v, 0.999), v.last().copied().unwrap_or(f64::NAN)
     );
+    let machine = match (m0, m1) {
+        (Some(a), Some(b)) if b.2 > a.2 => {
+            let t = (b.2 - a.2) as f64;
+            Some((
+                (b.0 - a.0) as f64 / t * 100.0,
+                (b.1 - a.1) as f64 / t * 100.0,
+            ))
+        }
+        _ => None,
+    };
+    if let Some((busy, steal)) = machine {
+        println!(
+            "machine: {} CPUs {busy:.1} % busy, {steal:.1} % stolen by the hypervisor",
+            std::thread::available_parallelism().map_or(0, |n| n.get())
+        );
+    }
     let mut cpu = serde_json::Map::new();
     for (((name, _), a0), a1) in procs.0.iter().zip(&c0).zip(&c1) {
         if let (Some(a0), Some(a1)) = (a0, a1) {
@@ -304,6 +341,8 @@ fn main() -> anyhow::Result<()> {
             "latency_us": {"p50": pct(&v, 0.5), "p90": pct(&v, 0.9), "p99": pct(&v, 0.99),
                             "p999": pct(&v, 0.999), "max": v.last()},
             "cpu_percent": cpu,
+            "machine_busy_percent": machine.map(|m| m.0),
+            "machine_steal_percent": machine.map(|m| m.1),
         });
         std::fs::write(f, serde_json::to_vec_pretty(&j)?)?;
     }
