@@ -26,7 +26,11 @@ pub struct EskfParams {
     /// (≈ 1 mg/√Hz): ten times the FXOS8700 data-sheet 99 µg/√Hz, which leaves out the
     /// engine vibration the sensor sees in flight (EQUATIONS.md §10).
     pub accel_noise: f64,
-    /// Gyro bias random walk, rad/s/√s (16 °/h bias stability reached in ≈ 400 s).
+    /// Gyro bias random walk, rad/s/√s. Default 2·10⁻⁵ (≈ 4 °/h per √s): five times
+    /// the value that reaches the ADXRS453's 16 °/h bias stability in ≈ 400 s, because
+    /// the bias also wanders with temperature and between the instability's time
+    /// scales; chosen on held-out simulator flights for the 30 s outage error
+    /// (EQUATIONS.md §12).
     pub gyro_bias_rw: f64,
     /// Accelerometer bias random walk, m/s²/√s.
     pub accel_bias_rw: f64,
@@ -135,11 +139,12 @@ impl Default for EskfParams {
             gyro_noise: 0.9_f64.to_radians() / 60.0,
             // FXOS8700 99 µg/√Hz plus vibration (EQUATIONS.md §10).
             accel_noise: 0.01,
-            gyro_bias_rw: 16.0_f64.to_radians() / 3600.0 / 20.0,
+            gyro_bias_rw: 2e-5,
             accel_bias_rw: 2e-4,
             baro_offset_rw: 0.05,
-            mag_earth_rw: 0.01,
-            mag_bias_rw: 0.005,
+            // EQUATIONS.md §12: slower field states keep a GNSS outage's heading.
+            mag_earth_rw: 0.002,
+            mag_bias_rw: 0.002,
             clip_noise_factor: 10.0,
             gnss_pos_noise_min: 0.5,
             gnss_hgt_noise_min: 0.8,
