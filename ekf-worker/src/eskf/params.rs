@@ -22,9 +22,9 @@ pub struct EskfParams {
     pub gnss_delay_s: f64,
     /// Gyro white noise (angle random walk), rad/s/√Hz. ADXRS453: 0.9 °/√h.
     pub gyro_noise: f64,
-    /// Accelerometer white noise (velocity random walk), m/s²/√Hz. Default 0.01
-    /// (≈ 1 mg/√Hz): ten times the FXOS8700 data-sheet 99 µg/√Hz, which leaves out the
-    /// engine vibration the sensor sees in flight (EQUATIONS.md §10).
+    /// Accelerometer white noise (velocity random walk), m/s²/√Hz. Default 0.03
+    /// (≈ 3 mg/√Hz): thirty times the FXOS8700 data-sheet 99 µg/√Hz, which leaves out
+    /// the engine vibration the sensor sees in flight (EQUATIONS.md §10, §12).
     pub accel_noise: f64,
     /// Gyro bias random walk, rad/s/√s. Default 2·10⁻⁵ (≈ 4 °/h per √s): five times
     /// the value that reaches the ADXRS453's 16 °/h bias stability in ≈ 400 s, because
@@ -138,7 +138,7 @@ impl Default for EskfParams {
             // 0.9 °/√h = 0.015 °/√s.
             gyro_noise: 0.9_f64.to_radians() / 60.0,
             // FXOS8700 99 µg/√Hz plus vibration (EQUATIONS.md §10).
-            accel_noise: 0.01,
+            accel_noise: 0.03,
             gyro_bias_rw: 2e-5,
             accel_bias_rw: 2e-4,
             baro_offset_rw: 0.05,
