@@ -56,7 +56,6 @@ fn cpu_ticks(pid: u32) -> Option<u64> {
     Some(f.get(11)?.parse::<u64>().ok()? + f.get(12)?.parse::<u64>().ok()?)
 }
 
-/// Clock ticks per second of `/proc/<pid>/stat` (`getconf CLK_TCK`; 100 on Linux).
 /// Machine-wide CPU time from `/proc/stat`: (busy, steal, total) in ticks. Steal is
 /// time the hypervisor gave this VM's CPUs to someone else; on a virtual machine it
 /// shows when the host, not this pipeline, made the latency.
@@ -76,6 +75,7 @@ fn machine_ticks() -> Option<(u64, u64, u64)> {
     Some((busy, get(7), total))
 }
 
+/// Clock ticks per second of `/proc/<pid>/stat` (`getconf CLK_TCK`; 100 on Linux).
 fn clk_tck() -> f64 {
     Command::new("getconf")
         .arg("CLK_TCK")

@@ -113,7 +113,7 @@ impl Eskf {
     /// `b̃_h = p̃_D + ε` with `ε` the barometer's noise: `P_bb = P_DD + σ_b²`,
     /// `P_bD = P_DD`, `P_be = P_De`. Leaving `p` and `e_g` uncorrelated instead would
     /// tell the next fixes that their sum is uncertain by √2·σ and shrink σ_p to
-    /// σ/√2 — an over-confident position (see EQUATIONS.md §10).
+    /// σ/√2 — an over-confident position (see EQUATIONS.md §11).
     fn reset_pos_cov(&mut self, m: &GnssMeas) {
         let pr = &self.params;
         let gm = [pr.gnss_gm_h_sd, pr.gnss_gm_h_sd, pr.gnss_gm_v_sd].map(|s| s.max(0.01).powi(2));
@@ -270,14 +270,13 @@ impl Eskf {
         // One reported speed accuracy for every axis (PX4 EKF2 `gps_control.cpp`
         // inflates the vertical by 1.5²; on the simulator's receiver, whose vertical
         // error is 1.5× the horizontal, that made the velocity worse: 0.0499 → 0.0536
-        // m/s RMS over 40 circuits).
-        let sv = m.sacc * m.sacc;
-        let vel_var = [sv; 3];
+        // m/s RMS over 40 circuits, EQUATIONS.md §11).
+        let vel_var = m.sacc * m.sacc;
         if let Some(v) = vel {
             nu_v = v - (self.x.v + vl);
             for i in 0..n_vel {
                 let h = row(VEL, i, &h_th_v);
-                let s = fuse::innovation_variance(&self.p, &h, vel_var[i]);
+                let s = fuse::innovation_variance(&self.p, &h, vel_var);
                 ratio_v = ratio_v.max(fuse::test_ratio(nu_v[i], s, self.params.gnss_vel_gate));
             }
             self.set_ratio(Ratio::GnssVel, ratio_v, m.t_us);
@@ -309,8 +308,7 @@ impl Eskf {
             if (m.t_us - since) as f64 * 1e-6 > timeout {
                 if let Some(v) = vel {
                     self.x.v = v;
-                    fuse::reset_block(&mut self.p, VEL, 2, vel_var[0]);
-                    fuse::reset_block(&mut self.p, VEL + 2, 1, vel_var[2]);
+                    fuse::reset_block(&mut self.p, VEL, 3, vel_var);
                     self.resets.vel_ne = self.resets.vel_ne.wrapping_add(1);
                     self.resets.vel_d = self.resets.vel_d.wrapping_add(1);
                     self.vel_reject_since = None;
@@ -325,7 +323,7 @@ impl Eskf {
         if vel_ok {
             for i in 0..n_vel {
                 let h = row(VEL, i, &h_th_v);
-                fuse::fuse_scalar(&mut self.p, &mut dx, &h, nu_v[i], vel_var[i]);
+                fuse::fuse_scalar(&mut self.p, &mut dx, &h, nu_v[i], vel_var);
             }
             self.t_gnss_vel_fused = Some(m.t_us);
         }

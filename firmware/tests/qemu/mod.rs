@@ -68,10 +68,7 @@ pub fn connect_retry(port: u16, timeout: Duration) -> TcpStream {
     loop {
         match TcpStream::connect(("127.0.0.1", port)) {
             Ok(s) => return s,
-            Err(e) if t0.elapsed() < timeout => {
-                let _ = e;
-                std::thread::sleep(Duration::from_millis(50))
-            }
+            Err(_) if t0.elapsed() < timeout => std::thread::sleep(Duration::from_millis(50)),
             Err(e) => panic!("QEMU serial port {port}: {e}"),
         }
     }
