@@ -290,3 +290,16 @@ pub fn run_estimator(
     }
     st
 }
+
+/// A level outage (30 s of |roll| < 2° after 450 s, starting 5 s into it) and one
+/// starting 5 s before the first turn after 250 s, from the truth of a run.
+pub fn place_outages(st: &Stats) -> [(f64, f64); 2] {
+    let r = &st.true_roll_1hz;
+    let turn = (250..r.len())
+        .find(|&i| r[i].abs() > 20.0)
+        .expect("a turn after 250 s") as f64;
+    let level = (450..r.len().saturating_sub(40))
+        .find(|&i| r[i..i + 40].iter().all(|x| x.abs() < 2.0))
+        .expect("a straight leg after 450 s") as f64;
+    [(level + 5.0, 30.0), (turn - 5.0, 30.0)]
+}
