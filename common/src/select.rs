@@ -13,6 +13,14 @@
 //!   at most 100 ms) and the age of its last solution ([`SelectConfig::nav_timeout_us`]);
 //! - the solution status ([`SolutionStatus`]) ranks candidates first: `Valid` beats
 //!   `Degraded` beats `Aligning`; `Invalid` is never selected unless nothing else exists;
+//! - the candidates need not be the same filter: PX4 compares identical EKF2 instances,
+//!   whose test ratios are comparable, but here a `thesis` filter with its larger process
+//!   noise shows smaller test ratios than an `eskf` that is more accurate. Within one
+//!   status, a candidate of a more trusted variant ([`SelectConfig::variant_order`]) is
+//!   preferred (after [`SelectConfig::better_status_hold_us`], like a better status), and
+//!   a less trusted one takes over on test ratios only while the selected one fails its
+//!   own gates (combined test ratio ≥ [`SelectConfig::failing_ratio`]); between
+//!   candidates of the same variant PX4's comparison applies unchanged;
 //! - an operator can force a candidate ([`Selector::set_manual`]); while the forced
 //!   candidate is unusable the automatic choice is used and the override stays pending;
 //! - the output stream keeps its own reset counters: at each switch the attitude,
@@ -67,7 +75,18 @@ pub struct SelectConfig {
     pub time_restart_us: u64,
     /// Maximum number of candidates tracked (ids beyond it are ignored).
     pub max_candidates: usize,
+    /// Estimator variants, most trusted first; variants not listed come after them, in
+    /// equal rank. Empty: every variant ranks equally (PX4's behaviour).
+    pub variant_order: Vec<String>,
+    /// A selected candidate whose combined test ratio is at least this is failing its
+    /// gates, and a less trusted variant may then replace it on test ratios.
+    pub failing_ratio: f32,
 }
+
+/// The default trust order of the variants: the error-state filter, PX4's EKF2, the
+/// thesis' 13-state EKF (its accuracy is the lowest of the three, `ekf-worker/EQUATIONS.md`
+/// §12).
+pub const DEFAULT_VARIANT_ORDER: [&str; 3] = ["eskf", "px4", "thesis"];
 
 impl Default for SelectConfig {
     fn default() -> Self {
@@ -83,7 +102,22 @@ impl Default for SelectConfig {
             min_dwell_us: 1_000_000,
             time_restart_us: 1_000_000,
             max_candidates: 32,
+            variant_order: DEFAULT_VARIANT_ORDER
+                .iter()
+                .map(|v| v.to_string())
+                .collect(),
+            failing_ratio: 1.0,
         }
+    }
+}
+
+impl SelectConfig {
+    /// Trust rank of a variant (0 = most trusted).
+    pub fn variant_rank(&self, variant: &str) -> usize {
+        self.variant_order
+            .iter()
+            .position(|v| v == variant)
+            .unwrap_or(self.variant_order.len())
     }
 }
 
@@ -190,6 +224,12 @@ impl Candidate {
 
     fn class(&self) -> u8 {
         self.last.as_ref().map_or(0, |n| n.status as u8)
+    }
+
+    fn rank(&self, cfg: &SelectConfig) -> usize {
+        self.last
+            .as_ref()
+            .map_or(usize::MAX, |n| cfg.variant_rank(n.variant.as_str()))
     }
 
     fn combined_ratio(&self) -> f32 {
@@ -454,8 +494,8 @@ impl Selector {
             .collect()
     }
 
-    /// Best usable candidate other than `exclude`, ranked by status, then combined test
-    /// ratio, then id (deterministic).
+    /// Best usable candidate other than `exclude`, ranked by status, then variant trust,
+    /// then combined test ratio, then id (deterministic).
     fn best(&self, now_us: u64, exclude: Option<&str>) -> Option<String> {
         self.cands
             .iter()
@@ -465,6 +505,7 @@ impl Selector {
             .min_by(|(ia, a), (ib, b)| {
                 b.class()
                     .cmp(&a.class())
+                    .then(a.rank(&self.cfg).cmp(&b.rank(&self.cfg)))
                     .then(a.combined_ratio().total_cmp(&b.combined_ratio()))
                     .then(ia.cmp(ib))
             })
@@ -553,12 +594,14 @@ impl Selector {
             return;
         };
         let (cur_class, cur_ratio) = (cur_c.class(), cur_c.combined_ratio());
+        let cur_rank = cur_c.rank(&self.cfg);
+        let cur_failing = cur_ratio >= self.cfg.failing_ratio;
         let dwell_ok = self
             .last_switch_us
             .is_none_or(|t| now_us.saturating_sub(t) >= self.cfg.min_dwell_us);
         let cfg = self.cfg.clone();
         let mut winner: Option<String> = None;
-        let mut best_key: Option<(u8, f32)> = None;
+        let mut best_key: Option<(u8, std::cmp::Reverse<usize>, f32)> = None;
         for (id, c) in self.cands.iter_mut() {
             if id == cur {
                 continue;
@@ -568,11 +611,17 @@ impl Selector {
                 c.better_since_us = None;
                 continue;
             }
-            let class = c.class();
-            let better = if class > cur_class {
+            let (class, rank) = (c.class(), c.rank(&cfg));
+            // A more trusted variant of the same status that passes its own gates is
+            // preferred like a better status; a less trusted one competes on test ratios
+            // only while the selected one fails its gates.
+            let preferred =
+                class == cur_class && rank < cur_rank && c.combined_ratio() < cfg.failing_ratio;
+            let comparable = class == cur_class && (rank == cur_rank || cur_failing);
+            let better = if class > cur_class || preferred {
                 let since = *c.better_since_us.get_or_insert(now_us);
                 now_us.saturating_sub(since) >= cfg.better_status_hold_us
-            } else if class < cur_class {
+            } else if !comparable {
                 c.better_since_us = None;
                 c.score = cfg.score_limit;
                 false
@@ -586,9 +635,10 @@ impl Selector {
                 c.score < -cfg.switch_threshold
             };
             if better && dwell_ok {
-                let key = (class, c.combined_ratio());
-                let wins =
-                    best_key.is_none_or(|(bc, br)| class > bc || (class == bc && key.1 < br));
+                let key = (class, std::cmp::Reverse(rank), c.combined_ratio());
+                let wins = best_key.is_none_or(|b| {
+                    (key.0, key.1) > (b.0, b.1) || ((key.0, key.1) == (b.0, b.1) && key.2 < b.2)
+                });
                 if wins {
                     best_key = Some(key);
                     winner = Some(id.clone());
@@ -681,6 +731,7 @@ mod tests {
         sel: Selector,
         now: u64,
         out: Vec<SelectedNav>,
+        variants: Vec<(&'static str, &'static str)>,
     }
 
     impl Sim {
@@ -689,7 +740,18 @@ mod tests {
                 sel: Selector::default(),
                 now: 0,
                 out: Vec::new(),
+                variants: Vec::new(),
             }
+        }
+        /// Candidates `a` and `b` of the given variants (otherwise both `eskf`).
+        fn with_variants(a: &'static str, b: &'static str) -> Self {
+            Self {
+                variants: vec![("a", a), ("b", b)],
+                ..Self::new()
+            }
+        }
+        fn selected_at_end(&self) -> &str {
+            self.out.last().unwrap().nav.estimator_id.as_str()
         }
         fn run(
             &mut self,
@@ -700,7 +762,11 @@ mod tests {
                 self.now += 5_000;
                 for id in ["a", "b"] {
                     if let Some((s, r)) = f(self.now, id) {
-                        if let Some(o) = self.sel.on_nav(self.now, &nav(id, self.now, s, r)) {
+                        let mut n = nav(id, self.now, s, r);
+                        if let Some((_, v)) = self.variants.iter().find(|(i, _)| *i == id) {
+                            n.variant = name(v).unwrap();
+                        }
+                        if let Some(o) = self.sel.on_nav(self.now, &n) {
                             self.out.push(o);
                         }
                         if self.now % 20_000 == 0 {
@@ -1071,5 +1137,140 @@ mod tests {
             s.on_heartbeat(0, &hb(&format!("w{i}"), HealthState::Ok));
         }
         assert_eq!(s.candidates(0).len(), s.config().max_candidates);
+    }
+
+    #[test]
+    fn a_less_trusted_variant_with_smaller_test_ratios_does_not_take_over() {
+        // The demo's case: `a` (eskf) selected first, `b` (thesis) shows much smaller
+        // test ratios all along. PX4's comparison alone would switch to `b`.
+        let mut sim = Sim::with_variants("eskf", "thesis");
+        sim.run(200_000, |_, id| {
+            (id == "a").then_some((SolutionStatus::Valid, 0.4))
+        });
+        assert_eq!(sim.sel.selected(), Some("a"));
+        sim.run(20_000_000, |_, id| {
+            Some((SolutionStatus::Valid, if id == "a" { 0.4 } else { 0.05 }))
+        });
+        assert_eq!(sim.sel.selected(), Some("a"));
+        assert_eq!(sim.sel.switches(), 0);
+        // With an empty trust order it is PX4's policy again, and `b` wins.
+        let mut px4 = Sim::with_variants("eskf", "thesis");
+        px4.sel = Selector::new(SelectConfig {
+            variant_order: Vec::new(),
+            ..SelectConfig::default()
+        });
+        px4.run(200_000, |_, id| {
+            (id == "a").then_some((SolutionStatus::Valid, 0.4))
+        });
+        px4.run(20_000_000, |_, id| {
+            Some((SolutionStatus::Valid, if id == "a" { 0.4 } else { 0.05 }))
+        });
+        assert_eq!(px4.selected_at_end(), "b");
+    }
+
+    #[test]
+    fn a_more_trusted_variant_is_preferred_after_the_hold_time() {
+        // `a` (thesis) is alone at first; `b` (eskf) appears with larger test ratios but
+        // inside its gates: it takes over once it has been usable for the hold time and
+        // the dwell since the initial selection has passed.
+        let mut sim = Sim::with_variants("thesis", "eskf");
+        sim.run(2_000_000, |_, id| {
+            (id == "a").then_some((SolutionStatus::Valid, 0.1))
+        });
+        assert_eq!(sim.sel.selected(), Some("a"));
+        let t_b = sim.now;
+        sim.run(t_b + 400_000, |_, id| {
+            Some((SolutionStatus::Valid, if id == "a" { 0.1 } else { 0.6 }))
+        });
+        assert_eq!(
+            sim.sel.selected(),
+            Some("a"),
+            "switched before the hold time"
+        );
+        sim.run(t_b + 1_000_000, |_, id| {
+            Some((SolutionStatus::Valid, if id == "a" { 0.1 } else { 0.6 }))
+        });
+        assert_eq!(sim.sel.selected(), Some("b"));
+        assert_eq!(
+            sim.sel.history().last().unwrap().reason,
+            SelectReason::Better
+        );
+        // A more trusted variant that fails its own gates is not preferred.
+        let mut sim = Sim::with_variants("thesis", "eskf");
+        sim.run(2_000_000, |_, id| {
+            (id == "a").then_some((SolutionStatus::Valid, 0.1))
+        });
+        sim.run(10_000_000, |_, id| {
+            Some((SolutionStatus::Valid, if id == "a" { 0.1 } else { 1.5 }))
+        });
+        assert_eq!(sim.sel.selected(), Some("a"));
+        // A better status still wins over trust: a Degraded eskf does not replace a
+        // Valid thesis.
+        let mut sim = Sim::with_variants("thesis", "eskf");
+        sim.run(2_000_000, |_, id| {
+            (id == "a").then_some((SolutionStatus::Valid, 0.1))
+        });
+        sim.run(10_000_000, |_, id| {
+            Some(if id == "a" {
+                (SolutionStatus::Valid, 0.1)
+            } else {
+                (SolutionStatus::Degraded, 0.1)
+            })
+        });
+        assert_eq!(sim.sel.selected(), Some("a"));
+    }
+
+    #[test]
+    fn a_less_trusted_variant_takes_over_while_the_selected_one_fails_its_gates() {
+        let mut sim = Sim::with_variants("eskf", "thesis");
+        sim.run(2_000_000, |_, id| {
+            Some((SolutionStatus::Valid, if id == "a" { 0.3 } else { 0.1 }))
+        });
+        assert_eq!(sim.sel.selected(), Some("a"));
+        // `a` now rejects its measurements (combined ratio 1.6 ≥ 1): `b` wins on ratios.
+        let t_fail = sim.now;
+        sim.run(t_fail + 3_000_000, |_, id| {
+            Some((SolutionStatus::Valid, if id == "a" { 1.6 } else { 0.1 }))
+        });
+        assert_eq!(sim.sel.selected(), Some("b"));
+        let sw = sim.sel.history().last().unwrap();
+        assert_eq!(sw.reason, SelectReason::Better);
+        assert!(sw.at_us > t_fail && sw.at_us < t_fail + 1_000_000, "{sw:?}");
+        // Once `a` is healthy again it is preferred again (after hold and dwell).
+        sim.run(sim.now + 3_000_000, |_, id| {
+            Some((SolutionStatus::Valid, if id == "a" { 0.3 } else { 0.1 }))
+        });
+        assert_eq!(sim.sel.selected(), Some("a"));
+    }
+
+    #[test]
+    fn failover_choices_rank_trust_after_status() {
+        let mut s = Selector::default();
+        for (id, v, st, r) in [
+            ("t", "thesis", SolutionStatus::Valid, 0.05),
+            ("e", "eskf", SolutionStatus::Degraded, 0.5),
+            ("p", "px4", SolutionStatus::Valid, 0.2),
+            ("x", "unknown-variant", SolutionStatus::Valid, 0.01),
+            ("e2", "eskf", SolutionStatus::Valid, 0.4),
+        ] {
+            let mut n = nav(id, 1_000, st, r);
+            n.variant = name(v).unwrap();
+            s.on_heartbeat(500, &hb(id, HealthState::Ok));
+            s.on_nav(1_000, &n);
+        }
+        // `t` was alone when the first solution arrived; each loss picks the best of the
+        // rest: status first (the Degraded `e` last), then trust, then ratio.
+        assert_eq!(s.selected(), Some("t"));
+        let mut order = Vec::new();
+        for _ in 0..4 {
+            let cur = s.selected().unwrap().to_string();
+            s.on_liveliness(2_000, &cur, false);
+            order.push(s.selected().unwrap().to_string());
+        }
+        assert_eq!(order, ["e2", "p", "x", "e"]);
+        let cfg = SelectConfig::default();
+        assert_eq!(cfg.variant_rank("eskf"), 0);
+        assert_eq!(cfg.variant_rank("thesis"), 2);
+        assert_eq!(cfg.variant_rank("other"), 3);
     }
 }

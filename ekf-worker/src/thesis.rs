@@ -95,6 +95,10 @@ pub struct ThesisParams {
     pub max_imu_gap_s: f64,
     /// Longest Euler step; longer IMU intervals are split into equal sub-steps, s.
     pub max_step_s: f64,
+    /// Covariance time step (interpretation I-19): the state is propagated with every IMU
+    /// sample by (28), the covariance (9) once per this interval with `T_s` the interval
+    /// and the input averaged over it; 0 propagates both with every sample, s.
+    pub cov_dt_s: f64,
 }
 
 impl Default for ThesisParams {
@@ -125,6 +129,7 @@ impl Default for ThesisParams {
             level_window_s: 1.0,
             max_imu_gap_s: 1.0,
             max_step_s: 0.05,
+            cov_dt_s: 0.01,
         }
     }
 }
@@ -157,6 +162,7 @@ const PARAM_NAMES: &[&str] = &[
     "level_window_s",
     "max_imu_gap_s",
     "max_step_s",
+    "cov_dt_s",
 ];
 
 /// Recency window of the "… in the last second" flags, µs.
@@ -209,6 +215,19 @@ impl Level {
     }
 }
 
+/// A covariance interval (I-19): the state at its start and the integrals of the input
+/// over it.
+#[derive(Debug, Clone, Copy)]
+struct CovInterval {
+    x0: StateVec,
+    /// `∫ f dt`, m/s.
+    int_f: Vector3<f64>,
+    /// `∫ ω dt`, rad.
+    int_w: Vector3<f64>,
+    /// Length, s.
+    dt: f64,
+}
+
 /// Result of one measurement fusion.
 #[derive(Debug, Clone, Copy)]
 struct Fusion {
@@ -238,6 +257,8 @@ pub struct ThesisEkf {
     last_imu_us: Option<u64>,
     /// `u_{k−1}`: specific force, rate.
     last_u: Option<(Vector3<f64>, Vector3<f64>)>,
+    /// The covariance interval not yet propagated (I-19).
+    cov: Option<CovInterval>,
     t_us: u64,
     level: Level,
     last_gnss_us: Option<u64>,
@@ -297,6 +318,7 @@ impl ThesisEkf {
             level_f_std: 0.0,
             last_imu_us: None,
             last_u: None,
+            cov: None,
             t_us: 0,
             level: Level::default(),
             last_gnss_us: None,
@@ -369,6 +391,7 @@ impl ThesisEkf {
         self.ned = None;
         self.last_imu_us = None;
         self.last_u = None;
+        self.cov = None;
         self.level = Level::default();
         self.x = StateVec::zeros();
         self.p = StateMat::identity();
@@ -398,16 +421,85 @@ impl ThesisEkf {
     fn predict(&mut self, ts: f64, f_b: &Vector3<f64>, w_b: &Vector3<f64>) {
         // (25), (30), (31) at x_{k−1}, u_{k−1}.
         let lin = Linearisation::new(&self.x, f_b, w_b, self.g);
-        // (30): F_k = ∂f_k/∂x with f_k = x + f T_s (28)  →  F_k = I + A T_s = I + Φ.
-        let phi = lin.a * ts;
-        // (31)–(32): W = G_k Q G_kᵀ, once per step.
-        let (qa, qw, qb, qp0) = self.q_diag();
-        let w = lin.gqgt(qa, qw, qb, qp0);
         // (28)–(29): x_k = x_{k−1} + f(x_{k−1}, u_{k−1}) T_s (the bias and p₀ rows of f
         // are zero).
         for i in 0..NA {
             self.x[i] += lin.xdot[i] * ts;
         }
+        self.x[I_ATT] = wrap_pi(self.x[I_ATT]);
+        self.x[I_YAW] = wrap_pi(self.x[I_YAW]);
+        self.propagate_cov(ts, &lin);
+    }
+
+    /// The state part of [`Self::predict`] alone, (28)–(29).
+    fn predict_state(&mut self, ts: f64, f_b: &Vector3<f64>, w_b: &Vector3<f64>) {
+        let xdot = model::state_rate(&self.x, f_b, w_b, self.g);
+        for i in 0..NA {
+            self.x[i] += xdot[i] * ts;
+        }
+        self.x[I_ATT] = wrap_pi(self.x[I_ATT]);
+        self.x[I_YAW] = wrap_pi(self.x[I_YAW]);
+    }
+
+    /// One IMU interval of length `dt` with the held input `(f, w)`: state and covariance
+    /// with every sample when `cov_dt_s` is 0, else the state now and the covariance when
+    /// the interval reaches `cov_dt_s` (I-19).
+    fn step(&mut self, dt: f64, f: &Vector3<f64>, w: &Vector3<f64>) {
+        // (28) with the held input u_{k−1} over [t_{k−1}, t_k], in sub-steps of at most
+        // `max_step_s` (I-9).
+        let n = (dt / self.prm.max_step_s.max(1e-4)).ceil().max(1.0) as u32;
+        let ts = dt / f64::from(n);
+        if self.prm.cov_dt_s <= 0.0 {
+            for _ in 0..n {
+                self.predict(ts, f, w);
+            }
+            return;
+        }
+        for _ in 0..n {
+            let x0 = self.x;
+            let c = self.cov.get_or_insert(CovInterval {
+                x0,
+                int_f: Vector3::zeros(),
+                int_w: Vector3::zeros(),
+                dt: 0.0,
+            });
+            c.int_f += f * ts;
+            c.int_w += w * ts;
+            c.dt += ts;
+            let due = c.dt >= self.prm.cov_dt_s * (1.0 - 1e-6);
+            self.predict_state(ts, f, w);
+            if due {
+                self.flush_cov();
+            }
+        }
+    }
+
+    /// Propagate the covariance over the pending interval (I-19): (9) with (30)–(32)
+    /// linearised at the interval's first state and its mean input, `T_s` its length
+    /// (in sub-steps of at most `max_step_s`).
+    fn flush_cov(&mut self) {
+        let Some(c) = self.cov.take() else {
+            return;
+        };
+        if !(c.dt > 0.0) {
+            return;
+        }
+        let (f, w) = (c.int_f / c.dt, c.int_w / c.dt);
+        let lin = Linearisation::new(&c.x0, &f, &w, self.g);
+        let n = (c.dt / self.prm.max_step_s.max(1e-4)).ceil().max(1.0) as u32;
+        let ts = c.dt / f64::from(n);
+        for _ in 0..n {
+            self.propagate_cov(ts, &lin);
+        }
+    }
+
+    /// The covariance part of [`Self::predict`]: (9) with (30)–(32) at `lin`.
+    fn propagate_cov(&mut self, ts: f64, lin: &Linearisation) {
+        // (30): F_k = ∂f_k/∂x with f_k = x + f T_s (28)  →  F_k = I + A T_s = I + Φ.
+        let phi = lin.a * ts;
+        // (31)–(32): W = G_k Q G_kᵀ, once per step.
+        let (qa, qw, qb, qp0) = self.q_diag();
+        let w = lin.gqgt(qa, qw, qb, qp0);
         // (9): P_k⁻ = F P Fᵀ + Q_k.
         // N = P F_kᵀ (= (F_k P)ᵀ): column i < 9 of P gains Σ_k Φ[i, k] P[:, 3 + k] over
         // the non-zero entries of row i of Φ; columns 9–12 are those of P.
@@ -501,8 +593,6 @@ impl ThesisEkf {
         // every term of Q_k was set or added symmetrically), so only it is averaged: the
         // same values as averaging all of P.
         symmetrise_block::<NA>(p);
-        self.x[I_ATT] = wrap_pi(self.x[I_ATT]);
-        self.x[I_YAW] = wrap_pi(self.x[I_YAW]);
     }
 
     /// Keep angles wrapped and `P` symmetric (in place: each pair `(i, j)`, `(j, i)` gets
@@ -631,6 +721,7 @@ impl ThesisEkf {
             return false;
         }
         let ned = LocalNed::new(fix.lat_deg, fix.lon_deg, fix.height_ellipsoid_m);
+        self.cov = None;
         self.h0_msl = fix.height_msl_m.unwrap_or(fix.height_ellipsoid_m);
         self.g = geo::normal_gravity(geo::deg2rad(fix.lat_deg), fix.height_ellipsoid_m);
         // Levelling: at rest f_b = C_nᵇ [0, 0, −g]ᵀ = [g sθ, −g sφ cθ, −g cφ cθ]ᵀ.
@@ -744,6 +835,8 @@ impl ThesisEkf {
     }
 
     fn fuse_gnss(&mut self, fix: &GnssFix) {
+        // The data step needs P⁻ at the state's time (I-19).
+        self.flush_cov();
         let Some(ned) = self.ned else { return };
         let (rpn, rpd, rvn, rvd) = self.gnss_r(fix);
         let mut any = false;
@@ -825,6 +918,7 @@ impl ThesisEkf {
     }
 
     fn fuse_baro(&mut self, ph: f64) {
+        self.flush_cov();
         if !self.p0_valid {
             self.init_p0(ph);
             return;
@@ -937,6 +1031,7 @@ impl ThesisEkf {
             "level_window_s" => f(p.level_window_s),
             "max_imu_gap_s" => f(p.max_imu_gap_s),
             "max_step_s" => f(p.max_step_s),
+            "cov_dt_s" => f(p.cov_dt_s),
             _ => return None,
         })
     }
@@ -1048,12 +1143,7 @@ impl Estimator for ThesisEkf {
                 self.advance_clock(t);
                 self.reinitialise();
             } else if let (true, Some((f0, w0))) = (self.running, self.last_u) {
-                // (28) with the held input u_{k−1} over [t_{k−1}, t_k].
-                let n = (dt / self.prm.max_step_s.max(1e-4)).ceil().max(1.0) as u32;
-                let ts = dt / f64::from(n);
-                for _ in 0..n {
-                    self.predict(ts, &f0, &w0);
-                }
+                self.step(dt, &f0, &w0);
             }
         }
         self.advance_clock(t);
@@ -1240,8 +1330,19 @@ impl Estimator for ThesisEkf {
                 if !v.is_finite() || v < 0.0 {
                     return invalid("must be finite and non-negative");
                 }
-                let positive =
-                    !matches!(name, "heading_speed_min" | "sigma_p0" | "sigma_gyro_bias");
+                let positive = !matches!(
+                    name,
+                    "heading_speed_min" | "sigma_p0" | "sigma_gyro_bias" | "cov_dt_s"
+                );
+                if name == "cov_dt_s" {
+                    if v > 0.1 {
+                        return invalid("must be at most 0.1 s");
+                    }
+                    // The pending interval belongs to the old setting: close it first.
+                    self.flush_cov();
+                    self.prm.cov_dt_s = v;
+                    return Ok(());
+                }
                 if positive && v == 0.0 {
                     return invalid("must be positive");
                 }
@@ -1389,6 +1490,52 @@ mod tests {
         assert_eq!(e.p, e.p.transpose());
         // And the filter really moved (the comparison is not vacuous).
         assert!((e.x[I_POS] - 120.0).abs() > 100.0);
+    }
+
+    #[test]
+    fn covariance_interval_keeps_the_state_and_approximates_the_per_sample_covariance() {
+        // The same 2000 samples at 200 Hz through `step` with the covariance once per
+        // sample (the literal form) and once per 10 ms (I-19).
+        let mut every = flying_filter(true);
+        every.prm.cov_dt_s = 0.0;
+        let mut interval = flying_filter(true);
+        interval.prm.cov_dt_s = 0.01;
+        let mut direct = flying_filter(true);
+        for k in 0..2000 {
+            let t = k as f64 * 0.005;
+            let f = Vector3::new(0.3 * t.sin(), -0.8, -9.6 + 0.2 * (2.0 * t).sin());
+            let w = Vector3::new(0.2 * (0.7 * t).sin(), 0.05, 0.12 * t.cos());
+            every.step(0.005, &f, &w);
+            interval.step(0.005, &f, &w);
+            direct.predict(0.005, &f, &w);
+            // The state is propagated with every sample either way, exactly as (28).
+            assert_eq!(interval.x, every.x, "sample {k}");
+            assert_eq!(every.x, direct.x);
+            assert_eq!(every.p, direct.p);
+            if k % 2 == 1 {
+                // Each covariance interval closes on every second sample.
+                assert!(interval.cov.is_none(), "sample {k}");
+            }
+        }
+        // P after 10 s differs from the per-sample covariance by much less than itself.
+        let d = rel_diff(&interval.p, &every.p);
+        assert!(d < 1e-2, "{d}");
+        assert!(d > 0.0, "the comparison is vacuous");
+        assert_eq!(interval.p, interval.p.transpose());
+        // A data step first closes the pending interval.
+        interval.step(0.005, &Vector3::new(0.0, 0.0, -9.8), &Vector3::zeros());
+        assert!(interval.cov.is_some());
+        let before = interval.p;
+        interval.flush_cov();
+        assert!(interval.cov.is_none() && interval.p != before);
+    }
+
+    #[test]
+    fn state_rate_equals_the_linearisation() {
+        let e = flying_filter(true);
+        let (f, w) = (Vector3::new(0.4, -0.3, -9.7), Vector3::new(0.1, -0.05, 0.2));
+        let lin = Linearisation::new(&e.x, &f, &w, e.g);
+        assert_eq!(model::state_rate(&e.x, &f, &w, e.g), lin.xdot);
     }
 
     #[test]

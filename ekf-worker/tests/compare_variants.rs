@@ -9,6 +9,8 @@
 //! NSEEDS=8 SEED0=1 VARIANTS=eskf,px4,thesis \
 //!   cargo test -p ekf-worker --features px4 --test compare_variants -- --ignored --nocapture
 //! ```
+//!
+//! (`THESIS_COV_DT_S` overrides the thesis filter's covariance time step.)
 #![cfg(feature = "px4")]
 
 mod eskf_support;
@@ -37,7 +39,17 @@ fn make(variant: &str, cal: &Cal) -> Box<dyn Estimator> {
                 .unwrap();
             Box::new(f)
         }
-        "thesis" => Box::new(ThesisEkf::new("thesis")),
+        "thesis" => {
+            // THESIS_COV_DT_S=0 gives the covariance with every IMU sample (I-19).
+            let mut f = ThesisEkf::new("thesis");
+            if let Some(dt) = std::env::var("THESIS_COV_DT_S")
+                .ok()
+                .and_then(|x| x.parse().ok())
+            {
+                f.set_param("cov_dt_s", ParamValue::F64(dt)).unwrap();
+            }
+            Box::new(f)
+        }
         other => panic!("unknown variant {other} (eskf, px4, thesis)"),
     }
 }

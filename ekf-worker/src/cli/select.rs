@@ -24,6 +24,12 @@ pub struct Args {
     /// Minimum time between switches to a better estimator, ms.
     #[arg(long, value_name = "MS", default_value_t = 1000)]
     min_dwell_ms: u64,
+    /// Estimator variants, most trusted first (comma-separated; `none` ranks all equally,
+    /// as PX4's selector does). A more trusted variant is preferred while it passes its
+    /// gates; a less trusted one replaces the selected estimator on test ratios only
+    /// while that one fails its own gates.
+    #[arg(long, value_name = "LIST", default_value = "eskf,px4,thesis")]
+    variant_order: String,
     /// Evaluation period, ms.
     #[arg(long, value_name = "MS", default_value_t = 5)]
     tick_ms: u64,
@@ -56,6 +62,7 @@ pub fn main(a: Args) -> anyhow::Result<()> {
         cfg.policy.nav_timeout_us = a.nav_timeout_ms * 1000;
         cfg.policy.heartbeat_timeout_us = a.heartbeat_timeout_ms * 1000;
         cfg.policy.min_dwell_us = a.min_dwell_ms * 1000;
+        cfg.policy.variant_order = variant_order(&a.variant_order)?;
         let s = run_selector(&bus, cfg).await?;
         super::signal::shutdown().await;
         tracing::info!("stopping");
@@ -63,4 +70,35 @@ pub fn main(a: Args) -> anyhow::Result<()> {
         let _ = bus.session().close().await;
         Ok(())
     })
+}
+
+/// `--variant-order`: names separated by commas, or `none`.
+fn variant_order(list: &str) -> anyhow::Result<Vec<String>> {
+    if list.trim() == "none" {
+        return Ok(Vec::new());
+    }
+    list.split(',')
+        .map(|v| {
+            let v = v.trim();
+            common::keys::validate_name(v)
+                .map(|_| v.to_string())
+                .map_err(|e| anyhow::anyhow!("--variant-order: `{v}`: {e}"))
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::variant_order;
+
+    #[test]
+    fn variant_order_lists_are_parsed_and_checked() {
+        assert_eq!(
+            variant_order("eskf, px4,thesis").unwrap(),
+            ["eskf", "px4", "thesis"]
+        );
+        assert!(variant_order("none").unwrap().is_empty());
+        let e = variant_order("eskf,,thesis").unwrap_err().to_string();
+        assert!(e.contains("--variant-order"), "{e}");
+    }
 }

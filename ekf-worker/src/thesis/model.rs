@@ -237,6 +237,28 @@ pub struct Linearisation {
     pub e: Matrix3<f64>,
 }
 
+/// `f(x, u)` (25) for the position, velocity and attitude rows (the other rows are zero),
+/// without the Jacobians: the state part of a time step (28). Equal to
+/// [`Linearisation::xdot`].
+pub fn state_rate(
+    x: &StateVec,
+    f_b: &Vector3<f64>,
+    w_b: &Vector3<f64>,
+    g: f64,
+) -> SVector<f64, NA> {
+    let tr = EulerTrig::of_state(x);
+    let v = vel(x);
+    let w = w_b - bias(x);
+    let mut xdot = SVector::<f64, NA>::zeros();
+    xdot.fixed_rows_mut::<3>(I_POS)
+        .copy_from(&(tr.dcm_bn() * v));
+    xdot.fixed_rows_mut::<3>(I_VEL)
+        .copy_from(&(f_b + v.cross(&w) + tr.gravity_body(g)));
+    xdot.fixed_rows_mut::<3>(I_ATT)
+        .copy_from(&(tr.euler_rate_matrix() * w));
+    xdot
+}
+
 impl Linearisation {
     /// `f` (25), `A` (30) and `G` (31) at state `x` with specific force `f_b` (m/s²) and
     /// rate `w_b` (rad/s), local gravity `g` (m/s²).
