@@ -481,7 +481,7 @@ impl ThesisEkf {
         let Some(c) = self.cov.take() else {
             return;
         };
-        if !(c.dt > 0.0) {
+        if c.dt.is_nan() || c.dt <= 0.0 {
             return;
         }
         let (f, w) = (c.int_f / c.dt, c.int_w / c.dt);
