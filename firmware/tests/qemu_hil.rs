@@ -113,11 +113,19 @@ fn qemu_firmware_matches_host_path() {
     ibl.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
     let mut got = Vec::new();
     let mut buf = [0u8; 65536];
-    let deadline = Instant::now() + Duration::from_secs(240);
-    while got.len() < expected.len() && Instant::now() < deadline {
+    // QEMU's speed depends on what else the host runs (one loaded run took 10× as long
+    // as an idle one): give up only when the firmware stops producing output, with a
+    // generous cap on the whole.
+    let stall = Duration::from_secs(60);
+    let cap = Instant::now() + Duration::from_secs(1200);
+    let mut last_progress = Instant::now();
+    while got.len() < expected.len() && last_progress.elapsed() < stall && Instant::now() < cap {
         match ibl.read(&mut buf) {
             Ok(0) => break,
-            Ok(n) => got.extend_from_slice(&buf[..n]),
+            Ok(n) => {
+                got.extend_from_slice(&buf[..n]);
+                last_progress = Instant::now();
+            }
             Err(e)
                 if e.kind() == std::io::ErrorKind::WouldBlock
                     || e.kind() == std::io::ErrorKind::TimedOut =>

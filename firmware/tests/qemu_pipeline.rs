@@ -47,7 +47,7 @@ use ::common::msg::{Heartbeat, LinkStats, NavState, SolutionStatus};
 use ekf_worker::estimator::{Estimator, ParamValue};
 use qemu::{connect_retry, firmware_elf, qemu_available};
 use sensor_publisher::sim::{self, ScenarioConfig, ScenarioKind, SimEvent, Simulation};
-use testkit::{free_port, wait_for, zenoh_bin, Procs};
+use testkit::{free_port, wait_for, wait_progress, zenoh_bin, Procs};
 use uavnav_firmware::app::AppConfig;
 use uavnav_firmware::hil::{handle_record, hil_app, Decoder, HilStats};
 
@@ -512,13 +512,17 @@ fn qemu_board_through_publisher_and_worker_matches_host_path() {
         hil
     });
     let last_t = *track_fw.keys().last().unwrap();
-    let deadline = Duration::from_secs(300);
-    wait_for(&dir, "the last solution on nav/<id>", deadline, || {
-        nav.lock()
-            .unwrap()
-            .last()
-            .is_some_and(|(_, n)| n.t_us >= last_t)
-    });
+    // QEMU's speed follows the host's load: wait while solutions keep coming.
+    wait_progress(
+        &dir,
+        "the last solution on nav/<id>",
+        Duration::from_secs(60),
+        Duration::from_secs(1200),
+        || {
+            let t = nav.lock().unwrap().last().map_or(0, |(_, n)| n.t_us);
+            (t >= last_t, t)
+        },
+    );
     let wall_feed = t_feed.elapsed().as_secs_f64();
     let _hil = tx.join().unwrap();
     // The publisher's statistics are refreshed once a second.

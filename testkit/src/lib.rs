@@ -201,9 +201,75 @@ pub fn wait_for(log_dir: &Path, what: &str, timeout: Duration, mut f: impl FnMut
     }
 }
 
+/// Poll `f` every 50 ms until it reports done, for as long as it keeps making progress:
+/// `f` returns `(done, progress)` with a progress measure that grows while the work goes
+/// on (frames received, the newest time stamp). Panics, with the logs of `log_dir`, when
+/// the measure has not grown for `stall` or after `cap` in all. For emulators and loaded
+/// machines whose speed varies by an order of magnitude from run to run.
+pub fn wait_progress(
+    log_dir: &Path,
+    what: &str,
+    stall: Duration,
+    cap: Duration,
+    mut f: impl FnMut() -> (bool, u64),
+) {
+    let t0 = Instant::now();
+    let (mut best, mut t_best) = (None::<u64>, Instant::now());
+    loop {
+        let (done, progress) = f();
+        if done {
+            return;
+        }
+        if best.is_none_or(|b| progress > b) {
+            best = Some(progress);
+            t_best = Instant::now();
+        }
+        if t_best.elapsed() > stall || t0.elapsed() > cap {
+            dump_logs(log_dir);
+            panic!(
+                "gave up waiting for {what} after {:?}: no progress for {:?} (cap {cap:?})",
+                t0.elapsed(),
+                t_best.elapsed()
+            );
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn wait_progress_returns_when_done_and_gives_up_on_a_stall() {
+        let dir = std::env::temp_dir().join(format!("testkit-wp-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let mut n = 0u64;
+        wait_progress(
+            &dir,
+            "counting",
+            Duration::from_secs(5),
+            Duration::from_secs(60),
+            || {
+                n += 1;
+                (n >= 5, n)
+            },
+        );
+        assert_eq!(n, 5);
+        let d2 = dir.clone();
+        let stalled = std::panic::catch_unwind(move || {
+            wait_progress(
+                &d2,
+                "a stall",
+                Duration::from_millis(200),
+                Duration::from_secs(60),
+                || (false, 7),
+            )
+        });
+        let msg = *stalled.unwrap_err().downcast::<String>().unwrap();
+        assert!(msg.contains("no progress"), "{msg}");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 
     #[test]
     fn ports_are_free_and_processes_are_reaped() {
