@@ -232,11 +232,29 @@ impl Candidate {
             .map_or(usize::MAX, |n| cfg.variant_rank(n.variant.as_str()))
     }
 
+    /// Order of preference, best first when sorted ascending: status (better first),
+    /// variant trust, combined test ratio (smaller first).
+    fn preference(&self, cfg: &SelectConfig) -> (std::cmp::Reverse<u8>, usize, f32) {
+        (
+            std::cmp::Reverse(self.class()),
+            self.rank(cfg),
+            self.combined_ratio(),
+        )
+    }
+
     fn combined_ratio(&self) -> f32 {
         self.last
             .as_ref()
             .map_or(f32::INFINITY, |n| combined_test_ratio(&n.test_ratios))
     }
+}
+
+/// Compare two [`Candidate::preference`] keys (`Less`: `a` is preferred).
+fn cmp_preference(
+    a: &(std::cmp::Reverse<u8>, usize, f32),
+    b: &(std::cmp::Reverse<u8>, usize, f32),
+) -> std::cmp::Ordering {
+    a.0.cmp(&b.0).then(a.1.cmp(&b.1)).then(a.2.total_cmp(&b.2))
 }
 
 /// PX4's combined test ratio: `max(0.5·(vel + pos), max(mag, height))`
@@ -503,11 +521,7 @@ impl Selector {
                 Some(id.as_str()) != exclude && c.usability(now_us, &self.cfg) == Usability::Usable
             })
             .min_by(|(ia, a), (ib, b)| {
-                b.class()
-                    .cmp(&a.class())
-                    .then(a.rank(&self.cfg).cmp(&b.rank(&self.cfg)))
-                    .then(a.combined_ratio().total_cmp(&b.combined_ratio()))
-                    .then(ia.cmp(ib))
+                cmp_preference(&a.preference(&self.cfg), &b.preference(&self.cfg)).then(ia.cmp(ib))
             })
             .map(|(id, _)| id.clone())
     }
@@ -601,7 +615,7 @@ impl Selector {
             .is_none_or(|t| now_us.saturating_sub(t) >= self.cfg.min_dwell_us);
         let cfg = self.cfg.clone();
         let mut winner: Option<String> = None;
-        let mut best_key: Option<(u8, std::cmp::Reverse<usize>, f32)> = None;
+        let mut best_key: Option<(std::cmp::Reverse<u8>, usize, f32)> = None;
         for (id, c) in self.cands.iter_mut() {
             if id == cur {
                 continue;
@@ -635,11 +649,8 @@ impl Selector {
                 c.score < -cfg.switch_threshold
             };
             if better && dwell_ok {
-                let key = (class, std::cmp::Reverse(rank), c.combined_ratio());
-                let wins = best_key.is_none_or(|b| {
-                    (key.0, key.1) > (b.0, b.1) || ((key.0, key.1) == (b.0, b.1) && key.2 < b.2)
-                });
-                if wins {
+                let key = c.preference(&cfg);
+                if best_key.is_none_or(|b| cmp_preference(&key, &b).is_lt()) {
                     best_key = Some(key);
                     winner = Some(id.clone());
                 }

@@ -421,19 +421,13 @@ impl ThesisEkf {
     fn predict(&mut self, ts: f64, f_b: &Vector3<f64>, w_b: &Vector3<f64>) {
         // (25), (30), (31) at x_{k−1}, u_{k−1}.
         let lin = Linearisation::new(&self.x, f_b, w_b, self.g);
-        // (28)–(29): x_k = x_{k−1} + f(x_{k−1}, u_{k−1}) T_s (the bias and p₀ rows of f
-        // are zero).
-        for i in 0..NA {
-            self.x[i] += lin.xdot[i] * ts;
-        }
-        self.x[I_ATT] = wrap_pi(self.x[I_ATT]);
-        self.x[I_YAW] = wrap_pi(self.x[I_YAW]);
+        self.advance_state(ts, &lin.xdot);
         self.propagate_cov(ts, &lin);
     }
 
-    /// The state part of [`Self::predict`] alone, (28)–(29).
-    fn predict_state(&mut self, ts: f64, f_b: &Vector3<f64>, w_b: &Vector3<f64>) {
-        let xdot = model::state_rate(&self.x, f_b, w_b, self.g);
+    /// (28)–(29): `x_k = x_{k−1} + f(x_{k−1}, u_{k−1}) T_s` with `xdot = f(x_{k−1},
+    /// u_{k−1})` (the bias and p₀ rows of f are zero), angles wrapped.
+    fn advance_state(&mut self, ts: f64, xdot: &SVector<f64, NA>) {
         for i in 0..NA {
             self.x[i] += xdot[i] * ts;
         }
@@ -441,14 +435,19 @@ impl ThesisEkf {
         self.x[I_YAW] = wrap_pi(self.x[I_YAW]);
     }
 
+    /// `dt` split into equal Euler sub-steps of at most `max_step_s` (I-9): their number
+    /// and length.
+    fn substeps(&self, dt: f64) -> (u32, f64) {
+        let n = (dt / self.prm.max_step_s.max(1e-4)).ceil().max(1.0) as u32;
+        (n, dt / f64::from(n))
+    }
+
     /// One IMU interval of length `dt` with the held input `(f, w)`: state and covariance
     /// with every sample when `cov_dt_s` is 0, else the state now and the covariance when
     /// the interval reaches `cov_dt_s` (I-19).
     fn step(&mut self, dt: f64, f: &Vector3<f64>, w: &Vector3<f64>) {
-        // (28) with the held input u_{k−1} over [t_{k−1}, t_k], in sub-steps of at most
-        // `max_step_s` (I-9).
-        let n = (dt / self.prm.max_step_s.max(1e-4)).ceil().max(1.0) as u32;
-        let ts = dt / f64::from(n);
+        // (28) with the held input u_{k−1} over [t_{k−1}, t_k].
+        let (n, ts) = self.substeps(dt);
         if self.prm.cov_dt_s <= 0.0 {
             for _ in 0..n {
                 self.predict(ts, f, w);
@@ -456,9 +455,8 @@ impl ThesisEkf {
             return;
         }
         for _ in 0..n {
-            let x0 = self.x;
-            let c = self.cov.get_or_insert(CovInterval {
-                x0,
+            let c = self.cov.get_or_insert_with(|| CovInterval {
+                x0: self.x,
                 int_f: Vector3::zeros(),
                 int_w: Vector3::zeros(),
                 dt: 0.0,
@@ -467,7 +465,8 @@ impl ThesisEkf {
             c.int_w += w * ts;
             c.dt += ts;
             let due = c.dt >= self.prm.cov_dt_s * (1.0 - 1e-6);
-            self.predict_state(ts, f, w);
+            let xdot = model::state_rate(&self.x, f, w, self.g);
+            self.advance_state(ts, &xdot);
             if due {
                 self.flush_cov();
             }
@@ -486,8 +485,7 @@ impl ThesisEkf {
         }
         let (f, w) = (c.int_f / c.dt, c.int_w / c.dt);
         let lin = Linearisation::new(&c.x0, &f, &w, self.g);
-        let n = (c.dt / self.prm.max_step_s.max(1e-4)).ceil().max(1.0) as u32;
-        let ts = c.dt / f64::from(n);
+        let (n, ts) = self.substeps(c.dt);
         for _ in 0..n {
             self.propagate_cov(ts, &lin);
         }
@@ -1330,10 +1328,6 @@ impl Estimator for ThesisEkf {
                 if !v.is_finite() || v < 0.0 {
                     return invalid("must be finite and non-negative");
                 }
-                let positive = !matches!(
-                    name,
-                    "heading_speed_min" | "sigma_p0" | "sigma_gyro_bias" | "cov_dt_s"
-                );
                 if name == "cov_dt_s" {
                     if v > 0.1 {
                         return invalid("must be at most 0.1 s");
@@ -1343,6 +1337,8 @@ impl Estimator for ThesisEkf {
                     self.prm.cov_dt_s = v;
                     return Ok(());
                 }
+                let positive =
+                    !matches!(name, "heading_speed_min" | "sigma_p0" | "sigma_gyro_bias");
                 if positive && v == 0.0 {
                     return invalid("must be positive");
                 }

@@ -86,16 +86,8 @@ fn variants_side_by_side() {
                 st.valid_at_end && so.valid_at_end,
                 "{v} seed {seed} not valid at the end"
             );
-            let row = [
-                st.rms(st.roll),
-                st.rms(st.pitch),
-                st.rms(st.yaw),
-                st.rms(st.pos_h),
-                st.rms(st.pos_v),
-                st.rms(st.vel),
-                so.outage_end_h[0],
-                so.outage_end_h[1],
-            ];
+            let [r, p, y, ph, pv, vel] = st.rms_figures();
+            let row = [r, p, y, ph, pv, vel, so.outage_end_h[0], so.outage_end_h[1]];
             eprintln!("{v} seed {seed}: {row:.3?}");
             for (f, x) in fig.iter_mut().zip(row) {
                 f.push(x);

@@ -37,20 +37,19 @@ fn figures(seed: u64, calibrate: bool) -> Figures {
     } else {
         "UNCALIBRATED"
     };
+    let r = clean.rms_figures();
     eprintln!(
         "seed {seed} {kind}: roll {:.3}° pitch {:.3}° yaw {:.3}° pos_h {:.2} m pos_v {:.2} m \
          vel {:.3} m/s 3σ {:.3} (each {:?}); 30 s outage level @{:.0} s → {:.2} m, \
          turn @{:.0} s → {:.2} m; valid at end {}",
-        clean.rms(clean.roll),
-        clean.rms(clean.pitch),
-        clean.rms(clean.yaw),
-        clean.rms(clean.pos_h),
-        clean.rms(clean.pos_v),
-        clean.rms(clean.vel),
+        r[0],
+        r[1],
+        r[2],
+        r[3],
+        r[4],
+        r[5],
         clean.within(),
-        clean
-            .inside
-            .map(|c| (c as f64 / clean.n.max(1) as f64 * 1000.0).round() / 1000.0),
+        clean.inside_share(),
         at[0].0,
         outages.outage_end_h[0],
         at[1].0,

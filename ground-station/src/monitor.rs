@@ -378,11 +378,11 @@ fn handle(
     } else {
         None
     };
-    let (status, ctype, body) = if method == "POST" && post.is_some() {
-        let (code, v) = match (&body_in, post) {
-            (None, _) => (413, json!({"ok": false, "error": "body too large"})),
-            (Some(b), Some(p)) => p(path, b),
-            (Some(_), None) => (500, json!({})),
+    let post = post.filter(|_| method == "POST");
+    let (status, ctype, body) = if let Some(p) = post {
+        let (code, v) = match &body_in {
+            None => (413, json!({"ok": false, "error": "body too large"})),
+            Some(b) => p(path, b),
         };
         (status_text(code), "application/json", v.to_string())
     } else if method != "GET" {

@@ -247,15 +247,35 @@ pub fn state_rate(
     g: f64,
 ) -> SVector<f64, NA> {
     let tr = EulerTrig::of_state(x);
-    let v = vel(x);
     let w = w_b - bias(x);
+    rates(
+        &tr,
+        &tr.dcm_bn(),
+        &tr.euler_rate_matrix(),
+        &vel(x),
+        &w,
+        f_b,
+        g,
+    )
+}
+
+/// The non-zero rows of `f` (25) from the trigonometric terms `tr`, `C_bⁿ` (`c`),
+/// `E(φ, θ)` (`e`), the body velocity `v`, the bias-corrected rate `w` and the specific
+/// force `f_b`: shared by [`state_rate`] and [`Linearisation::new`].
+fn rates(
+    tr: &EulerTrig,
+    c: &Matrix3<f64>,
+    e: &Matrix3<f64>,
+    v: &Vector3<f64>,
+    w: &Vector3<f64>,
+    f_b: &Vector3<f64>,
+    g: f64,
+) -> SVector<f64, NA> {
     let mut xdot = SVector::<f64, NA>::zeros();
-    xdot.fixed_rows_mut::<3>(I_POS)
-        .copy_from(&(tr.dcm_bn() * v));
+    xdot.fixed_rows_mut::<3>(I_POS).copy_from(&(c * v));
     xdot.fixed_rows_mut::<3>(I_VEL)
-        .copy_from(&(f_b + v.cross(&w) + tr.gravity_body(g)));
-    xdot.fixed_rows_mut::<3>(I_ATT)
-        .copy_from(&(tr.euler_rate_matrix() * w));
+        .copy_from(&(f_b + v.cross(w) + tr.gravity_body(g)));
+    xdot.fixed_rows_mut::<3>(I_ATT).copy_from(&(e * w));
     xdot
 }
 
@@ -280,12 +300,7 @@ impl Linearisation {
         let c = tr.dcm_bn();
         let e = tr.euler_rate_matrix();
         let skew_v = skew(&v);
-
-        let mut xdot = SVector::<f64, NA>::zeros();
-        xdot.fixed_rows_mut::<3>(I_POS).copy_from(&(c * v));
-        xdot.fixed_rows_mut::<3>(I_VEL)
-            .copy_from(&(f_b + v.cross(&w) + tr.gravity_body(g)));
-        xdot.fixed_rows_mut::<3>(I_ATT).copy_from(&(e * w));
+        let xdot = rates(&tr, &c, &e, &v, &w, f_b, g);
 
         // Block columns of `a`: velocity 0–2, attitude 3–5, bias 6–8 (state index − 3).
         const V: usize = I_VEL - A_COL0;
@@ -382,9 +397,9 @@ impl NoiseCov {
 /// The system function `f(x, u)` of thesis (25), i.e. the state derivative (see
 /// [`Linearisation::new`] for the equations).
 pub fn f_cont(x: &StateVec, f_b: &Vector3<f64>, w_b: &Vector3<f64>, g: f64) -> StateVec {
-    let l = Linearisation::new(x, f_b, w_b, g);
     let mut d = StateVec::zeros();
-    d.fixed_rows_mut::<NA>(0).copy_from(&l.xdot);
+    d.fixed_rows_mut::<NA>(0)
+        .copy_from(&state_rate(x, f_b, w_b, g));
     d
 }
 

@@ -87,10 +87,23 @@ impl Stats {
     pub fn rms(&self, s: f64) -> f64 {
         (s / self.n.max(1) as f64).sqrt()
     }
+    /// RMS roll, pitch, yaw (°), horizontal and vertical position (m), velocity (m/s).
+    pub fn rms_figures(&self) -> [f64; 6] {
+        [
+            self.roll, self.pitch, self.yaw, self.pos_h, self.pos_v, self.vel,
+        ]
+        .map(|s| self.rms(s))
+    }
+    /// Share of epochs inside 3σ per axis, to three decimals.
+    pub fn inside_share(&self) -> [f64; 9] {
+        self.inside
+            .map(|c| (c as f64 / self.n.max(1) as f64 * 1000.0).round() / 1000.0)
+    }
     pub fn within(&self) -> f64 {
         self.inside.iter().sum::<usize>() as f64 / (9.0 * self.n.max(1) as f64)
     }
     pub fn report(&self, name: &str) -> String {
+        let r = self.rms_figures();
         format!(
             "{name}: roll mean {:.3}° turn-rms {:.3}° ({} epochs) epochs {} roll {:.3}° pitch {:.3}° yaw {:.3}° pos_h {:.2} m pos_v {:.2} m \
              vel {:.3} m/s 3σ {:.3} (each {:?}) outage ends {:?}",
@@ -98,14 +111,14 @@ impl Stats {
             (self.roll_turn.0 / self.roll_turn.1.max(1) as f64).sqrt(),
             self.roll_turn.1,
             self.n,
-            self.rms(self.roll),
-            self.rms(self.pitch),
-            self.rms(self.yaw),
-            self.rms(self.pos_h),
-            self.rms(self.pos_v),
-            self.rms(self.vel),
+            r[0],
+            r[1],
+            r[2],
+            r[3],
+            r[4],
+            r[5],
             self.within(),
-            self.inside.map(|c| (c as f64 / self.n.max(1) as f64 * 1000.0).round() / 1000.0),
+            self.inside_share(),
             self.outage_end_h
         )
     }
