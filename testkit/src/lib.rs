@@ -11,7 +11,9 @@
 //!   leaves a Zenoh-less binary there, and a test must say so instead of timing out.
 //! - [`Procs`]: child processes with one log file each, signalled by name, killed and
 //!   reaped when the test ends (also when it panics).
-//! - [`wait_for`] and [`dump_logs`]: polling with a timeout that shows the processes' logs.
+//! - [`wait_for`] and [`dump_logs`]: polling with a timeout that shows the processes' logs;
+//!   [`wait_progress`] for work whose speed varies (an emulator): it gives up only when a
+//!   progress measure stops growing.
 
 use std::ffi::OsStr;
 use std::path::{Path, PathBuf};
