@@ -34,8 +34,9 @@ use nalgebra::{SMatrix, SVector, Vector3};
 
 use crate::estimator::{Estimator, InputError, ParamError, ParamValue};
 use model::{
-    baro_model, dcm_bn, h_vel_ned, p0_from, vel_ned, wrap_pi, Linearisation, StateMat, StateVec,
-    A_COL0, I_ATT, I_BIAS, I_P0, I_POS, I_VEL, I_YAW, NA, NX,
+    baro_model, dcm_bn, h_vel_ned, p0_from, vel_ned, wrap_angle, wrap_pi, AttitudeTerms,
+    Linearisation, StateMat, StateVec, A_COL0, A_ROW_COLS, I_ATT, I_BIAS, I_P0, I_POS, I_VEL,
+    I_YAW, NA, NX,
 };
 
 /// Tuning and behaviour of the thesis filter. Noise densities are continuous-time
@@ -220,6 +221,8 @@ impl Level {
 #[derive(Debug, Clone, Copy)]
 struct CovInterval {
     x0: StateVec,
+    /// The attitude terms of `x0`, from the state step of the interval's first sample.
+    at0: AttitudeTerms,
     /// `∫ f dt`, m/s.
     int_f: Vector3<f64>,
     /// `∫ ω dt`, rad.
@@ -431,8 +434,8 @@ impl ThesisEkf {
         for i in 0..NA {
             self.x[i] += xdot[i] * ts;
         }
-        self.x[I_ATT] = wrap_pi(self.x[I_ATT]);
-        self.x[I_YAW] = wrap_pi(self.x[I_YAW]);
+        self.x[I_ATT] = wrap_angle(self.x[I_ATT]);
+        self.x[I_YAW] = wrap_angle(self.x[I_YAW]);
     }
 
     /// `dt` split into equal Euler sub-steps of at most `max_step_s` (I-9): their number
@@ -444,19 +447,24 @@ impl ThesisEkf {
 
     /// One IMU interval of length `dt` with the held input `(f, w)`: state and covariance
     /// with every sample when `cov_dt_s` is 0, else the state now and the covariance when
-    /// the interval reaches `cov_dt_s` (I-19).
-    fn step(&mut self, dt: f64, f: &Vector3<f64>, w: &Vector3<f64>) {
+    /// the interval reaches `cov_dt_s` (I-19). Returns whether `P` was propagated.
+    fn step(&mut self, dt: f64, f: &Vector3<f64>, w: &Vector3<f64>) -> bool {
         // (28) with the held input u_{k−1} over [t_{k−1}, t_k].
         let (n, ts) = self.substeps(dt);
         if self.prm.cov_dt_s <= 0.0 {
             for _ in 0..n {
                 self.predict(ts, f, w);
             }
-            return;
+            return true;
         }
+        let mut flushed = false;
         for _ in 0..n {
+            // The sines and cosines of the state, for f (25) now and, if this sample opens
+            // a covariance interval, for its linearisation at the same state later.
+            let at = AttitudeTerms::of_state(&self.x);
             let c = self.cov.get_or_insert_with(|| CovInterval {
                 x0: self.x,
+                at0: at,
                 int_f: Vector3::zeros(),
                 int_w: Vector3::zeros(),
                 dt: 0.0,
@@ -465,171 +473,135 @@ impl ThesisEkf {
             c.int_w += w * ts;
             c.dt += ts;
             let due = c.dt >= self.prm.cov_dt_s * (1.0 - 1e-6);
-            let xdot = model::state_rate(&self.x, f, w, self.g);
+            let xdot = model::state_rate_at(&at, &self.x, f, w, self.g);
             self.advance_state(ts, &xdot);
             if due {
-                self.flush_cov();
+                flushed |= self.flush_cov();
             }
         }
+        flushed
     }
 
     /// Propagate the covariance over the pending interval (I-19): (9) with (30)–(32)
     /// linearised at the interval's first state and its mean input, `T_s` its length
-    /// (in sub-steps of at most `max_step_s`).
-    fn flush_cov(&mut self) {
+    /// (in sub-steps of at most `max_step_s`). Returns whether `P` was propagated.
+    fn flush_cov(&mut self) -> bool {
         let Some(c) = self.cov.take() else {
-            return;
+            return false;
         };
         if c.dt.is_nan() || c.dt <= 0.0 {
-            return;
+            return false;
         }
         let (f, w) = (c.int_f / c.dt, c.int_w / c.dt);
-        let lin = Linearisation::new(&c.x0, &f, &w, self.g);
+        let lin = Linearisation::at(&c.at0, &c.x0, &f, &w, self.g);
         let (n, ts) = self.substeps(c.dt);
         for _ in 0..n {
             self.propagate_cov(ts, &lin);
         }
+        true
     }
 
-    /// The covariance part of [`Self::predict`]: (9) with (30)–(32) at `lin`.
+    /// The covariance part of [`Self::predict`]: (9) with (30)–(32) at `lin`, evaluated by
+    /// blocks over the non-zero entries of `Φ` (see `EQUATIONS-thesis.md`, "Evaluation").
+    ///
+    /// With `F_k = I + Φ`, `Φ = A T_s` non-zero only in rows 0–8 × columns 3–11 (the
+    /// entries [`model::A_ROW_COLS`]) and `W = G_k Q G_kᵀ` ([`Linearisation::gqgt`]):
+    ///
+    /// 1. `M = F_k P + T_s W` on rows 0–8: row `i` is row `i` of `P` plus
+    ///    `Σ_k Φ[i, k] P[3 + k, :]` (rows of the symmetric `P` are its contiguous columns),
+    ///    plus `T_s W[i, :]`;
+    /// 2. `X = M F_kᵀ` on the 9 × 9 block: `X[i, j] = M[i, j] + Σ_k Φ[j, k] M[i, 3 + k]`
+    ///    `= (F P Fᵀ + T_s W + T_s W Φᵀ)[i, j]`; its symmetric part `(X + Xᵀ)/2` is
+    ///    `F P Fᵀ + T_s W + ½ T_s (W Φᵀ + Φ W)`, which is (9) with (32) there;
+    /// 3. columns 9–12 of rows 0–8: `(F P Fᵀ)[i, c] = M[i, c]` (`F`'s rows 9–12 are those
+    ///    of `I`) plus `½ T_s (Φ W)[i, c] = ½ T_s q_b Φ[i, c − 3]` on the bias columns;
+    ///    rows 9–12 are their transpose;
+    /// 4. rows and columns 9–12: `P` plus `T_s W` (its diagonal `q_b`, `q_p0`).
+    ///
+    /// `P` stays exactly symmetric. No allocation.
     fn propagate_cov(&mut self, ts: f64, lin: &Linearisation) {
-        // (30): F_k = ∂f_k/∂x with f_k = x + f T_s (28)  →  F_k = I + A T_s = I + Φ.
-        let phi = lin.a * ts;
+        // (30): F_k = ∂f_k/∂x with f_k = x + f T_s (28)  →  F_k = I + A T_s = I + Φ;
+        // phi[k][i] = Φ[i, 3 + k].
+        let phi = (lin.a * ts).data.0;
         // (31)–(32): W = G_k Q G_kᵀ, once per step.
         let (qa, qw, qb, qp0) = self.q_diag();
         let w = lin.gqgt(qa, qw, qb, qp0);
-        // (9): P_k⁻ = F P Fᵀ + Q_k.
-        // N = P F_kᵀ (= (F_k P)ᵀ): column i < 9 of P gains Σ_k Φ[i, k] P[:, 3 + k] over
-        // the non-zero entries of row i of Φ; columns 9–12 are those of P.
-        let p_prev = self.p;
-        let src = p_prev.as_slice();
-        let p = &mut self.p;
-        for i in 0..NA {
-            let dst = &mut p.as_mut_slice()[i * NX..(i + 1) * NX];
-            for &k in PHI_ROW_COLS[i / 3] {
-                let f = phi[(i, k)];
-                let c = &src[(A_COL0 + k) * NX..(A_COL0 + k + 1) * NX];
-                for (d, s) in dst.iter_mut().zip(c) {
-                    *d += f * s;
+        // p[c][r] = P[r, c] = P[c, r].
+        let p = &mut self.p.data.0;
+        // 1. M = F P + T_s W on rows 0–8 (m[i][c] = M[i, c]); W is non-zero in rows 0–8
+        //    only on the velocity/attitude block.
+        let fold = |m: &mut [[f64; NX]; NA]| {
+            for r in 0..3 {
+                for c in 0..3 {
+                    m[I_VEL + r][I_VEL + c] += ts * w.vv[(r, c)];
+                    m[I_VEL + r][I_ATT + c] += ts * w.va[(r, c)];
+                    m[I_ATT + r][I_VEL + c] += ts * w.va[(c, r)];
+                    m[I_ATT + r][I_ATT + c] += ts * w.aa[(r, c)];
                 }
             }
-        }
-        // (32): Q_k = ½ T_s (F W + W Fᵀ) = T_s W + ½ T_s (Φ W + (Φ W)ᵀ), with Φ W padded
-        // to rows 0–8. W is zero outside rows/columns 3–12; its velocity and attitude
-        // columns are non-zero only in the velocity and attitude rows, its bias columns
-        // only on the diagonal, and W[3..12, 12] = 0.
-        //
-        // F P Fᵀ = F_k N: rows 0–8 of N gain Φ N[3..12, :]. Only columns 0–8 need the
-        // product: F's rows 9–12 are those of I, so rows 9–12 of F N are N[9..13, :],
-        // and by symmetry columns 9–12 of rows 0–8 are their transpose. On the 9 × 9
-        // block the Φ W part of Q_k rides along: Φ (N[3..12, j] + T_s W[3..12, j]) gives
-        // F N + T_s Φ W there, and averaging the block with its transpose (below) makes
-        // it F N + ½ T_s (Φ W + (Φ W)ᵀ) — F N is symmetric.
-        let half = 0.5 * ts;
+        };
+        // 2. X = M Fᵀ on the 9 × 9 block (x[i][j] = X[i, j]); P⁻ there is its symmetric
+        //    part.
+        let (m, x) = cov_products(p, &phi, &fold);
         for j in 0..NA {
-            let col = &mut p.as_mut_slice()[j * NX..(j + 1) * NX];
-            let mut s = [0.0; NA];
-            s.copy_from_slice(&col[A_COL0..A_COL0 + NA]);
-            if (I_VEL..I_BIAS).contains(&j) {
-                // Column j of W, rows 3–8.
-                let wc = if j < I_ATT {
-                    let (vv, va, c) = (&w.vv, &w.va, j - I_VEL);
-                    [
-                        vv[(0, c)],
-                        vv[(1, c)],
-                        vv[(2, c)],
-                        va[(c, 0)],
-                        va[(c, 1)],
-                        va[(c, 2)],
-                    ]
-                } else {
-                    let (va, aa, c) = (&w.va, &w.aa, j - I_ATT);
-                    [
-                        va[(0, c)],
-                        va[(1, c)],
-                        va[(2, c)],
-                        aa[(0, c)],
-                        aa[(1, c)],
-                        aa[(2, c)],
-                    ]
-                };
-                for (si, wi) in s.iter_mut().zip(wc) {
-                    *si += ts * wi;
-                }
+            for i in 0..j {
+                let v = (x[j][i] + x[i][j]) * 0.5;
+                p[j][i] = v;
+                p[i][j] = v;
             }
-            let n = phi_mul(&phi, &s);
-            for (ci, ni) in col[..NA].iter_mut().zip(n.iter()) {
-                *ci += ni;
-            }
+            p[j][j] = x[j][j];
         }
-        for j in NA..NX {
-            for i in 0..NA {
-                p[(i, j)] = p[(j, i)];
+        // 3. Rows 0–8 × columns 9–12: M plus ½ T_s Φ W (q_b Φ[:, c − 3] on the bias
+        //    columns), and their transpose.
+        let half = 0.5 * ts;
+        for (i, mi) in m.iter().enumerate() {
+            for k in 0..3 {
+                let c = I_BIAS + k;
+                let v = mi[c] + half * (phi[c - A_COL0][i] * w.q_b);
+                p[c][i] = v;
+                p[i][c] = v;
             }
+            p[I_P0][i] = mi[I_P0];
+            p[i][I_P0] = mi[I_P0];
         }
-        for k in 6..NA {
-            // Column I_BIAS + (k − 6) of W is q_b e: Φ W's column is q_b Φ[:, k], which
-            // is non-zero in the velocity and attitude rows only.
-            let c = A_COL0 + k;
-            for i in I_VEL..NA {
-                let v = half * (phi[(i, k)] * w.q_b);
-                p[(i, c)] += v;
-                p[(c, i)] += v;
-            }
+        // 4. Rows and columns 9–12: P plus T_s W (its diagonal).
+        for k in 0..3 {
+            p[I_BIAS + k][I_BIAS + k] += ts * w.q_b;
         }
-        for j in 0..3 {
-            for i in 0..3 {
-                p[(I_VEL + i, I_VEL + j)] += ts * w.vv[(i, j)];
-                p[(I_VEL + i, I_ATT + j)] += ts * w.va[(i, j)];
-                p[(I_ATT + i, I_VEL + j)] += ts * w.va[(j, i)];
-                p[(I_ATT + i, I_ATT + j)] += ts * w.aa[(i, j)];
-            }
-            p[(I_BIAS + j, I_BIAS + j)] += ts * w.q_b;
-        }
-        p[(I_P0, I_P0)] += ts * w.q_p0;
-        // Only the 9 × 9 block F N[0..9, 0..9] can be asymmetric (every other entry and
-        // every term of Q_k was set or added symmetrically), so only it is averaged: the
-        // same values as averaging all of P.
-        symmetrise_block::<NA>(p);
+        p[I_P0][I_P0] += ts * w.q_p0;
     }
 
-    /// Keep angles wrapped and `P` symmetric (in place: each pair `(i, j)`, `(j, i)` gets
-    /// their mean).
-    fn tidy(&mut self) {
-        self.x[I_ATT] = wrap_pi(self.x[I_ATT]);
-        self.x[I_YAW] = wrap_pi(self.x[I_YAW]);
-        symmetrise_block::<NX>(&mut self.p);
+    /// Keep the angles wrapped.
+    fn wrap_angles(&mut self) {
+        self.x[I_ATT] = wrap_angle(self.x[I_ATT]);
+        self.x[I_YAW] = wrap_angle(self.x[I_YAW]);
     }
 
     /// Divergence check: finite, inside physical bounds, away from the Euler-angle
     /// singularity at θ = ±90° (interpretation I-14).
     fn healthy(&self) -> bool {
-        // `0 v` is ±0 for a finite `v` and NaN otherwise, and a sum of zeros and NaNs is
-        // NaN exactly when one term is, in any order: four independent lanes vectorise.
-        fn all_finite(s: &[f64]) -> bool {
-            let mut acc = [0.0f64; 4];
-            let mut chunks = s.chunks_exact(4);
-            for c in &mut chunks {
-                for (a, v) in acc.iter_mut().zip(c) {
-                    *a += v * 0.0;
-                }
-            }
-            let rest: f64 = chunks.remainder().iter().map(|v| v * 0.0).sum();
-            acc[0] + acc[1] + acc[2] + acc[3] + rest == 0.0
-        }
-        let x = &self.x;
-        let d = self.p.diagonal();
-        all_finite(x.as_slice())
-            && all_finite(self.p.as_slice())
-            && d.iter().all(|v| *v >= 0.0)
-            && x.fixed_rows::<3>(I_POS).amax() < 1.0e7
-            && x.fixed_rows::<3>(I_VEL).amax() < 1.0e3
+        self.state_healthy() && self.cov_healthy()
+    }
+
+    /// The part of [`Self::healthy`] that depends on the state only.
+    fn state_healthy(&self) -> bool {
+        let x = &self.x.data.0[0];
+        all_finite(x)
+            && below(&x[I_POS..I_POS + 3], 1.0e7)
+            && below(&x[I_VEL..I_VEL + 3], 1.0e3)
             && x[I_ATT + 1].abs() < MAX_PITCH_RAD
-            && x.fixed_rows::<3>(I_BIAS).amax() < 1.0
+            && below(&x[I_BIAS..I_BIAS + 3], 1.0)
             && (!self.p0_valid || (x[I_P0] > 10_000.0 && x[I_P0] < 200_000.0))
-            && d.fixed_rows::<3>(I_POS).amax() < 1.0e10
-            && d.fixed_rows::<3>(I_VEL).amax() < 1.0e6
-            && d.fixed_rows::<3>(I_ATT).amax() < 100.0
+    }
+
+    /// The part of [`Self::healthy`] that depends on `P` only.
+    fn cov_healthy(&self) -> bool {
+        let d: [f64; NX] = core::array::from_fn(|i| self.p[(i, i)]);
+        all_finite(self.p.as_slice())
+            && d.iter().all(|v| *v >= 0.0)
+            && below(&d[I_POS..I_POS + 3], 1.0e10)
+            && below(&d[I_VEL..I_VEL + 3], 1.0e6)
+            && below(&d[I_ATT..I_ATT + 3], 100.0)
     }
 
     /// Data step (10)–(12) for one measurement group with diagonal `R`.
@@ -638,18 +610,26 @@ impl ThesisEkf {
     /// `P` is updated in Joseph form, algebraically equal to (12) (interpretation I-8),
     /// evaluated as `P − K Bᵀ − B Kᵀ + K S Kᵀ` with `B = P Hᵀ` (the exact expansion of
     /// `(I − KH) P (I − KH)ᵀ + K R Kᵀ` for any gain `K`, also the one with the ψ row
-    /// zeroed): rank-M products instead of two dense 13 × 13 ones. No allocation.
+    /// zeroed): a symmetric rank-M update, evaluated on the upper triangle and mirrored,
+    /// instead of two dense 13 × 13 products. `B` runs over the columns of `H` that are not
+    /// zero (one to six of the 13 for the thesis' measurements). No allocation.
     fn fuse<const M: usize>(
         &mut self,
         nu: SVector<f64, M>,
         h: SMatrix<f64, M, NX>,
         r: SVector<f64, M>,
     ) -> Fusion {
-        // B = P Hᵀ; S = H P Hᵀ + R.
-        let b: SMatrix<f64, NX, M> = self.p * h.transpose();
-        let mut s: SMatrix<f64, M, M> = h * b;
-        for i in 0..M {
-            s[(i, i)] += r[i];
+        // B = P Hᵀ (column c of H adds P[:, c] H[:, c]ᵀ); S = H P Hᵀ + R = H B + R.
+        let b = p_ht(&self.p, &h);
+        let mut s = SMatrix::<f64, M, M>::from_diagonal(&r);
+        for (hc, c) in h.data.0.iter().zip(0..NX) {
+            for (r1, hv) in hc.iter().enumerate() {
+                if *hv != 0.0 {
+                    for r2 in 0..M {
+                        s[(r1, r2)] += hv * b[(c, r2)];
+                    }
+                }
+            }
         }
         let gate2 = self.prm.gate_sigma.max(1e-3).powi(2);
         let mut ratio = 0.0f64;
@@ -677,21 +657,41 @@ impl ThesisEkf {
                 applied: false,
             };
         };
-        // (10): K = P Hᵀ (H P Hᵀ + R)⁻¹, computed as Kᵀ = S⁻¹ (P Hᵀ)ᵀ.
-        let mut k: SMatrix<f64, NX, M> = chol.solve(&b.transpose()).transpose();
+        // (10): K = P Hᵀ (H P Hᵀ + R)⁻¹ = B S⁻¹, S⁻¹ from the Cholesky factor.
+        let s_inv = chol.inverse();
+        let mut k = SMatrix::<f64, NX, M>::zeros();
+        for c in 0..M {
+            for r2 in 0..M {
+                let f = s_inv[(r2, c)];
+                for (kv, bv) in k.data.0[c].iter_mut().zip(&b.data.0[r2]) {
+                    *kv += bv * f;
+                }
+            }
+        }
         if !self.heading_aligned {
             // Yaw is not observable before the course alignment (I-6).
-            k.row_mut(I_YAW).fill(0.0);
+            for kc in k.data.0.iter_mut() {
+                kc[I_YAW] = 0.0;
+            }
         }
         // (11): x̂ = x̂⁻ + K (z − h(x̂⁻)).
-        self.x += k * nu;
-        // (12) in Joseph form, expanded: P + (K S − B) Kᵀ − K Bᵀ.
-        let d: SMatrix<f64, NX, M> = k * s - b;
-        for c in 0..M {
-            self.p.ger(1.0, &d.column(c), &k.column(c), 1.0);
-            self.p.ger(-1.0, &k.column(c), &b.column(c), 1.0);
+        for (kc, n) in k.data.0.iter().zip(nu.iter()) {
+            for (xv, kv) in self.x.data.0[0].iter_mut().zip(kc) {
+                *xv += kv * n;
+            }
         }
-        self.tidy();
+        self.wrap_angles();
+        // (12) in Joseph form, expanded: P + (K S − B) Kᵀ − K Bᵀ.
+        let mut d = -b;
+        for c in 0..M {
+            for r2 in 0..M {
+                let f = s[(r2, c)];
+                for (dv, kv) in d.data.0[c].iter_mut().zip(&k.data.0[r2]) {
+                    *dv += kv * f;
+                }
+            }
+        }
+        joseph_update(&mut self.p, &d, &k, &b);
         Fusion {
             ratio: ratio32,
             applied: true,
@@ -847,14 +847,15 @@ impl ThesisEkf {
         } else {
             0.0
         };
-        let v_now = vel_ned(&self.x);
-        let hv = h_vel_ned(&self.x);
-        let nu = SVector::<f64, 3>::new(
-            z[0] - (self.x[I_POS] - v_now.x * dt),
-            z[1] - (self.x[I_POS + 1] - v_now.y * dt),
-            z[2] - (self.x[I_POS + 2] - v_now.z * dt),
-        );
-        let mut h = -hv * dt;
+        // Predicted position p − v Δt and its Jacobian [I, −Δt ∂(C_bⁿ v_b)/∂x]; without the
+        // compensation (Δt = 0) p and [I 0 …].
+        let mut pred = Vector3::new(self.x[I_POS], self.x[I_POS + 1], self.x[I_POS + 2]);
+        let mut h = SMatrix::<f64, 3, NX>::zeros();
+        if dt > 0.0 {
+            pred -= vel_ned(&self.x) * dt;
+            h = -h_vel_ned(&self.x) * dt;
+        }
+        let nu = SVector::<f64, 3>::new(z[0] - pred.x, z[1] - pred.y, z[2] - pred.z);
         for i in 0..3 {
             h[(i, I_POS + i)] = 1.0;
         }
@@ -938,8 +939,19 @@ impl ThesisEkf {
         self.set_ratio(2, fu.ratio);
     }
 
-    fn check_health(&mut self) {
-        if self.running && !self.healthy() {
+    /// The divergence check (I-14) after an input: of the state, and of `P` if it may
+    /// have changed since the last check (`cov`). `P` changes only in a covariance step
+    /// or a data step, so every non-finite value is still caught before it can be read.
+    fn check_health(&mut self, cov: bool) {
+        if !self.running {
+            return;
+        }
+        let ok = if cov {
+            self.healthy()
+        } else {
+            self.state_healthy()
+        };
+        if !ok {
             self.reinitialise();
         }
     }
@@ -1050,57 +1062,184 @@ fn course_and_speed(fix: &GnssFix) -> (Option<f64>, f64) {
     (course, speed)
 }
 
-/// Columns `k` of Φ (state column `3 + k`) that can be non-zero in the position,
-/// velocity and attitude rows ([`model::A_NONZERO_ROWS`] read by rows).
-const PHI_ROW_COLS: [&[usize]; 3] = [
-    &[0, 1, 2, 3, 4, 5],
-    &[0, 1, 2, 3, 4, 6, 7, 8],
-    &[3, 4, 6, 7, 8],
-];
+/// For each column `k` of `Φ` (state column `3 + k`), the rows `lo..hi` that cover its
+/// non-zero entries ([`model::A_ROW_COLS`] read by columns).
+const PHI_COL_ROWS: [(usize, usize); NA] = {
+    let mut out = [(NA, 0); NA];
+    let mut i = 0;
+    while i < NA {
+        let cols = A_ROW_COLS[i];
+        let mut n = 0;
+        while n < cols.len() {
+            let k = cols[n];
+            if i < out[k].0 {
+                out[k].0 = i;
+            }
+            if i + 1 > out[k].1 {
+                out[k].1 = i + 1;
+            }
+            n += 1;
+        }
+        i += 1;
+    }
+    out
+};
 
-/// Average each pair `(i, j)`, `(j, i)` of the leading `B × B` block of `P` in place
-/// (the values of `(P + Pᵀ)/2` there).
+/// Row `i` of [`model::A_ROW_COLS`] as an array of its length `L` (checked when compiled),
+/// so that the products over it are unrolled.
+const fn row_cols<const L: usize>(i: usize) -> [usize; L] {
+    let s = A_ROW_COLS[i];
+    assert!(s.len() == L, "row length");
+    let mut out = [0; L];
+    let mut k = 0;
+    while k < L {
+        out[k] = s[k];
+        k += 1;
+    }
+    out
+}
+
+/// Row `i` < 9 of `F P = (I + Φ) P` for the symmetric `P` (`p[c]` its column, equal to its
+/// row, `c`) and `Φ` (`phi[k][i] = Φ[i, 3 + k]`) over the non-zero columns `cols` of row
+/// `i` of `Φ`: row `i` of `P` plus `Σ_k Φ[i, k] P[3 + k, :]`.
 #[inline(always)]
-fn symmetrise_block<const B: usize>(p: &mut StateMat) {
-    for j in 0..B {
-        for i in 0..j {
-            let m = (p[(i, j)] + p[(j, i)]) * 0.5;
-            p[(i, j)] = m;
-            p[(j, i)] = m;
+fn f_p_row<const L: usize>(
+    p: &[[f64; NX]; NX],
+    phi: &[[f64; NA]; NA],
+    i: usize,
+    cols: [usize; L],
+) -> [f64; NX] {
+    let mut row = p[i];
+    for k in cols {
+        let f = phi[k][i];
+        for (r, v) in row.iter_mut().zip(&p[A_COL0 + k]) {
+            *r += f * v;
+        }
+    }
+    row
+}
+
+/// Rows 0–8 of `F P` (`m[i][c] = (F P)[i, c]`), by [`f_p_row`].
+#[inline(always)]
+fn f_p(p: &[[f64; NX]; NX], phi: &[[f64; NA]; NA]) -> [[f64; NX]; NA] {
+    [
+        f_p_row(p, phi, 0, const { row_cols::<6>(0) }),
+        f_p_row(p, phi, 1, const { row_cols::<6>(1) }),
+        f_p_row(p, phi, 2, const { row_cols::<5>(2) }),
+        f_p_row(p, phi, 3, const { row_cols::<5>(3) }),
+        f_p_row(p, phi, 4, const { row_cols::<6>(4) }),
+        f_p_row(p, phi, 5, const { row_cols::<6>(5) }),
+        f_p_row(p, phi, 6, const { row_cols::<5>(6) }),
+        f_p_row(p, phi, 7, const { row_cols::<3>(7) }),
+        f_p_row(p, phi, 8, const { row_cols::<4>(8) }),
+    ]
+}
+
+/// `out[LO..HI] += s · col[LO..HI]` (fixed bounds, so that it is unrolled).
+#[inline(always)]
+fn axpy_rows<const LO: usize, const HI: usize>(out: &mut [f64; NA], col: &[f64; NA], s: f64) {
+    for i in LO..HI {
+        out[i] += col[i] * s;
+    }
+}
+
+/// The 9 × 9 block of `M Fᵀ` by rows, for `M` by its rows 0–8 (`m[i][c] = M[i, c]`):
+/// row `i` is `M[i, 0..9] + Φ M[i, 3..12]ᵀ`, each column `k` of `Φ` over its rows
+/// [`PHI_COL_ROWS`].
+#[inline(always)]
+fn m_ft(m: &[[f64; NX]; NA], phi: &[[f64; NA]; NA]) -> [[f64; NA]; NA] {
+    const R: [(usize, usize); NA] = PHI_COL_ROWS;
+    let mut x = [[0.0; NA]; NA];
+    for (xi, mi) in x.iter_mut().zip(m) {
+        let mut o = [0.0; NA];
+        o.copy_from_slice(&mi[..NA]);
+        let s = &mi[A_COL0..];
+        axpy_rows::<{ R[0].0 }, { R[0].1 }>(&mut o, &phi[0], s[0]);
+        axpy_rows::<{ R[1].0 }, { R[1].1 }>(&mut o, &phi[1], s[1]);
+        axpy_rows::<{ R[2].0 }, { R[2].1 }>(&mut o, &phi[2], s[2]);
+        axpy_rows::<{ R[3].0 }, { R[3].1 }>(&mut o, &phi[3], s[3]);
+        axpy_rows::<{ R[4].0 }, { R[4].1 }>(&mut o, &phi[4], s[4]);
+        axpy_rows::<{ R[5].0 }, { R[5].1 }>(&mut o, &phi[5], s[5]);
+        axpy_rows::<{ R[6].0 }, { R[6].1 }>(&mut o, &phi[6], s[6]);
+        axpy_rows::<{ R[7].0 }, { R[7].1 }>(&mut o, &phi[7], s[7]);
+        axpy_rows::<{ R[8].0 }, { R[8].1 }>(&mut o, &phi[8], s[8]);
+        *xi = o;
+    }
+    x
+}
+
+/// The two products of the covariance step: `M = F P` on rows 0–8 ([`f_p`]), `T_s W`
+/// added by `fold`, then `M Fᵀ` on the 9 × 9 block ([`m_ft`]).
+#[inline(always)]
+fn cov_products(
+    p: &[[f64; NX]; NX],
+    phi: &[[f64; NA]; NA],
+    fold: &dyn Fn(&mut [[f64; NX]; NA]),
+) -> ([[f64; NX]; NA], [[f64; NA]; NA]) {
+    let mut m = f_p(p, phi);
+    fold(&mut m);
+    let x = m_ft(&m, phi);
+    (m, x)
+}
+
+/// `B = P Hᵀ` over the columns of `H` that are not zero: column `c` of `H` adds
+/// `P[:, c] H[:, c]ᵀ` (the skipped terms are exact zeros).
+#[inline(always)]
+fn p_ht<const M: usize>(p: &StateMat, h: &SMatrix<f64, M, NX>) -> SMatrix<f64, NX, M> {
+    let mut b = SMatrix::<f64, NX, M>::zeros();
+    for (pc, hc) in p.data.0.iter().zip(&h.data.0) {
+        for (bc, hv) in b.data.0.iter_mut().zip(hc) {
+            if *hv != 0.0 {
+                for (bv, pv) in bc.iter_mut().zip(pc) {
+                    *bv += pv * hv;
+                }
+            }
+        }
+    }
+    b
+}
+
+/// `P ← P + D Kᵀ − K Bᵀ` (the expanded Joseph form of [`ThesisEkf::fuse`], symmetric for
+/// `D = K S − B` with a symmetric `S`), evaluated on the upper triangle and mirrored.
+#[inline(always)]
+fn joseph_update<const M: usize>(
+    p: &mut StateMat,
+    d: &SMatrix<f64, NX, M>,
+    k: &SMatrix<f64, NX, M>,
+    b: &SMatrix<f64, NX, M>,
+) {
+    let p = &mut p.data.0;
+    let (d, k, b) = (&d.data.0, &k.data.0, &b.data.0);
+    for j in 0..NX {
+        for i in 0..=j {
+            let mut v = p[j][i];
+            for c in 0..M {
+                v += d[c][i] * k[c][j] - k[c][i] * b[c][j];
+            }
+            p[j][i] = v;
+            p[i][j] = v;
         }
     }
 }
 
-/// `Φ s` for `Φ = A T_s` (the 9 × 9 non-zero block of `A`, [`model::Linearisation::a`])
-/// and `s` = rows 3–11 of a vector, skipping the blocks of `A` that are zero for every
-/// state ([`model::A_NONZERO_ROWS`]: column k of Φ is non-zero only in those rows).
-#[inline(always)]
-fn phi_mul(phi: &SMatrix<f64, NA, NA>, s: &[f64; NA]) -> [f64; NA] {
-    let a = phi.as_slice();
-    let mut out = [0.0; NA];
-    // Velocity columns: position and velocity rows.
-    for k in 0..3 {
-        for i in 0..6 {
-            out[i] += a[k * NA + i] * s[k];
+/// True if every `|v|` is below `bound` (false for NaN).
+fn below(s: &[f64], bound: f64) -> bool {
+    s.iter().all(|v| v.abs() < bound)
+}
+
+/// True if every entry is finite. `0 v` is ±0 for a finite `v` and NaN otherwise, and a
+/// sum of zeros and NaNs is NaN exactly when one term is, in any order: four independent
+/// lanes vectorise.
+fn all_finite(s: &[f64]) -> bool {
+    let mut acc = [0.0f64; 4];
+    let mut chunks = s.chunks_exact(4);
+    for c in &mut chunks {
+        for (a, v) in acc.iter_mut().zip(c) {
+            *a += v * 0.0;
         }
     }
-    // Roll and pitch columns: all rows.
-    for k in 3..5 {
-        for i in 0..NA {
-            out[i] += a[k * NA + i] * s[k];
-        }
-    }
-    // Yaw column: position rows.
-    for i in 0..3 {
-        out[i] += a[5 * NA + i] * s[5];
-    }
-    // Gyro-bias columns: velocity and attitude rows.
-    for k in 6..NA {
-        for i in 3..NA {
-            out[i] += a[k * NA + i] * s[k];
-        }
-    }
-    out
+    let rest: f64 = chunks.remainder().iter().map(|v| v * 0.0).sum();
+    acc[0] + acc[1] + acc[2] + acc[3] + rest == 0.0
 }
 
 impl Estimator for ThesisEkf {
@@ -1135,21 +1274,26 @@ impl Estimator for ThesisEkf {
         }
         let (w, f) = imu.rate_and_force();
         let (w, f) = (Vector3::from(w), Vector3::from(f));
+        let mut cov_changed = false;
         if let Some(last) = self.last_imu_us {
             let dt = (t - last) as f64 * 1e-6;
             if dt > self.prm.max_imu_gap_s {
                 self.advance_clock(t);
                 self.reinitialise();
             } else if let (true, Some((f0, w0))) = (self.running, self.last_u) {
-                self.step(dt, &f0, &w0);
+                cov_changed = self.step(dt, &f0, &w0);
             }
         }
         self.advance_clock(t);
-        let window_us = (self.prm.level_window_s.max(0.01) * 1e6) as u64;
-        self.level.add(t, &f, &w, window_us);
+        if !self.running {
+            // The levelling is read only to initialise, and every way out of `running`
+            // (`reinitialise`, `reset`) clears it: it needs the samples before that only.
+            let window_us = (self.prm.level_window_s.max(0.01) * 1e6) as u64;
+            self.level.add(t, &f, &w, window_us);
+        }
         self.last_imu_us = Some(t);
         self.last_u = Some((f, w));
-        self.check_health();
+        self.check_health(cov_changed);
         Ok(())
     }
 
@@ -1178,7 +1322,7 @@ impl Estimator for ThesisEkf {
         } else {
             self.fuse_gnss(fix);
         }
-        self.check_health();
+        self.check_health(true);
         Ok(())
     }
 
@@ -1199,7 +1343,7 @@ impl Estimator for ThesisEkf {
         self.last_baro_pa = Some(baro.pressure_pa);
         if self.running && self.prm.use_baro {
             self.fuse_baro(baro.pressure_pa);
-            self.check_health();
+            self.check_health(true);
         }
         Ok(())
     }
@@ -1333,7 +1477,8 @@ impl Estimator for ThesisEkf {
                         return invalid("must be at most 0.1 s");
                     }
                     // The pending interval belongs to the old setting: close it first.
-                    self.flush_cov();
+                    let flushed = self.flush_cov();
+                    self.check_health(flushed);
                     self.prm.cov_dt_s = v;
                     return Ok(());
                 }
@@ -1569,6 +1714,32 @@ mod tests {
                 assert_eq!(e.x[I_YAW], 2.0);
             }
         }
+    }
+
+    #[test]
+    fn a_non_finite_covariance_is_caught_with_the_covariance_step() {
+        // P changes only in the covariance and data steps, and the divergence check scans
+        // it after each of them. A NaN planted in P stands for a step's result: the
+        // samples that only advance the state do not scan P, the one that closes the
+        // covariance interval (every 10 ms) does and reinitialises.
+        let mut e = flying_filter(true);
+        e.p[(I_P0, I_VEL)] = f64::NAN;
+        e.p[(I_VEL, I_P0)] = f64::NAN;
+        let imu = |t_us: u64| ImuSample {
+            t_us,
+            data: common::msg::ImuData::Rate {
+                gyro_rad_s: [0.1, 0.0, 0.0],
+                accel_mps2: [0.0, 0.0, -9.81],
+            },
+            temp_c: None,
+            clip: Default::default(),
+        };
+        e.feed_imu(&imu(1_000_000)).unwrap();
+        e.feed_imu(&imu(1_005_000)).unwrap();
+        assert!(e.running && e.cov.is_some(), "state step only");
+        e.feed_imu(&imu(1_010_000)).unwrap();
+        assert!(!e.running, "reinitialised after the covariance step");
+        assert_eq!(e.state().resets.reinit, 1);
     }
 
     #[test]

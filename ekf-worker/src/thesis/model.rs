@@ -209,12 +209,29 @@ pub const NA: usize = 9;
 /// First column of the non-zero block of `A`: `f` depends on velocity, attitude and gyro
 /// bias (columns 3–11), not on position or `p₀`.
 pub const A_COL0: usize = I_VEL;
-/// Rows of column `A_COL0 + k` of `A` that can be non-zero (the rest are zero for every
-/// state): velocity columns reach position and velocity rows, roll and pitch all nine,
-/// yaw only the position rows, the bias columns the velocity and attitude rows. Checked
-/// in the tests against the full matrix.
-pub const A_NONZERO_ROWS: [core::ops::Range<usize>; NA] =
-    [0..6, 0..6, 0..6, 0..9, 0..9, 0..3, 3..9, 3..9, 3..9];
+/// Columns `k` of row `i` of [`Linearisation::a`] (state column `A_COL0 + k`) that can be
+/// non-zero; the other entries of the block are zero for every state and input:
+///
+/// - position rows: `C_bⁿ` (velocity columns) and `(∂C_bⁿ/∂·) v` (attitude columns), whose
+///   ψ entry is zero in the down row (`∂C_bⁿ/∂ψ` has a zero last row);
+/// - velocity rows: `−[w]×` (zero diagonal), the gravity term (no φ entry in the `x` row,
+///   none for ψ), `−[v]×` on the bias columns (zero diagonal);
+/// - attitude rows: `∂(E w)/∂φ`, `∂(E w)/∂θ` (zero in the θ row) and `−E` (zeros below
+///   its first entry in the first column).
+///
+/// The filter's sparse products run over exactly these entries; the tests check the
+/// pattern against the full matrix.
+pub const A_ROW_COLS: [&[usize]; NA] = [
+    &[0, 1, 2, 3, 4, 5],
+    &[0, 1, 2, 3, 4, 5],
+    &[0, 1, 2, 3, 4],
+    &[1, 2, 4, 7, 8],
+    &[0, 2, 3, 4, 6, 8],
+    &[0, 1, 3, 4, 6, 7],
+    &[3, 4, 6, 7, 8],
+    &[3, 7, 8],
+    &[3, 4, 7, 8],
+];
 
 /// The system function, its Jacobians and the noise input of thesis (25), (30), (31) at
 /// one state and input, computed together from one evaluation of the trigonometric
@@ -237,6 +254,32 @@ pub struct Linearisation {
     pub e: Matrix3<f64>,
 }
 
+/// The attitude-dependent terms of `f`, `A` and `G` (25), (30), (31) at one state: the
+/// sines and cosines of the Euler angles, `C_bⁿ` and `E(φ, θ)`. Computed once per IMU
+/// sample for the state step (28) and kept for the linearisation of a covariance interval
+/// that starts at that state (I-19), which then needs no trigonometric function of its own.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AttitudeTerms {
+    /// Sines and cosines of φ, θ, ψ.
+    pub tr: EulerTrig,
+    /// `C_bⁿ`.
+    pub c: Matrix3<f64>,
+    /// `E(φ, θ)`.
+    pub e: Matrix3<f64>,
+}
+
+impl AttitudeTerms {
+    /// Of the attitude states of `x`.
+    pub fn of_state(x: &StateVec) -> Self {
+        let tr = EulerTrig::of_state(x);
+        Self {
+            tr,
+            c: tr.dcm_bn(),
+            e: tr.euler_rate_matrix(),
+        }
+    }
+}
+
 /// `f(x, u)` (25) for the position, velocity and attitude rows (the other rows are zero),
 /// without the Jacobians: the state part of a time step (28). Equal to
 /// [`Linearisation::xdot`].
@@ -246,36 +289,36 @@ pub fn state_rate(
     w_b: &Vector3<f64>,
     g: f64,
 ) -> SVector<f64, NA> {
-    let tr = EulerTrig::of_state(x);
-    let w = w_b - bias(x);
-    rates(
-        &tr,
-        &tr.dcm_bn(),
-        &tr.euler_rate_matrix(),
-        &vel(x),
-        &w,
-        f_b,
-        g,
-    )
+    state_rate_at(&AttitudeTerms::of_state(x), x, f_b, w_b, g)
 }
 
-/// The non-zero rows of `f` (25) from the trigonometric terms `tr`, `C_bⁿ` (`c`),
-/// `E(φ, θ)` (`e`), the body velocity `v`, the bias-corrected rate `w` and the specific
-/// force `f_b`: shared by [`state_rate`] and [`Linearisation::new`].
+/// [`state_rate`] with the attitude terms of `x` already evaluated.
+pub fn state_rate_at(
+    at: &AttitudeTerms,
+    x: &StateVec,
+    f_b: &Vector3<f64>,
+    w_b: &Vector3<f64>,
+    g: f64,
+) -> SVector<f64, NA> {
+    let w = w_b - bias(x);
+    rates(at, &vel(x), &w, f_b, g)
+}
+
+/// The non-zero rows of `f` (25) from the attitude terms `at`, the body velocity `v`, the
+/// bias-corrected rate `w` and the specific force `f_b`: shared by [`state_rate`] and
+/// [`Linearisation::new`].
 fn rates(
-    tr: &EulerTrig,
-    c: &Matrix3<f64>,
-    e: &Matrix3<f64>,
+    at: &AttitudeTerms,
     v: &Vector3<f64>,
     w: &Vector3<f64>,
     f_b: &Vector3<f64>,
     g: f64,
 ) -> SVector<f64, NA> {
     let mut xdot = SVector::<f64, NA>::zeros();
-    xdot.fixed_rows_mut::<3>(I_POS).copy_from(&(c * v));
+    xdot.fixed_rows_mut::<3>(I_POS).copy_from(&(at.c * v));
     xdot.fixed_rows_mut::<3>(I_VEL)
-        .copy_from(&(f_b + v.cross(w) + tr.gravity_body(g)));
-    xdot.fixed_rows_mut::<3>(I_ATT).copy_from(&(e * w));
+        .copy_from(&(f_b + v.cross(w) + at.tr.gravity_body(g)));
+    xdot.fixed_rows_mut::<3>(I_ATT).copy_from(&(at.e * w));
     xdot
 }
 
@@ -294,13 +337,22 @@ impl Linearisation {
     /// `∂v̇/∂v = −[w]×`, `∂v̇/∂b = −[v]×`, `∂v̇/∂(φ, θ)` from the gravity term; the Euler
     /// rows `∂(E w)/∂(φ, θ)` and `∂(E w)/∂b = −E`.
     pub fn new(x: &StateVec, f_b: &Vector3<f64>, w_b: &Vector3<f64>, g: f64) -> Self {
-        let tr = EulerTrig::of_state(x);
+        Self::at(&AttitudeTerms::of_state(x), x, f_b, w_b, g)
+    }
+
+    /// [`Linearisation::new`] with the attitude terms of `x` already evaluated.
+    pub fn at(
+        at: &AttitudeTerms,
+        x: &StateVec,
+        f_b: &Vector3<f64>,
+        w_b: &Vector3<f64>,
+        g: f64,
+    ) -> Self {
+        let AttitudeTerms { tr, c, e } = *at;
         let v = vel(x);
         let w = w_b - bias(x);
-        let c = tr.dcm_bn();
-        let e = tr.euler_rate_matrix();
         let skew_v = skew(&v);
-        let xdot = rates(&tr, &c, &e, &v, &w, f_b, g);
+        let xdot = rates(at, &v, &w, f_b, g);
 
         // Block columns of `a`: velocity 0–2, attitude 3–5, bias 6–8 (state index − 3).
         const V: usize = I_VEL - A_COL0;
@@ -346,16 +398,64 @@ impl Linearisation {
     /// q_ω E Eᵀ]` on the velocity/attitude rows, `q_b I` on the bias rows, `q_p0` on `p₀`
     /// (rows and columns 0–2, position, are zero).
     pub fn gqgt(&self, q_a: f64, q_w: f64, q_b: f64, q_p0: f64) -> NoiseCov {
+        // [v]× = [0 −v_z v_y; v_z 0 −v_x; −v_y v_x 0] and the zeros of E = [1 sφtθ cφtθ;
+        // 0 cφ −sφ; 0 sφ/cθ cφ/cθ] leave few terms in the products; the symmetric blocks
+        // are formed once per pair of entries.
         let sv = &self.skew_v;
+        let (vx, vy, vz) = (sv[(2, 1)], sv[(0, 2)], sv[(1, 0)]);
         let e = &self.e;
-        let mut vv = sv * sv.transpose() * q_w;
-        for i in 0..3 {
-            vv[(i, i)] += q_a;
-        }
+        let (e01, e02, e11, e12, e21, e22) = (
+            e[(0, 1)],
+            e[(0, 2)],
+            e[(1, 1)],
+            e[(1, 2)],
+            e[(2, 1)],
+            e[(2, 2)],
+        );
+        // q_a I + q_ω [v]×[v]×ᵀ.
+        let (v01, v02, v12) = (-(vx * vy) * q_w, -(vx * vz) * q_w, -(vy * vz) * q_w);
+        let vv = Matrix3::new(
+            (vz * vz + vy * vy) * q_w + q_a,
+            v01,
+            v02,
+            v01,
+            (vz * vz + vx * vx) * q_w + q_a,
+            v12,
+            v02,
+            v12,
+            (vy * vy + vx * vx) * q_w + q_a,
+        );
+        // q_ω [v]× Eᵀ: row r of [v]× against row c of E.
+        let va = Matrix3::new(
+            (-vz * e01 + vy * e02) * q_w,
+            (-vz * e11 + vy * e12) * q_w,
+            (-vz * e21 + vy * e22) * q_w,
+            (vz - vx * e02) * q_w,
+            (-vx * e12) * q_w,
+            (-vx * e22) * q_w,
+            (-vy + vx * e01) * q_w,
+            (vx * e11) * q_w,
+            (vx * e21) * q_w,
+        );
+        // q_ω E Eᵀ.
+        let a01 = (e01 * e11 + e02 * e12) * q_w;
+        let a02 = (e01 * e21 + e02 * e22) * q_w;
+        let a12 = (e11 * e21 + e12 * e22) * q_w;
+        let aa = Matrix3::new(
+            (1.0 + e01 * e01 + e02 * e02) * q_w,
+            a01,
+            a02,
+            a01,
+            (e11 * e11 + e12 * e12) * q_w,
+            a12,
+            a02,
+            a12,
+            (e21 * e21 + e22 * e22) * q_w,
+        );
         NoiseCov {
             vv,
-            va: sv * e.transpose() * q_w,
-            aa: e * e.transpose() * q_w,
+            va,
+            aa,
             q_b,
             q_p0,
         }
@@ -489,6 +589,20 @@ pub fn vel_ned(x: &StateVec) -> Vector3<f64> {
 
 pub use common::geo::wrap_pi;
 
+/// [`wrap_pi`] that returns an angle already inside (−π, π] as it is: the state step (28)
+/// wraps φ and ψ after every sample, and `wrap_pi`'s round trip through `fmod` would cost
+/// a software remainder and add a rounding error each time to an angle that needs no
+/// wrapping.
+#[inline]
+pub fn wrap_angle(a: f64) -> f64 {
+    use core::f64::consts::PI;
+    if a > -PI && a <= PI {
+        a
+    } else {
+        wrap_pi(a)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -601,13 +715,16 @@ mod tests {
         let l = Linearisation::new(&x, &f, &w, 9.81);
         let a = jacobian_a(&x, &w, 9.81);
         // A is zero outside rows 0–8 × columns 3–11 and, inside, outside the pattern the
-        // filter's sparse products rely on (`A_NONZERO_ROWS`).
+        // filter's sparse products rely on (`A_ROW_COLS`); inside it, at this state, every
+        // entry is non-zero (the pattern is not wider than it needs to be).
         for i in 0..NX {
             for j in 0..NX {
                 let inside = i < NA
                     && (A_COL0..A_COL0 + NA).contains(&j)
-                    && A_NONZERO_ROWS[j - A_COL0].contains(&i);
-                if !inside {
+                    && A_ROW_COLS[i].contains(&(j - A_COL0));
+                if inside {
+                    assert_ne!(a[(i, j)], 0.0, "A[{i},{j}]");
+                } else {
                     assert_eq!(a[(i, j)], 0.0, "A[{i},{j}]");
                 }
             }
@@ -644,6 +761,27 @@ mod tests {
         let x = StateVec::zeros();
         let d = f_cont(&x, &Vector3::new(0.0, 0.0, -9.81), &Vector3::zeros(), 9.81);
         assert!(d.norm() < 1e-12);
+    }
+
+    #[test]
+    fn wrap_angle_keeps_angles_in_range_and_wraps_the_others_as_wrap_pi() {
+        use core::f64::consts::PI;
+        for a in [0.0, 0.1, -0.1, 3.0, -3.0, PI, -PI + 1e-15, 1e-300] {
+            assert_eq!(wrap_angle(a).to_bits(), a.to_bits(), "{a}");
+        }
+        for a in [
+            -PI,
+            PI + 1e-12,
+            7.0,
+            -7.0,
+            100.0,
+            3.0 * PI,
+            f64::NAN,
+            f64::INFINITY,
+        ] {
+            let (w, r) = (wrap_angle(a), wrap_pi(a));
+            assert!(w.to_bits() == r.to_bits(), "{a}: {w} {r}");
+        }
     }
 
     #[test]
