@@ -111,6 +111,13 @@ mod std_keys {
         pub fn vehicle(&self) -> &str {
             &self.vehicle
         }
+        /// What follows `uavnav/<v>/` in `key`.
+        fn rest_of<'a>(&self, key: &'a str) -> Option<&'a str> {
+            key.strip_prefix(ROOT)?
+                .strip_prefix('/')?
+                .strip_prefix(self.vehicle.as_str())?
+                .strip_prefix('/')
+        }
         fn k(&self, rest: &str) -> String {
             format!("{ROOT}/{}/{rest}", self.vehicle)
         }
@@ -168,15 +175,15 @@ mod std_keys {
             self.k("sim/truth")
         }
         /// Estimator id from a `nav/<id>` key of this vehicle (not `selected`).
+        /// Called for every solution the selector receives, so it parses the key in
+        /// place (no prefix string is built).
         pub fn estimator_of<'a>(&self, key: &'a str) -> Option<&'a str> {
-            let prefix = format!("{ROOT}/{}/nav/", self.vehicle);
-            let id = key.strip_prefix(prefix.as_str())?;
+            let id = self.rest_of(key)?.strip_prefix("nav/")?;
             (validate_name(id).is_ok()).then_some(id)
         }
         /// Node name from an `alive/<node>` or `health/<node>` key of this vehicle.
         pub fn node_of<'a>(&self, key: &'a str) -> Option<&'a str> {
-            let base = format!("{ROOT}/{}/", self.vehicle);
-            let rest = key.strip_prefix(base.as_str())?;
+            let rest = self.rest_of(key)?;
             let node = rest
                 .strip_prefix("alive/")
                 .or_else(|| rest.strip_prefix("health/"))?;
@@ -199,6 +206,22 @@ mod std_keys {
             assert_eq!(k.estimator_of("uavnav/ul-01/nav/eskf-a"), Some("eskf-a"));
             assert_eq!(k.estimator_of("uavnav/ul-01/nav/selected"), None);
             assert_eq!(k.node_of("uavnav/ul-01/alive/w1"), Some("w1"));
+        }
+
+        #[test]
+        fn keys_of_other_vehicles_and_topics_are_not_parsed() {
+            let k = Keys::new("ul-01").unwrap();
+            // Another vehicle whose name starts with this one's, or a truncated root.
+            assert_eq!(k.estimator_of("uavnav/ul-012/nav/eskf"), None);
+            assert_eq!(k.estimator_of("uavnav/ul-0/nav/eskf"), None);
+            assert_eq!(k.estimator_of("uavnavx/ul-01/nav/eskf"), None);
+            assert_eq!(k.estimator_of("uavnav/ul-01nav/eskf"), None);
+            assert_eq!(k.estimator_of("uavnav/ul-01/health/eskf"), None);
+            assert_eq!(k.estimator_of("uavnav/ul-01/nav/"), None);
+            assert_eq!(k.estimator_of("uavnav/ul-01/nav/a/b"), None);
+            assert_eq!(k.node_of("uavnav/ul-01/health/w1"), Some("w1"));
+            assert_eq!(k.node_of("uavnav/ul-02/alive/w1"), None);
+            assert_eq!(k.node_of("uavnav/ul-01/nav/w1"), None);
         }
 
         #[test]

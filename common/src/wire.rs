@@ -199,14 +199,27 @@ pub fn encode_into<'a, T: Message>(
 /// Encode `msg` with sequence number `seq` into a new vector.
 #[cfg(feature = "std")]
 pub fn encode<T: Message>(msg: &T, seq: u32) -> Vec<u8> {
-    let mut v = vec![0u8; HEADER_LEN];
+    // One allocation per message (every published sample goes through here): the header
+    // and the body go into one vector sized for the largest message (`NavState`).
+    let mut v = Vec::with_capacity(ENCODE_CAPACITY);
+    v.resize(HEADER_LEN, 0);
     // write_header cannot fail on a HEADER_LEN buffer.
     let _ = write_header(T::KIND, seq, &mut v);
     // postcard to a Vec only fails on types serde cannot represent; ours are all plain.
-    let body = postcard::to_allocvec(msg).unwrap_or_default();
-    v.extend_from_slice(&body);
-    v
+    match postcard::to_extend(msg, v) {
+        Ok(v) => v,
+        Err(_) => {
+            let mut v = vec![0u8; HEADER_LEN];
+            let _ = write_header(T::KIND, seq, &mut v);
+            v
+        }
+    }
 }
+
+/// Initial capacity of [`encode`]'s vector: the largest `NavState` (every option set,
+/// 32-byte names) takes 526 bytes, a `SelectedNav` a few more.
+#[cfg(feature = "std")]
+const ENCODE_CAPACITY: usize = 576;
 
 /// Decode a payload that must carry a `T`.
 pub fn decode<T: Message>(bytes: &[u8]) -> Result<(Header, T), WireError> {
@@ -370,6 +383,32 @@ mod tests {
             encode_into(&imu(), 9, &mut small).unwrap_err(),
             WireError::BufferFull
         );
+    }
+
+    #[test]
+    fn largest_nav_state_fits_the_encode_capacity() {
+        // `encode` sizes its vector once; the largest message must not make it grow.
+        let long = name(&"x".repeat(32)).unwrap();
+        let n = NavState {
+            t_us: u64::MAX,
+            estimator_id: long.clone(),
+            variant: long,
+            rejected_inputs: u32::MAX,
+            mag_earth_ut: Some([1.5; 3]),
+            mag_bias_ut: Some([1.5; 3]),
+            wind_ne_mps: Some([1.5; 2]),
+            ..Default::default()
+        };
+        let b = encode(&n, u32::MAX);
+        assert!(b.len() <= ENCODE_CAPACITY, "{} bytes", b.len());
+        assert_eq!(decode::<NavState>(&b).unwrap().1, n);
+        let s = SelectedNav {
+            nav: n,
+            ..Default::default()
+        };
+        let b = encode(&s, 1);
+        assert!(b.len() <= ENCODE_CAPACITY, "{} bytes", b.len());
+        assert_eq!(decode::<SelectedNav>(&b).unwrap().1, s);
     }
 
     #[test]

@@ -287,6 +287,7 @@ pub async fn run_worker(bus: &Bus, cfg: WorkerConfig) -> Result<WorkerHandle, Wo
         bad: Default::default(),
         nav_published: 0,
         last_refusal_log: None,
+        id_name: common::msg::name(&cfg.id),
     }));
 
     macro_rules! sub {
@@ -365,6 +366,8 @@ struct Core {
     bad: [Arc<bus::RejectStats>; 4],
     nav_published: u64,
     last_refusal_log: Option<Instant>,
+    /// `cfg.id` as the solution's `estimator_id` (built once, not per sample).
+    id_name: Option<common::msg::Name>,
 }
 
 /// Answer queued queries and refresh the health until `stop`.
@@ -474,8 +477,8 @@ impl Core {
             self.next_out_us = Some(next);
         }
         let mut st = self.est.state();
-        if let Some(n) = common::msg::name(&self.cfg.id) {
-            st.estimator_id = n;
+        if let Some(n) = &self.id_name {
+            st.estimator_id.clone_from(n);
         }
         match self.nav_pub.put(&st) {
             Ok(_) => {
