@@ -35,7 +35,9 @@
 //!
 //! Typical use (the `ekf-worker select` process, a CAN gateway or a console):
 //! feed every `nav/<id>`, `health/<id>` and `alive/<id>` event in, call [`Selector::tick`]
-//! every few milliseconds, and publish or use each [`SelectedNav`] that comes back.
+//! every few milliseconds — or exactly at [`Selector::next_deadline`], which wakes a
+//! process far less often and switches on the microsecond the policy allows — and publish
+//! or use each [`SelectedNav`] that comes back.
 
 use std::collections::BTreeMap;
 use std::string::{String, ToString};
@@ -460,13 +462,59 @@ impl Selector {
         }
     }
 
-    /// Periodic evaluation (timeouts, hysteresis). Call every few milliseconds.
+    /// Periodic evaluation (timeouts, hysteresis). Call every few milliseconds, or at
+    /// [`Selector::next_deadline`].
     pub fn tick(&mut self, now_us: u64) -> Option<SelectedNav> {
         if self.evaluate(now_us) {
             self.forward_latest()
         } else {
             None
         }
+    }
+
+    /// The earliest time from `now_us` on at which [`Selector::tick`] could change
+    /// anything if no input arrives before it: a candidate's solution or heartbeat timing
+    /// out (always after `now_us`), or the next comparison of test ratios (hold and dwell
+    /// times only act at comparisons; `now_us` itself when an input has just made one due).
+    /// `None`: only an input can change the selection. Ticking exactly at these instants
+    /// gives the same selections and output as ticking at every microsecond, so a caller
+    /// can sleep until then instead of polling.
+    pub fn next_deadline(&self, now_us: u64) -> Option<u64> {
+        let cfg = &self.cfg;
+        let timeouts = self
+            .cands
+            .values()
+            .flat_map(|c| {
+                let nav = c.last.as_ref().map(|_| {
+                    c.last_nav_us
+                        .saturating_add(cfg.nav_timeout_us)
+                        .saturating_add(1)
+                });
+                let hb = c
+                    .last_hb_us
+                    .map(|t| t.saturating_add(cfg.heartbeat_timeout_us).saturating_add(1));
+                [nav, hb]
+            })
+            .flatten();
+        // A comparison already due (an input switched the selection this very
+        // microsecond) is due now; after a tick it is one period away again.
+        let compare = self.compare_pending(now_us).then(|| {
+            self.last_eval_us
+                .map_or(0, |t| t.saturating_add(cfg.eval_period_us.max(1)))
+                .max(now_us)
+        });
+        timeouts.filter(|t| *t > now_us).chain(compare).min()
+    }
+
+    /// Whether an evaluation at `now_us` would reach the test-ratio comparison (which
+    /// then runs if it is due): no usable manual choice, and the selected candidate usable.
+    fn compare_pending(&self, now_us: u64) -> bool {
+        let usable = |id: &String| {
+            self.cands
+                .get(id)
+                .is_some_and(|c| c.usability(now_us, &self.cfg) == Usability::Usable)
+        };
+        !self.manual.as_ref().is_some_and(usable) && self.selected.as_ref().is_some_and(usable)
     }
 
     /// Force `id` (or return to automatic selection with `None`). The switch, if the
@@ -1283,5 +1331,153 @@ mod tests {
         assert_eq!(cfg.variant_rank("eskf"), 0);
         assert_eq!(cfg.variant_rank("thesis"), 2);
         assert_eq!(cfg.variant_rank("other"), 3);
+    }
+
+    /// Inputs of the deadline test: (time µs, event).
+    #[derive(Debug, Clone)]
+    enum Ev {
+        Nav(NavState),
+        Hb(Heartbeat),
+        Alive(&'static str, bool),
+        Manual(Option<&'static str>),
+    }
+
+    /// A deterministic, eventful input sequence: three candidates of two variants whose
+    /// statuses and test ratios change, that freeze (solutions, heartbeats or both stop),
+    /// lose and regain their tokens, and an operator override that comes and goes.
+    fn eventful_inputs(seed: u64, until_us: u64) -> Vec<(u64, Ev)> {
+        let mut x = seed;
+        let mut rnd = move |n: u64| {
+            x = x
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (x >> 33) % n
+        };
+        let ids = ["a", "b", "c"];
+        let mut evs = Vec::new();
+        for (k, id) in ids.iter().enumerate() {
+            let variant = if k == 2 { "thesis" } else { "eskf" };
+            let mut t = 1_000 + 997 * k as u64;
+            let (mut frozen_until, mut hb_off_until, mut status, mut ratio) =
+                (0, 0, SolutionStatus::Valid, 0.3f32);
+            let mut next_hb = t;
+            while t < until_us {
+                match rnd(250) {
+                    0 => frozen_until = t + 30_000 + rnd(60_000),
+                    1 => hb_off_until = t + 20_000 + rnd(60_000),
+                    2 => {
+                        status = [
+                            SolutionStatus::Valid,
+                            SolutionStatus::Degraded,
+                            SolutionStatus::Invalid,
+                        ][rnd(3) as usize]
+                    }
+                    3 => ratio = rnd(150) as f32 / 100.0,
+                    4 => {
+                        evs.push((t, Ev::Alive(id, false)));
+                        evs.push((t + 5_000 + rnd(20_000), Ev::Alive(id, true)));
+                    }
+                    _ => {}
+                }
+                if t >= frozen_until {
+                    let mut n = nav(id, t, status, ratio);
+                    n.variant = name(variant).unwrap();
+                    evs.push((t, Ev::Nav(n)));
+                    if t >= next_hb && t >= hb_off_until {
+                        evs.push((t, Ev::Hb(hb(id, HealthState::Ok))));
+                        next_hb = t + 10_000;
+                    }
+                }
+                t += 1_000 + rnd(2_000);
+            }
+        }
+        for i in 0..4 {
+            let at = (i + 1) * until_us / 5 + rnd(10_000);
+            let m = if i % 2 == 0 {
+                Some(ids[rnd(3) as usize])
+            } else {
+                None
+            };
+            evs.push((at, Ev::Manual(m)));
+        }
+        evs.sort_by_key(|(t, _)| *t);
+        evs
+    }
+
+    fn apply(s: &mut Selector, t: u64, e: &Ev) -> Option<SelectedNav> {
+        match e {
+            Ev::Nav(n) => s.on_nav(t, n),
+            Ev::Hb(h) => s.on_heartbeat(t, h),
+            Ev::Alive(id, a) => s.on_liveliness(t, id, *a),
+            Ev::Manual(m) => s.set_manual(t, *m).ok().flatten(),
+        }
+    }
+
+    #[test]
+    fn ticking_at_the_deadlines_equals_ticking_every_microsecond() {
+        // Short timeouts and hysteresis so that many switches of every kind happen.
+        let cfg = SelectConfig {
+            nav_timeout_us: 20_000,
+            heartbeat_timeout_us: 40_000,
+            eval_period_us: 10_000,
+            better_status_hold_us: 30_000,
+            min_dwell_us: 50_000,
+            ..Default::default()
+        };
+        let until = 1_500_000;
+        for seed in [1, 2, 3] {
+            let evs = eventful_inputs(seed, until);
+            // Reference: inputs, then a tick, at every microsecond.
+            let mut r = Selector::new(cfg.clone());
+            let mut r_out = Vec::new();
+            let mut i = 0;
+            for t in 0..until {
+                while i < evs.len() && evs[i].0 == t {
+                    r_out.extend(apply(&mut r, t, &evs[i].1).map(|o| (t, o)));
+                    i += 1;
+                }
+                r_out.extend(r.tick(t).map(|o| (t, o)));
+            }
+            // Deadlines: inputs as they come, a tick only at the next deadline.
+            let mut d = Selector::new(cfg.clone());
+            let mut d_out = Vec::new();
+            let mut ticks = 0;
+            let mut next = None;
+            let mut i = 0;
+            loop {
+                let t_ev = evs.get(i).map(|e| e.0);
+                let t = match (t_ev, next) {
+                    (Some(a), Some(b)) => a.min(b),
+                    (Some(a), None) => a,
+                    (None, Some(b)) => b,
+                    (None, None) => break,
+                };
+                if t >= until {
+                    break;
+                }
+                while i < evs.len() && evs[i].0 == t {
+                    d_out.extend(apply(&mut d, t, &evs[i].1).map(|o| (t, o)));
+                    i += 1;
+                }
+                if next == Some(t) {
+                    d_out.extend(d.tick(t).map(|o| (t, o)));
+                    ticks += 1;
+                }
+                next = d.next_deadline(t);
+                if next == Some(t) {
+                    // A comparison the inputs made due: once, then a period away.
+                    d_out.extend(d.tick(t).map(|o| (t, o)));
+                    ticks += 1;
+                    next = d.next_deadline(t);
+                }
+                assert!(next.is_none_or(|n| n > t), "seed {seed}: {next:?} at {t}");
+            }
+            assert!(r.switches() >= 5, "seed {seed}: {} switches", r.switches());
+            assert_eq!(r.history(), d.history(), "seed {seed}");
+            assert_eq!(r_out.len(), d_out.len(), "seed {seed}");
+            assert!(r_out == d_out, "seed {seed}: outputs differ");
+            // Far fewer wake-ups than a 5 ms tick would need.
+            assert!(ticks < until / 5_000, "seed {seed}: {ticks} ticks");
+        }
     }
 }

@@ -30,8 +30,10 @@ pub struct Args {
     /// while that one fails its own gates.
     #[arg(long, value_name = "LIST", default_value = "eskf,px4,thesis")]
     variant_order: String,
-    /// Evaluation period, ms.
-    #[arg(long, value_name = "MS", default_value_t = 5)]
+    /// Longest time between two evaluations when no input arrives, ms. The policy is
+    /// also evaluated at every input and at the instant a timeout or a comparison falls
+    /// due, so this only bounds how stale the refusal counters of the heartbeat get.
+    #[arg(long, value_name = "MS", default_value_t = 50)]
     tick_ms: u64,
     #[command(flatten)]
     bus: BusArgs,

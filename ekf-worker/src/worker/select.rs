@@ -3,8 +3,11 @@
 //!
 //! Inputs: `nav/*` (every [`NavState`] except `nav/selected` itself), `health/*`
 //! ([`Heartbeat`]s) and the liveliness tokens `alive/*`. The policy is evaluated on every
-//! input and every `tick` (5 ms by default), so a worker that stops is replaced within the
-//! policy's timeouts plus one tick, and a worker that dies (token withdrawn) at once.
+//! input and at the instant a timeout or a comparison falls due
+//! ([`Selector::next_deadline`]), so a worker that stops is replaced when the policy's
+//! timeout ends, and a worker that dies (token withdrawn) at once. Without anything due the
+//! selector's thread sleeps up to `tick` (50 ms by default) — not a fixed 5 ms poll, whose
+//! 200 wake-ups a second were a tenth of the selector's CPU use.
 //!
 //! Queries (plain JSON):
 //!
@@ -19,7 +22,9 @@
 //!
 //! Inputs are handled in the Zenoh callback that delivers them (the selector state sits
 //! behind one mutex), so a solution is forwarded to `nav/selected` without a thread
-//! hand-over; the selector's own thread runs the periodic evaluation and answers queries.
+//! hand-over; the selector's own thread runs the evaluations that fall due without input
+//! and answers queries. An input that brings a deadline earlier than the thread's wake-up
+//! time (rare: a new candidate, a switch) wakes it.
 
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{sync_channel, Receiver, RecvTimeoutError, SyncSender, TrySendError};
@@ -42,7 +47,8 @@ pub struct SelectorConfig {
     pub name: String,
     /// Policy tuning.
     pub policy: SelectConfig,
-    /// Evaluation period.
+    /// Longest time between two evaluations when no input arrives and nothing falls due
+    /// (the refusal counters of the heartbeat are refreshed at least this often).
     pub tick: Duration,
     /// Heartbeat rate, Hz.
     pub heartbeat_hz: f64,
@@ -55,7 +61,7 @@ impl Default for SelectorConfig {
         Self {
             name: "selector".into(),
             policy: SelectConfig::default(),
-            tick: Duration::from_millis(5),
+            tick: Duration::from_millis(50),
             heartbeat_hz: 20.0,
             prefer: None,
         }
@@ -90,6 +96,7 @@ enum Event<'a> {
 /// A running selector; stops when dropped.
 pub struct SelectorHandle {
     stop: Arc<AtomicBool>,
+    wake: SyncSender<Job>,
     thread: Option<std::thread::JoinHandle<()>>,
     _keep: Vec<Box<dyn Send>>,
 }
@@ -97,14 +104,23 @@ pub struct SelectorHandle {
 impl Drop for SelectorHandle {
     fn drop(&mut self) {
         self.stop.store(true, Ordering::Relaxed);
+        let _ = self.wake.try_send(Job::Wake);
         if let Some(t) = self.thread.take() {
             let _ = t.join();
         }
     }
 }
 
-fn push(tx: &SyncSender<Query>, over: &AtomicU64, q: Query) {
-    if let Err(TrySendError::Full(_)) = tx.try_send(q) {
+/// Work for the selector's thread.
+enum Job {
+    /// A query to answer.
+    Query(Query),
+    /// Re-read the wake-up time (an input brought it forward, or the selector stops).
+    Wake,
+}
+
+fn push(tx: &SyncSender<Job>, over: &AtomicU64, q: Query) {
+    if let Err(TrySendError::Full(_)) = tx.try_send(Job::Query(q)) {
         over.fetch_add(1, Ordering::Relaxed);
     }
 }
@@ -123,7 +139,7 @@ pub async fn run_selector(bus: &Bus, cfg: SelectorConfig) -> Result<SelectorHand
         ));
     }
     let keys = bus.keys().clone();
-    let (tx, rx) = sync_channel::<Query>(256);
+    let (tx, rx) = sync_channel::<Job>(256);
     let over = Arc::new(AtomicU64::new(0));
     let counters = Arc::new(NodeCounters::default());
     let mut keep: Vec<Box<dyn Send>> = Vec::new();
@@ -142,6 +158,11 @@ pub async fn run_selector(bus: &Bus, cfg: SelectorConfig) -> Result<SelectorHand
         published: 0,
         latest: None,
         last_logged: None,
+        wake: tx.clone(),
+        wake_at_us: 0,
+        max_idle_us: u64::try_from(cfg.tick.as_micros())
+            .unwrap_or(u64::MAX)
+            .max(1),
     }));
 
     let k2 = keys.clone();
@@ -180,7 +201,7 @@ pub async fn run_selector(bus: &Bus, cfg: SelectorConfig) -> Result<SelectorHand
             .map_err(|e| BusError::Zenoh(e.to_string()))?;
         keep.push(Box::new(q));
     }
-    drop(tx);
+    let wake = tx;
     keep.push(Box::new(bus.declare_alive(&cfg.name).await?));
     counters.set_state(HealthState::Ok);
     keep.push(Box::new(
@@ -195,33 +216,35 @@ pub async fn run_selector(bus: &Bus, cfg: SelectorConfig) -> Result<SelectorHand
 
     let stop = Arc::new(AtomicBool::new(false));
     let st = stop.clone();
-    let tick = cfg.tick;
     let thread = std::thread::Builder::new()
         .name("selector".into())
-        .spawn(move || run(&core, rx, tick, &st))
+        .spawn(move || run(&core, rx, &st))
         .map_err(|e| WorkerError::Config(format!("cannot start the selector thread: {e}")))?;
     tracing::info!(name = %cfg.name, "selector running");
     Ok(SelectorHandle {
         stop,
+        wake,
         thread: Some(thread),
         _keep: keep,
     })
 }
 
-/// The selector's thread: queries as they come, the evaluation every `tick`, until `stop`.
-fn run(core: &Mutex<Core>, rx: Receiver<Query>, tick: Duration, stop: &AtomicBool) {
-    let mut next_tick = Instant::now();
+/// The selector's thread: queries as they come, the evaluations that fall due without
+/// input (at [`Core::wake_at_us`]), until `stop`.
+fn run(core: &Mutex<Core>, rx: Receiver<Job>, stop: &AtomicBool) {
     while !stop.load(Ordering::Relaxed) {
-        let wait = next_tick.saturating_duration_since(Instant::now());
+        let wait = {
+            let c = lock(core);
+            Duration::from_micros(c.wake_at_us.saturating_sub(c.now_us()))
+        };
         match rx.recv_timeout(wait) {
-            Ok(q) => lock(core).answer(&q),
-            Err(RecvTimeoutError::Timeout) => {}
+            Ok(Job::Query(q)) => lock(core).answer(&q),
+            Ok(Job::Wake) | Err(RecvTimeoutError::Timeout) => {}
             Err(RecvTimeoutError::Disconnected) => break,
         }
-        let now = Instant::now();
-        if now >= next_tick {
-            lock(core).tick();
-            next_tick = now + tick;
+        let mut c = lock(core);
+        if c.now_us() >= c.wake_at_us {
+            c.tick();
         }
     }
 }
@@ -238,6 +261,12 @@ struct Core {
     published: u64,
     latest: Option<SelectedNav>,
     last_logged: Option<Switch>,
+    /// Wakes the selector's thread.
+    wake: SyncSender<Job>,
+    /// When the thread evaluates next without input (selector clock, µs).
+    wake_at_us: u64,
+    /// Longest wait of the thread (`SelectorConfig::tick`), µs.
+    max_idle_us: u64,
 }
 
 impl Core {
@@ -245,10 +274,14 @@ impl Core {
         self.t0.elapsed().as_micros() as u64
     }
 
-    /// The periodic evaluation, and the refusal counters for the heartbeat.
+    /// The evaluation without input, the next wake-up time, and the refusal counters
+    /// for the heartbeat.
     fn tick(&mut self) {
-        let o = self.sel.tick(self.now_us());
+        let now = self.now_us();
+        let o = self.sel.tick(now);
         self.emit(o);
+        let idle = now.saturating_add(self.max_idle_us);
+        self.wake_at_us = self.sel.next_deadline(now).map_or(idle, |d| d.min(idle));
         let rej = self.rejected.iter().map(|r| r.rejected()).sum::<u64>()
             + self.over.load(Ordering::Relaxed);
         self.counters.msgs_rejected.store(rej, Ordering::Relaxed);
@@ -263,6 +296,19 @@ impl Core {
             }
         };
         self.emit(o);
+        self.reschedule(self.now_us());
+    }
+
+    /// Bring the thread's wake-up forward if the state at `now` has an earlier deadline;
+    /// true if it did.
+    fn reschedule(&mut self, now: u64) -> bool {
+        match self.sel.next_deadline(now) {
+            Some(d) if d < self.wake_at_us => {
+                self.wake_at_us = d;
+                true
+            }
+            _ => false,
+        }
     }
 
     fn emit(&mut self, o: Option<SelectedNav>) {
@@ -301,6 +347,9 @@ impl Core {
             Event::Alive(n, a) => self.sel.on_liveliness(now, n, a),
         };
         self.emit(o);
+        if self.reschedule(now) {
+            let _ = self.wake.try_send(Job::Wake);
+        }
     }
 
     fn query(&mut self, q: &Query) -> Result<Option<SelectedNav>, String> {
