@@ -3,49 +3,15 @@
 //! output corrections and periodic re-propagation) and reading the state allocate nothing
 //! once the filter runs.
 
+mod alloc_counter;
 mod eskf_support;
-
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
 use common::msg::SolutionStatus;
 use ekf_worker::estimator::Estimator;
 use eskf_support::*;
 
-/// Counts allocations made by the thread that armed it (other test threads may run).
-struct Counting;
-
-static ARMED: AtomicBool = AtomicBool::new(false);
-static ALLOCS: AtomicU64 = AtomicU64::new(0);
-
-thread_local! {
-    static MINE: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
-}
-
-fn counting_here() -> bool {
-    ARMED.load(Ordering::Relaxed) && MINE.try_with(|m| m.get()).unwrap_or(false)
-}
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if counting_here() {
-            ALLOCS.fetch_add(1, Ordering::Relaxed);
-        }
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        if counting_here() {
-            ALLOCS.fetch_add(1, Ordering::Relaxed);
-        }
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: alloc_counter::Counting = alloc_counter::Counting;
 
 #[test]
 fn steps_and_fusions_do_not_allocate() {
@@ -56,15 +22,7 @@ fn steps_and_fusions_do_not_allocate() {
     assert_eq!(f.state().status, SolutionStatus::Valid);
     let steps0 = f.counters().filter_steps;
     let fused0 = f.counters().mag_3d;
-    MINE.with(|m| m.set(true));
-    ARMED.store(true, Ordering::SeqCst);
-    // The counter sees an allocation of this thread.
-    drop(std::hint::black_box(Vec::<u8>::with_capacity(16)));
-    assert_eq!(
-        ALLOCS.swap(0, Ordering::SeqCst),
-        1,
-        "the counting allocator works"
-    );
+    alloc_counter::arm();
     let mut fed = 0usize;
     let mut last = None;
     // 90 s: every aiding source, a straight leg and turns.
@@ -75,8 +33,7 @@ fn steps_and_fusions_do_not_allocate() {
             last = Some(f.state());
         }
     }
-    ARMED.store(false, Ordering::SeqCst);
-    let n = ALLOCS.load(Ordering::SeqCst);
+    let n = alloc_counter::disarm();
     let steps = f.counters().filter_steps - steps0;
     let fused = f.counters().mag_3d - fused0;
     println!("{fed} events, {steps} filter steps, {fused} mag fusions: {n} allocations");

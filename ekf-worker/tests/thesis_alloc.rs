@@ -3,50 +3,16 @@
 //! (position, velocity and heading groups) and barometer samples, and reading the state,
 //! allocate nothing once the filter runs.
 
+mod alloc_counter;
 mod thesis_support;
-
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
 use common::msg::SolutionStatus;
 use ekf_worker::estimator::Estimator;
 use ekf_worker::thesis::ThesisEkf;
 use thesis_support::{Event, Plan};
 
-/// Counts allocations made by the thread that armed it (other test threads may run).
-struct Counting;
-
-static ARMED: AtomicBool = AtomicBool::new(false);
-static ALLOCS: AtomicU64 = AtomicU64::new(0);
-
-thread_local! {
-    static MINE: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
-}
-
-fn counting_here() -> bool {
-    ARMED.load(Ordering::Relaxed) && MINE.try_with(|m| m.get()).unwrap_or(false)
-}
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if counting_here() {
-            ALLOCS.fetch_add(1, Ordering::Relaxed);
-        }
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        if counting_here() {
-            ALLOCS.fetch_add(1, Ordering::Relaxed);
-        }
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: alloc_counter::Counting = alloc_counter::Counting;
 
 fn feed(f: &mut ThesisEkf, e: &Event) {
     match e {
@@ -71,15 +37,7 @@ fn steps_and_fusions_do_not_allocate() {
     }
     assert!(f.heading_aligned());
     assert_eq!(f.state().status, SolutionStatus::Valid);
-    MINE.with(|m| m.set(true));
-    ARMED.store(true, Ordering::SeqCst);
-    // The counter sees an allocation of this thread.
-    drop(std::hint::black_box(Vec::<u8>::with_capacity(16)));
-    assert_eq!(
-        ALLOCS.swap(0, Ordering::SeqCst),
-        1,
-        "the counting allocator works"
-    );
+    alloc_counter::arm();
     let (mut imu, mut gnss, mut baro) = (0usize, 0usize, 0usize);
     let mut last = None;
     // 90 s: every aiding source, straight legs and turns.
@@ -94,8 +52,7 @@ fn steps_and_fusions_do_not_allocate() {
             last = Some(f.state());
         }
     }
-    ARMED.store(false, Ordering::SeqCst);
-    let n = ALLOCS.load(Ordering::SeqCst);
+    let n = alloc_counter::disarm();
     println!("{imu} IMU samples, {gnss} GNSS fixes, {baro} barometer samples: {n} allocations");
     assert!(
         imu > 17_000 && gnss > 400 && baro > 1_000,
