@@ -1336,7 +1336,7 @@ mod tests {
     /// Inputs of the deadline test: (time µs, event).
     #[derive(Debug, Clone)]
     enum Ev {
-        Nav(NavState),
+        Nav(Box<NavState>),
         Hb(Heartbeat),
         Alive(&'static str, bool),
         Manual(Option<&'static str>),
@@ -1382,7 +1382,7 @@ mod tests {
                 if t >= frozen_until {
                     let mut n = nav(id, t, status, ratio);
                     n.variant = name(variant).unwrap();
-                    evs.push((t, Ev::Nav(n)));
+                    evs.push((t, Ev::Nav(Box::new(n))));
                     if t >= next_hb && t >= hb_off_until {
                         evs.push((t, Ev::Hb(hb(id, HealthState::Ok))));
                         next_hb = t + 10_000;
