@@ -530,19 +530,18 @@ impl ThesisEkf {
         let p = &mut self.p.data.0;
         // 1. M = F P + T_s W on rows 0–8 (m[i][c] = M[i, c]); W is non-zero in rows 0–8
         //    only on the velocity/attitude block.
-        let fold = |m: &mut [[f64; NX]; NA]| {
-            for r in 0..3 {
-                for c in 0..3 {
-                    m[I_VEL + r][I_VEL + c] += ts * w.vv[(r, c)];
-                    m[I_VEL + r][I_ATT + c] += ts * w.va[(r, c)];
-                    m[I_ATT + r][I_VEL + c] += ts * w.va[(c, r)];
-                    m[I_ATT + r][I_ATT + c] += ts * w.aa[(r, c)];
-                }
+        let mut m = f_p(p, &phi);
+        for r in 0..3 {
+            for c in 0..3 {
+                m[I_VEL + r][I_VEL + c] += ts * w.vv[(r, c)];
+                m[I_VEL + r][I_ATT + c] += ts * w.va[(r, c)];
+                m[I_ATT + r][I_VEL + c] += ts * w.va[(c, r)];
+                m[I_ATT + r][I_ATT + c] += ts * w.aa[(r, c)];
             }
-        };
+        }
         // 2. X = M Fᵀ on the 9 × 9 block (x[i][j] = X[i, j]); P⁻ there is its symmetric
         //    part.
-        let (m, x) = cov_products(p, &phi, &fold);
+        let x = m_ft(&m, &phi);
         for j in 0..NA {
             for i in 0..j {
                 let v = (x[j][i] + x[i][j]) * 0.5;
@@ -1166,20 +1165,6 @@ fn m_ft(m: &[[f64; NX]; NA], phi: &[[f64; NA]; NA]) -> [[f64; NA]; NA] {
         *xi = o;
     }
     x
-}
-
-/// The two products of the covariance step: `M = F P` on rows 0–8 ([`f_p`]), `T_s W`
-/// added by `fold`, then `M Fᵀ` on the 9 × 9 block ([`m_ft`]).
-#[inline(always)]
-fn cov_products(
-    p: &[[f64; NX]; NX],
-    phi: &[[f64; NA]; NA],
-    fold: &dyn Fn(&mut [[f64; NX]; NA]),
-) -> ([[f64; NX]; NA], [[f64; NA]; NA]) {
-    let mut m = f_p(p, phi);
-    fold(&mut m);
-    let x = m_ft(&m, phi);
-    (m, x)
 }
 
 /// `B = P Hᵀ` over the columns of `H` that are not zero: column `c` of `H` adds
