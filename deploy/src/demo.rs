@@ -132,7 +132,11 @@ fn free_loopback_port() -> u16 {
 /// $2 scenario, $3 duration, s.
 const FEED_SCRIPT: &str = r#"set -e
 "$1" simulate --scenario "$2" --duration "$3" --imu-rate 1000 --truth-rate 0 --out /dev/null --raw-out "$4"
-until exec 3>"/dev/tcp/127.0.0.1/$5"; do sleep 0.2; done 2>/dev/null
+until exec 3<>"/dev/tcp/127.0.0.1/$5"; do sleep 0.2; done 2>/dev/null
+# The board announces READY (0x06) once its receiver is on; QEMU drops earlier bytes.
+until LC_ALL=C IFS= read -r -N 1 -t 300 -u 3 b && [ "$b" = $'\x06' ]; do
+  [ -n "$b" ] || { echo "no READY from the board within 300 s" >&2; exit 1; }
+done
 echo "feeding $(wc -c < "$4") bytes of raw device words to 127.0.0.1:$5, paced by the board" >&2
 printf '\xa5\x5a\x06\x01\x01\x08\x15' >&3
 cat "$4" >&3

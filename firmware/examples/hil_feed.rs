@@ -1,11 +1,12 @@
 //! Sends the synthetic vibration scenario as HIL records to the QEMU firmware's USART2
 //! port: `cargo run -p firmware --example hil_feed -- 127.0.0.1:5761 [seconds] [--realtime]`.
 //! With `--realtime` the records are paced at the 1 kHz sample rate; otherwise they go
-//! as fast as the emulated UART takes them.
+//! as fast as the emulated UART takes them. The first record goes out once the board has
+//! announced [`READY`](uavnav_firmware::hil::READY) on the line.
 #[path = "../tests/common/mod.rs"]
 mod common;
 
-use std::io::Write;
+use std::io::{Read, Write};
 use std::time::{Duration, Instant};
 
 fn main() -> std::io::Result<()> {
@@ -15,6 +16,20 @@ fn main() -> std::io::Result<()> {
     let realtime = args.iter().any(|a| a == "--realtime");
     let stream = common::record_stream(secs * 1000 + 1);
     let mut s = std::net::TcpStream::connect(addr)?;
+    // QEMU drops what reaches the UART before the firmware has enabled its receiver.
+    let mut b = [0u8; 64];
+    loop {
+        let n = s.read(&mut b)?;
+        if n == 0 {
+            return Err(std::io::Error::new(
+                std::io::ErrorKind::UnexpectedEof,
+                "the board closed the HIL line before it was ready",
+            ));
+        }
+        if b[..n].contains(&uavnav_firmware::hil::READY) {
+            break;
+        }
+    }
     let t0 = Instant::now();
     // About 40 bytes per 1 ms tick; send in 100-tick slices.
     let per_slice = stream.len() / (secs as usize * 10).max(1);

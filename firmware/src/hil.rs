@@ -21,6 +21,11 @@
 //!
 //! `t_us` is the sample time on the simulated board clock; in HIL mode it *is* the
 //! board clock, so a run is deterministic and comparable with the host-only path.
+//!
+//! Board → host on the same line: [`READY`] every [`READY_PERIOD_US`] from boot until
+//! the first record byte arrives. QEMU's UART model drops bytes that arrive before the
+//! firmware has enabled the receiver (`UE` and `RE`), so a feeder waits for this byte
+//! before it sends anything.
 
 use embedded_hal::i2c::{self, I2c};
 use embedded_hal::spi::{self, Operation, SpiDevice};
@@ -38,6 +43,11 @@ pub const MAX_PAYLOAD: usize = 8 + 64;
 pub const MAX_RECORD: usize = 4 + MAX_PAYLOAD + 2;
 /// Largest GNSS chunk in one record.
 pub const MAX_GNSS_CHUNK: usize = 64;
+/// The board's "receiver enabled, send now" byte on the HIL line (ASCII ACK).
+pub const READY: u8 = 0x06;
+/// Period of the [`READY`] announcement until the first record byte arrives, µs of board
+/// time (repeated because a feeder may connect after the first one went out unread).
+pub const READY_PERIOD_US: u64 = 100_000;
 
 /// One record of the HIL stream.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -16,7 +16,7 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use ::common::ibl::{IblDecoder, IblFrame, IblMessage};
-use qemu::{connect_retry, firmware_elf, qemu_available};
+use qemu::{connect_retry, firmware_elf, qemu_available, wait_board_ready};
 use testkit::free_port;
 use uavnav_firmware::app::AppConfig;
 use uavnav_firmware::hil::{handle_record, hil_app, Decoder, HilStats};
@@ -101,6 +101,9 @@ fn qemu_firmware_matches_host_path() {
     let mut hil = connect_retry(p_hil, Duration::from_secs(10));
     let stream = common::record_stream(SECONDS * 1000 + 1);
     let expected = host_only(&stream);
+    // Bytes that reach the UART before the firmware enables its receiver are dropped
+    // (loaded runs lost the first 5–50 records that way): send after READY.
+    wait_board_ready(&mut hil, Duration::from_secs(300));
 
     let t0 = Instant::now();
     let tx = std::thread::spawn({

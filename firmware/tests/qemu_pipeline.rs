@@ -45,7 +45,7 @@ use ::common::bus::{Bus, BusArgs};
 use ::common::ibl::{Assembled, IblAssembler, IblDecoder};
 use ::common::msg::{Heartbeat, LinkStats, NavState, SolutionStatus};
 use ekf_worker::estimator::{Estimator, ParamValue};
-use qemu::{connect_retry, firmware_elf, qemu_available};
+use qemu::{connect_retry, firmware_elf, qemu_available, wait_board_ready};
 use sensor_publisher::sim::{self, ScenarioConfig, ScenarioKind, SimEvent, Simulation};
 use testkit::{free_port, wait_for, wait_progress, zenoh_bin, Procs};
 use uavnav_firmware::app::AppConfig;
@@ -504,6 +504,7 @@ fn qemu_board_through_publisher_and_worker_matches_host_path() {
     );
     // QEMU listens on the HIL port only once the IBL reader (the publisher) is connected.
     let mut hil = connect_retry(p_hil, Duration::from_secs(30));
+    wait_board_ready(&mut hil, Duration::from_secs(300));
     // The publisher's and the worker's declarations have met through the hub.
     std::thread::sleep(Duration::from_millis(1500));
     let t_feed = Instant::now();

@@ -200,6 +200,7 @@ fn main() -> ! {
     use cortex_m::peripheral::{NVIC, SCB};
     use pac::Interrupt;
     use uavnav_firmware::hil::Record;
+    use uavnav_firmware::hil::{READY, READY_PERIOD_US};
     cortex_m::interrupt::disable();
     ibl.listen_rx();
     hil_in.listen_rx();
@@ -208,8 +209,21 @@ fn main() -> ! {
         NVIC::unmask(Interrupt::USART1);
         NVIC::unmask(Interrupt::USART2);
     }
+    // Until the first record byte: announce READY on the HIL line every 100 ms (QEMU
+    // drops bytes that arrive before UE | RE, so the feeder waits for it); SysTick wakes
+    // the core for the announcements.
+    let mut fed = false;
+    let mut next_ready_us = 0u64;
+    clock.wake_each_ms(true);
     loop {
         let mut idle = true;
+        if !fed {
+            let now = clock.now_us();
+            if now >= next_ready_us {
+                hil_in.write(&[READY]);
+                next_ready_us = now + READY_PERIOD_US;
+            }
+        }
         // Calibration uploads from the computer on the IBL RX line.
         if let Some(b) = ibl.try_read() {
             app.ibl_rx(&[b], &mut ibl);
@@ -217,6 +231,10 @@ fn main() -> ! {
         }
         if let Some(b) = hil_in.try_read() {
             idle = false;
+            if !fed {
+                fed = true;
+                clock.wake_each_ms(false);
+            }
             // After the end record, further bytes are read and dropped.
             if !done {
                 if let Some(rec) = dec.push(b) {

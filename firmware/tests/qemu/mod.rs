@@ -73,3 +73,31 @@ pub fn connect_retry(port: u16, timeout: Duration) -> TcpStream {
         }
     }
 }
+
+/// Wait for the board's [`READY`](uavnav_firmware::hil::READY) byte on the HIL line
+/// (the firmware has enabled the receiver; bytes sent before that are dropped by QEMU's
+/// UART model). QEMU's speed follows the host's load, hence the generous `timeout`.
+pub fn wait_board_ready(hil: &mut TcpStream, timeout: Duration) {
+    use std::io::Read;
+    let t0 = Instant::now();
+    hil.set_read_timeout(Some(Duration::from_millis(200)))
+        .unwrap();
+    let mut b = [0u8; 64];
+    loop {
+        match hil.read(&mut b) {
+            Ok(0) => panic!("QEMU closed the HIL port before the board was ready"),
+            Ok(n) if b[..n].contains(&uavnav_firmware::hil::READY) => break,
+            Ok(_) => {}
+            Err(e)
+                if e.kind() == std::io::ErrorKind::WouldBlock
+                    || e.kind() == std::io::ErrorKind::TimedOut => {}
+            Err(e) => panic!("HIL port: {e}"),
+        }
+        assert!(
+            t0.elapsed() < timeout,
+            "the board sent no READY on the HIL line within {timeout:?}"
+        );
+    }
+    hil.set_read_timeout(None).unwrap();
+    println!("board ready after {:.2} s", t0.elapsed().as_secs_f64());
+}
