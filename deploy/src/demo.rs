@@ -127,8 +127,9 @@ fn free_loopback_port() -> u16 {
 
 /// Feeds the board: writes the flight's raw device words as the firmware's HIL record
 /// stream ($4), then, once QEMU listens on the board's HIL port ($5) (it does after the
-/// IBL reader has connected), sends a pace record (type 6, real time on: the board holds
-/// each record until its time on its own clock) and the stream. $1 sensor-publisher,
+/// IBL reader has connected) and the board has sent READY (0x06) there, sends a pace
+/// record (type 6, real time on: the board holds each record until its time on its own
+/// clock) and the stream. $1 sensor-publisher,
 /// $2 scenario, $3 duration, s.
 const FEED_SCRIPT: &str = r#"set -e
 "$1" simulate --scenario "$2" --duration "$3" --imu-rate 1000 --truth-rate 0 --out /dev/null --raw-out "$4"

@@ -5,8 +5,10 @@
 //! announced [`READY`](uavnav_firmware::hil::READY) on the line.
 #[path = "../tests/common/mod.rs"]
 mod common;
+#[path = "../tests/qemu/mod.rs"]
+mod qemu;
 
-use std::io::{Read, Write};
+use std::io::Write;
 use std::time::{Duration, Instant};
 
 fn main() -> std::io::Result<()> {
@@ -17,19 +19,7 @@ fn main() -> std::io::Result<()> {
     let stream = common::record_stream(secs * 1000 + 1);
     let mut s = std::net::TcpStream::connect(addr)?;
     // QEMU drops what reaches the UART before the firmware has enabled its receiver.
-    let mut b = [0u8; 64];
-    loop {
-        let n = s.read(&mut b)?;
-        if n == 0 {
-            return Err(std::io::Error::new(
-                std::io::ErrorKind::UnexpectedEof,
-                "the board closed the HIL line before it was ready",
-            ));
-        }
-        if b[..n].contains(&uavnav_firmware::hil::READY) {
-            break;
-        }
-    }
+    qemu::wait_board_ready(&mut s, Duration::from_secs(300));
     let t0 = Instant::now();
     // About 40 bytes per 1 ms tick; send in 100-tick slices.
     let per_slice = stream.len() / (secs as usize * 10).max(1);
