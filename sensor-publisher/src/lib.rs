@@ -8,3 +8,4 @@
 pub mod calib;
 pub mod sim;
 pub mod sources;
+pub mod transform;

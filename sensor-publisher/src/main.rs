@@ -24,6 +24,8 @@ struct Cli {
 enum Cmd {
     /// Write a simulated scenario to a replay CSV file.
     Simulate(cli::simulate::Args),
+    /// Degrade a replay CSV file (strip fields, drop sensors, decimate, bias, delay).
+    Transform(cli::transform::Args),
     /// Calibrate sensors and characterise their noise (Allan variance).
     #[command(subcommand)]
     Calibrate(cli::calibrate::Cmd),
@@ -36,9 +38,10 @@ fn main() -> anyhow::Result<()> {
     match c.cmd {
         Some(Cmd::Simulate(a)) => cli::simulate::main(a),
         Some(Cmd::Calibrate(c)) => cli::calibrate::main(c),
+        Some(Cmd::Transform(a)) => cli::transform::main(a),
         #[cfg(feature = "zenoh")]
         None => cli::publish::main(c.publish),
         #[cfg(not(feature = "zenoh"))]
-        None => anyhow::bail!("built without the `zenoh` feature: only `simulate` is available"),
+        None => anyhow::bail!("built without the `zenoh` feature: only `simulate`, `transform` and `calibrate` are available"),
     }
 }

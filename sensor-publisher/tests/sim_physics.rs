@@ -198,7 +198,13 @@ fn every_scenario_runs_and_validates() {
             }
             n += 1;
         }
-        assert!(n > 1000, "{kind:?}: {n}");
+        // The fixed-wing's telemetry streams are slow (10 Hz IMU): ~700 events in 20 s.
+        let min = if kind == ScenarioKind::FixedWing {
+            500
+        } else {
+            1000
+        };
+        assert!(n > min, "{kind:?}: {n}");
     }
     assert!(sim::scenario("nope", 1).is_err());
 }

@@ -2,3 +2,4 @@ pub mod calibrate;
 #[cfg(feature = "zenoh")]
 pub mod publish;
 pub mod simulate;
+pub mod transform;

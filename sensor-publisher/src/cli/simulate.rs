@@ -7,8 +7,10 @@ use std::io::{BufWriter, Write};
 /// Command-line arguments.
 #[derive(clap::Args, Debug)]
 #[command(
-    after_help = "Scenarios: circuit, uav-survey, multirotor, static, accel-calibration, \
-gyro-calibration, mag-calibration.\n\nExample: sensor-publisher simulate --scenario circuit --seed 7 --out circuit.csv"
+    after_help = "Scenarios: circuit, uav-survey, multirotor, car, fixed-wing, static, \
+accel-calibration, gyro-calibration, mag-calibration.\n\nExample: sensor-publisher simulate --scenario circuit --seed 7 --out circuit.csv\n\
+A car without magnetometer and barometer, with a consumer-grade IMU: sensor-publisher simulate \
+--scenario car --sensors consumer --mag-rate 0 --baro-rate 0 --out car.csv"
 )]
 pub struct Args {
     /// Scenario name.
@@ -54,6 +56,11 @@ pub struct Args {
     /// Vibration burst START_S:DURATION_S:GAIN (repeatable).
     #[arg(long, value_name = "START:DUR:GAIN")]
     pub vibration_burst: Vec<String>,
+    /// Sensor grade: `thesis` (the thesis unit, default) or `consumer` (uncalibrated
+    /// consumer-grade MEMS: gyro biases up to 4 °/s, accelerometer biases up to
+    /// 0.5 m/s², more noise).
+    #[arg(long, default_value = "thesis")]
+    pub sensors: String,
     /// Accelerometer range, g (2, 4 or 8).
     #[arg(long)]
     pub accel_range: Option<f64>,
@@ -138,6 +145,9 @@ fn faults(a: &Args) -> anyhow::Result<Vec<Fault>> {
 /// Build the configuration from the arguments.
 pub fn config(a: &Args) -> anyhow::Result<sim::ScenarioConfig> {
     let mut cfg = sim::scenario(&a.scenario, a.seed)?;
+    let grade = sim::SensorGrade::from_name(&a.sensors)
+        .with_context(|| format!("--sensors `{}`: expected thesis or consumer", a.sensors))?;
+    cfg = cfg.with_sensor_grade(grade);
     if let Some(d) = a.duration {
         cfg = cfg.with_duration(d);
     }

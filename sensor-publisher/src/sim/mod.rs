@@ -13,7 +13,7 @@
 //! ```
 //!
 //! - [`scenario`] builds a named [`ScenarioConfig`] (`circuit`, `uav-survey`,
-//!   `multirotor`, `static`, `accel-calibration`, `gyro-calibration`,
+//!   `multirotor`, `car`, `fixed-wing`, `static`, `accel-calibration`, `gyro-calibration`,
 //!   `mag-calibration`); its `with_*` methods override duration, rates, faults and more;
 //!   every field is public.
 //! - [`Simulation`] is an iterator of [`SimEvent`]s in delivery order; nothing is
@@ -48,7 +48,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 pub use scenarios::{Rotation, StaticInterval};
 use sensors::{BaroModel, GnssModel, ImuModel, MagModel};
-pub use sensors::{ImuCounts, SensorConfig};
+pub use sensors::{GnssReport, ImuCounts, SensorConfig, SensorGrade};
 use std::collections::VecDeque;
 use std::io::Write;
 pub use trajectory::{Kinematics, Trajectory};
@@ -57,7 +57,7 @@ pub use trajectory::{Kinematics, Trajectory};
 #[derive(Debug, thiserror::Error)]
 pub enum SimError {
     /// No scenario of that name.
-    #[error("unknown scenario `{0}` (known: circuit, uav-survey, multirotor, static, accel-calibration, gyro-calibration, mag-calibration)")]
+    #[error("unknown scenario `{0}` (known: circuit, uav-survey, multirotor, car, fixed-wing, static, accel-calibration, gyro-calibration, mag-calibration)")]
     UnknownScenario(String),
     /// A configuration value is out of range.
     #[error("invalid configuration `{field}`: {reason}")]
@@ -88,6 +88,18 @@ pub enum ScenarioKind {
     /// A multirotor: hover, climbs, translations at up to 5 m/s, a 90° and a 360° yaw
     /// rotation per loop, landing.
     Multirotor,
+    /// A car on roads: 10 s parked, town streets at 14 m/s with right-angle corners,
+    /// a highway stretch at 30 m/s with a long curve, braking to stops; level roads, the
+    /// body rolling and pitching on its suspension. IMU 100 Hz, GNSS 10 Hz, magnetometer
+    /// and barometer on (switch them off with their rates); ≥ 180 s (more loops for a
+    /// longer duration).
+    Car,
+    /// A small fixed-wing UAV seen through its autopilot's telemetry: the `uav-survey`
+    /// flight (take-off, lawn-mower legs with 45° bank reversals, landing) with the IMU
+    /// at 10 Hz (low-passed at 5 Hz before sampling, as an autopilot's telemetry stream
+    /// is), GNSS at 5 Hz reporting the satellite count but no accuracies and no
+    /// vertical velocity, a barometer at 10 Hz and no magnetometer; default 130 s.
+    FixedWing,
     /// At rest, level, for the chosen time (default 1 h).
     Static,
     /// The thesis' 36-orientation sequence: 12 positions 30° apart about each axis,
@@ -108,6 +120,8 @@ impl ScenarioKind {
             Self::Circuit => "circuit",
             Self::UavSurvey => "uav-survey",
             Self::Multirotor => "multirotor",
+            Self::Car => "car",
+            Self::FixedWing => "fixed-wing",
             Self::Static => "static",
             Self::AccelCalibration => "accel-calibration",
             Self::GyroCalibration => "gyro-calibration",
@@ -115,10 +129,12 @@ impl ScenarioKind {
         }
     }
     /// All scenarios.
-    pub const ALL: [ScenarioKind; 7] = [
+    pub const ALL: [ScenarioKind; 9] = [
         Self::Circuit,
         Self::UavSurvey,
         Self::Multirotor,
+        Self::Car,
+        Self::FixedWing,
         Self::Static,
         Self::AccelCalibration,
         Self::GyroCalibration,
@@ -288,6 +304,9 @@ pub struct ScenarioConfig {
     pub earth_rotation: bool,
     /// Also emit [`SimEvent::Raw`] device words.
     pub raw_words: bool,
+    /// Grade of the inertial and magnetic sensors [`ScenarioConfig::sensors`] was built
+    /// with (set by [`ScenarioConfig::with_sensor_grade`]; for the record).
+    pub sensor_grade: SensorGrade,
 }
 
 /// The named scenario with its default configuration.
@@ -301,8 +320,20 @@ impl ScenarioConfig {
     /// Default configuration of a scenario.
     pub fn new(kind: ScenarioKind, seed: u64) -> Self {
         let mut rates = Rates::default();
-        if kind == ScenarioKind::Static {
-            rates.truth_hz = 1.0;
+        match kind {
+            ScenarioKind::Static => rates.truth_hz = 1.0,
+            ScenarioKind::Car => {
+                rates.imu_hz = 100.0;
+                rates.gnss_hz = 10.0;
+            }
+            ScenarioKind::FixedWing => {
+                rates.imu_hz = 10.0;
+                rates.gnss_hz = 5.0;
+                rates.baro_hz = 10.0;
+                rates.mag_hz = 0.0;
+                rates.truth_hz = 10.0;
+            }
+            _ => {}
         }
         Self {
             kind,
@@ -314,6 +345,7 @@ impl ScenarioConfig {
             faults: Vec::new(),
             earth_rotation: true,
             raw_words: false,
+            sensor_grade: SensorGrade::Thesis,
         }
     }
     /// Set the duration, s.
@@ -359,6 +391,13 @@ impl ScenarioConfig {
     /// Replace the sensor models.
     pub fn with_sensors(mut self, s: SensorConfig) -> Self {
         self.sensors = s;
+        self
+    }
+    /// Switch the inertial and magnetic sensors to `grade` (keeping the scenario's
+    /// vibration, barometer and GNSS), see [`SensorConfig::consumer_mems`].
+    pub fn with_sensor_grade(mut self, grade: SensorGrade) -> Self {
+        self.sensors = self.sensors.with_grade(grade);
+        self.sensor_grade = grade;
         self
     }
     /// Emit raw device words too.
@@ -980,6 +1019,7 @@ impl Simulation {
 
     fn deliver_gnss(&mut self) {
         if let Some(fix) = self.gnss_queue.pop_front() {
+            let fix = self.cfg.sensors.gnss_report.apply(fix);
             let arrival_us = fix.t_us + self.latency_us;
             self.pending.push_back(SimEvent::Gnss { fix, arrival_us });
             if self.cfg.raw_words {
@@ -1096,6 +1136,30 @@ pub fn write_replay<W: Write>(sim: Simulation, out: W) -> Result<WriteStats, Sim
         truth: vec!["simulator ground truth".to_string()],
         other: Vec::new(),
     };
+    let mut meta = meta;
+    if c.sensor_grade != SensorGrade::Thesis {
+        meta.source.push(format!(
+            "sensors: {} grade (uncalibrated consumer MEMS: gyro bias {:?} deg/s, accel bias {:?} g)",
+            c.sensor_grade.name(),
+            c.sensors.gyro.bias_dps,
+            c.sensors.accel.bias_g
+        ));
+    }
+    let rep = c.sensors.gnss_report;
+    if rep != GnssReport::default() {
+        let mut none = Vec::new();
+        if !rep.accuracies {
+            none.push("hacc_m, vacc_m, sacc_mps");
+        }
+        if !rep.vel_d {
+            none.push("vd");
+        }
+        if !rep.num_sv {
+            none.push("nsv");
+        }
+        meta.source
+            .push(format!("gnss receiver reports no {}", none.join(", ")));
+    }
     let mut w = ReplayWriter::with_meta(out, &meta)?;
     let mut stats = WriteStats::default();
     // GNSS rows are delivered `latency` after their time of validity: hold every other

@@ -3,7 +3,7 @@
 use super::math::V3;
 use super::sensors::{SensorConfig, VibrationConfig};
 use super::trajectory::{
-    AttitudeBuilder, FixedWingBuilder, MultirotorBuilder, Profile, Trajectory,
+    AttitudeBuilder, FixedWingBuilder, GroundBuilder, MultirotorBuilder, Profile, Trajectory,
 };
 use super::{ScenarioKind, Site};
 
@@ -49,6 +49,20 @@ pub(crate) fn default_site(kind: ScenarioKind) -> Site {
             h_msl_m: 460.0,
             heading_deg: 64.0,
         },
+        // Roads west of Prague (R6 / Hostivice).
+        ScenarioKind::Car => Site {
+            lat_deg: 50.0850,
+            lon_deg: 14.2420,
+            h_msl_m: 340.0,
+            heading_deg: 100.0,
+        },
+        // A model airfield east of Prague.
+        ScenarioKind::FixedWing => Site {
+            lat_deg: 50.0480,
+            lon_deg: 14.6100,
+            h_msl_m: 290.0,
+            heading_deg: 250.0,
+        },
         ScenarioKind::UavSurvey | ScenarioKind::Multirotor => Site {
             lat_deg: 50.1005,
             lon_deg: 14.2630,
@@ -71,6 +85,8 @@ pub(crate) fn default_duration(kind: ScenarioKind) -> f64 {
         ScenarioKind::Circuit => 900.0,
         ScenarioKind::UavSurvey => 600.0,
         ScenarioKind::Multirotor => 300.0,
+        ScenarioKind::Car => 180.0,
+        ScenarioKind::FixedWing => 130.0,
         ScenarioKind::Static => 3600.0,
         _ => 0.0,
     }
@@ -187,6 +203,54 @@ fn build_multirotor(target_s: f64, yaw0: f64) -> MultirotorBuilder {
     b
 }
 
+/// One loop of the car scenario: town streets with right-angle corners, a highway
+/// stretch with a long curve, stops.
+fn car_loop(b: &mut GroundBuilder) {
+    // Town: pull away, a right-hand corner, a straight, a stop at a junction.
+    b.speed(14.0, 7.0);
+    b.advance(12.0);
+    b.speed(7.0, 4.0);
+    b.turn(90.0 * D2R, 15.0, 1.5);
+    b.speed(14.0, 5.0);
+    b.advance(10.0);
+    b.speed(0.0, 5.0);
+    b.advance(4.0);
+    // On to the highway: accelerate to 30 m/s, a long left curve, a lane change-like
+    // S-bend, slow down for the exit ramp (a tight right-hand loop) and stop.
+    b.speed(30.0, 14.0);
+    b.advance(10.0);
+    b.turn(-35.0 * D2R, 700.0, 4.0);
+    b.advance(8.0);
+    b.turn(3.0 * D2R, 400.0, 1.5);
+    b.turn(-3.0 * D2R, 400.0, 1.5);
+    b.advance(5.0);
+    b.speed(12.0, 10.0);
+    b.turn(180.0 * D2R, 40.0, 2.0);
+    b.speed(0.0, 6.0);
+    b.advance(5.0);
+    // Back into town with a left-hand corner.
+    b.speed(12.0, 6.0);
+    b.advance(6.0);
+    b.speed(6.0, 3.0);
+    b.turn(-90.0 * D2R, 12.0, 1.5);
+    b.speed(13.0, 5.0);
+    b.advance(8.0);
+}
+
+fn build_car(target_s: f64) -> GroundBuilder {
+    let mut b = GroundBuilder::new(800.0);
+    b.advance(10.0);
+    loop {
+        car_loop(&mut b);
+        if b.t >= target_s - 8.0 {
+            break;
+        }
+    }
+    b.speed(0.0, 6.0);
+    b.advance(2.0);
+    b
+}
+
 pub(crate) fn build(
     kind: ScenarioKind,
     site: &Site,
@@ -208,7 +272,7 @@ pub(crate) fn build(
             let (m, rpm, t, psi) = b.build(2.0 * D2R);
             (Trajectory::new(m, rpm, lat, lon, h0, psi, t), t_one)
         }
-        ScenarioKind::UavSurvey => {
+        ScenarioKind::UavSurvey | ScenarioKind::FixedWing => {
             let mut b = build_survey(target);
             b.psi0 = psi0;
             let (m, rpm, t, psi) = b.build(3.0 * D2R);
@@ -223,6 +287,15 @@ pub(crate) fn build(
             (
                 Trajectory::new(m, rpm, lat, lon, h0, 0.0, t),
                 build_multirotor(0.0, psi0).t,
+            )
+        }
+        ScenarioKind::Car => {
+            let b = build_car(target);
+            // Suspension: 0.5° roll per m/s² lateral, 0.3° pitch per m/s² longitudinal.
+            let (m, rpm, t) = b.build(0.5 * D2R, 0.3 * D2R);
+            (
+                Trajectory::new(m, rpm, lat, lon, h0, psi0, t),
+                build_car(0.0).t,
             )
         }
         ScenarioKind::Static => {
@@ -318,10 +391,16 @@ pub(crate) fn build(
     // (holding still after their schedule).
     let flight = matches!(
         kind,
-        ScenarioKind::Circuit | ScenarioKind::UavSurvey | ScenarioKind::Multirotor
+        ScenarioKind::Circuit
+            | ScenarioKind::UavSurvey
+            | ScenarioKind::Multirotor
+            | ScenarioKind::Car
+            | ScenarioKind::FixedWing
     );
     let len = match duration_s {
         _ if kind == ScenarioKind::Static => target,
+        // A telemetry excerpt: by default the first 130 s of the flight, still airborne.
+        None if kind == ScenarioKind::FixedWing => target.min(natural),
         Some(d) if !flight => d,
         Some(d) if d < min_len => d,
         _ => natural,
@@ -351,6 +430,20 @@ pub(crate) fn sensors_for(kind: ScenarioKind) -> SensorConfig {
     }
     if matches!(kind, ScenarioKind::UavSurvey | ScenarioKind::Multirotor) {
         s.vibration = VibrationConfig::electric();
+    }
+    if kind == ScenarioKind::Car {
+        s.vibration = VibrationConfig::car();
+    }
+    if kind == ScenarioKind::FixedWing {
+        s.vibration = VibrationConfig::electric();
+        // The autopilot low-passes its sensors before the telemetry samples them.
+        s.gyro.bandwidth_hz = 5.0;
+        s.accel.bandwidth_hz = 5.0;
+        s.gnss_report = super::GnssReport {
+            accuracies: false,
+            vel_d: false,
+            num_sv: true,
+        };
     }
     s
 }

@@ -324,12 +324,103 @@ impl VibrationConfig {
             max_rpm: 9000.0,
         }
     }
+    /// A car's four-cylinder engine (second order dominant), small at the mounting.
+    pub fn car() -> Self {
+        Self {
+            harmonics: vec![
+                Harmonic {
+                    order: 1.0,
+                    accel_g: [0.005, 0.005, 0.01],
+                    gyro_dps: [0.02, 0.02, 0.01],
+                },
+                Harmonic {
+                    order: 2.0,
+                    accel_g: [0.02, 0.015, 0.04],
+                    gyro_dps: [0.05, 0.04, 0.02],
+                },
+            ],
+            ref_rpm: 2500.0,
+            max_rpm: 6000.0,
+        }
+    }
     /// No vibration.
     pub fn none() -> Self {
         Self {
             harmonics: Vec::new(),
             ref_rpm: 1.0,
             max_rpm: 1.0,
+        }
+    }
+}
+
+/// Which optional fields the GNSS receiver reports (replay CSV v1 allows each to be
+/// empty; many receivers and telemetry links give none of them).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct GnssReport {
+    /// `hacc_m`, `vacc_m`, `sacc_mps` (and DOPs).
+    pub accuracies: bool,
+    /// Vertical velocity.
+    pub vel_d: bool,
+    /// Number of satellites (0 = unknown when off).
+    pub num_sv: bool,
+}
+
+impl Default for GnssReport {
+    fn default() -> Self {
+        Self {
+            accuracies: true,
+            vel_d: true,
+            num_sv: true,
+        }
+    }
+}
+
+impl GnssReport {
+    /// Blank the fields this receiver does not report.
+    pub fn apply(&self, mut f: common::msg::GnssFix) -> common::msg::GnssFix {
+        if !self.accuracies {
+            f.hacc_m = None;
+            f.vacc_m = None;
+            f.sacc_mps = None;
+            f.hdop = None;
+            f.vdop = None;
+            f.pdop = None;
+        }
+        if !self.vel_d {
+            f.vel_d_mps = None;
+        }
+        if !self.num_sv {
+            f.num_sv = 0;
+        }
+        f
+    }
+}
+
+/// Grade of the simulated inertial and magnetic sensors.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum SensorGrade {
+    /// The thesis unit (ADXRS453 gyros, FXOS8700, HSC barometer): the defaults.
+    #[default]
+    Thesis,
+    /// A consumer-grade MEMS IMU (phone or hobby autopilot), uncalibrated: see
+    /// [`SensorConfig::consumer_mems`].
+    Consumer,
+}
+
+impl SensorGrade {
+    /// Look a grade up by name (`thesis`, `consumer`).
+    pub fn from_name(s: &str) -> Option<Self> {
+        match s {
+            "thesis" => Some(Self::Thesis),
+            "consumer" => Some(Self::Consumer),
+            _ => None,
+        }
+    }
+    /// The grade's name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Thesis => "thesis",
+            Self::Consumer => "consumer",
         }
     }
 }
@@ -354,6 +445,8 @@ pub struct SensorConfig {
     pub temp_start_c: f64,
     /// Board warm-up, °C.
     pub warmup_c: f64,
+    /// Optional GNSS fields the receiver reports.
+    pub gnss_report: GnssReport,
 }
 
 impl Default for SensorConfig {
@@ -367,11 +460,67 @@ impl Default for SensorConfig {
             vibration: VibrationConfig::piston_engine(),
             temp_start_c: 18.0,
             warmup_c: 8.0,
+            gnss_report: GnssReport::default(),
         }
     }
 }
 
 impl SensorConfig {
+    /// Replace the inertial and magnetic sensors by an uncalibrated consumer-grade MEMS
+    /// unit (a phone or hobby-autopilot IMU such as the MPU-6000/ICM-20602 class, raw
+    /// registers with no factory or user calibration applied); vibration, barometer and
+    /// GNSS stay as they are.
+    ///
+    /// | | thesis unit | consumer |
+    /// |---|---|---|
+    /// | gyro turn-on bias | 0.3–0.73 °/s | 2.9, −3.6, 4.0 °/s (≈ 0.07 rad/s) |
+    /// | gyro noise / bias instability | 0.015 °/s/√Hz, 16 °/h | 0.05 °/s/√Hz, 40 °/h |
+    /// | gyro scale / non-orthogonality | ≤ 0.9 % / ≤ 2.2 % | ≤ 2 % / ≤ 1.5 % |
+    /// | gyro range, resolution | 300 °/s, 1/80 °/s | 2000 °/s, 1/16.4 °/s |
+    /// | g-sensitivity | 0.01 °/s/g | 0.1 °/s/g |
+    /// | accel bias | ≤ 0.09 m/s² | 0.35, −0.5, 0.45 m/s² |
+    /// | accel noise / bias instability | 99 µg/√Hz, 50 µg | 300 µg/√Hz, 200 µg |
+    /// | accel scale | ≤ 1.6 % | ≤ 3 % |
+    /// | accel range | 4 g | 8 g |
+    /// | mag hard iron / noise | ≈ 18 µT / 0.4 µT | ≈ 45 µT / 1.0 µT |
+    pub fn consumer_mems(mut self) -> Self {
+        let b = 1.0 / G0;
+        self.gyro = GyroConfig {
+            range_dps: 2000.0,
+            lsb_per_dps: 16.4,
+            arw_dps_rthz: 0.05,
+            bias_instability_dph: 40.0,
+            bias_dps: [2.9, -3.6, 4.0],
+            scale: [1.012, 0.985, 1.02],
+            nonorth: [0.011, -0.015, 0.008],
+            mounting: GyroConfig::default().mounting,
+            bandwidth_hz: 98.0,
+            g_sensitivity_dps_per_g: 0.1,
+        };
+        self.accel = AccelConfig {
+            range_g: 8.0,
+            noise_ug_rthz: 300.0,
+            bias_instability_ug: 200.0,
+            bias_g: [0.35 * b, -0.5 * b, 0.45 * b],
+            scale: [1.021, 0.975, 1.03],
+            nonorth: [0.008, -0.012, 0.01],
+            temp_coeff_mg_per_c: [0.0; 3],
+            bandwidth_hz: 218.0,
+        };
+        self.mag.hard_iron_ut = [32.0, -25.0, 20.0];
+        self.mag.noise_ut = 1.0;
+        self.mag.soft_iron = [[1.08, 0.04, -0.03], [0.04, 0.94, 0.03], [-0.03, 0.03, 1.02]];
+        self
+    }
+
+    /// The configuration of `grade` built on this one (thesis: unchanged).
+    pub fn with_grade(self, grade: SensorGrade) -> Self {
+        match grade {
+            SensorGrade::Thesis => self,
+            SensorGrade::Consumer => self.consumer_mems(),
+        }
+    }
+
     /// Board temperature at `t_s`, °C.
     pub fn board_temp_c(&self, t_s: f64) -> f64 {
         self.temp_start_c + self.warmup_c * (1.0 - (-t_s / 600.0).exp())

@@ -14,6 +14,11 @@
 //! - **multirotor**: profiles of the NED velocity components and of yaw; the body z axis
 //!   is along the thrust, i.e. opposite to the specific force; x is the yaw direction
 //!   projected onto the plane normal to z.
+//! - **ground vehicle**: profiles of speed V and path curvature κ on a level road;
+//!   heading follows ψ̇ = κ V. NED velocity is `V [cos ψ, sin ψ, 0]`. The body is yawed to
+//!   the path (no sideslip) and rolls and pitches on its suspension in proportion to the
+//!   lateral and longitudinal acceleration (`φ = −k_φ V ψ̇`, `θ = k_θ V̇`: it leans out of
+//!   a turn, squats when accelerating, dives when braking).
 //! - **attitude only** (static and calibration scenarios): the position is fixed and the
 //!   attitude is a sequence of holds and rotations about body axes by given angles.
 //!
@@ -123,6 +128,14 @@ pub(crate) enum Motion {
     Attitude {
         q0: [f64; 4],
         steps: Vec<RotStep>,
+    },
+    Ground {
+        v: Profile,
+        curvature: Profile,
+        /// Roll per lateral acceleration, rad per m/s².
+        roll_per_mps2: f64,
+        /// Pitch per longitudinal acceleration, rad per m/s².
+        pitch_per_mps2: f64,
     },
 }
 
@@ -243,6 +256,16 @@ impl Trajectory {
                 ([a, b, c], [da, db, dc], 0.0)
             }
             Motion::Attitude { .. } => ([0.0; 3], [0.0; 3], 0.0),
+            Motion::Ground { v, curvature, .. } => {
+                let (vv, dv, _) = v.eval(t);
+                let psidot = curvature.value(t) * vv;
+                let (sp, cp) = psi.sin_cos();
+                (
+                    [vv * cp, vv * sp, 0.0],
+                    [dv * cp - vv * psidot * sp, dv * sp + vv * psidot * cp, 0.0],
+                    psidot,
+                )
+            }
         }
     }
 
@@ -348,6 +371,18 @@ impl Trajectory {
                 (dcm_from_axes(xb, yb, zb), f)
             }
             Motion::Attitude { .. } => (dcm_from_quat(self.att_quat(t).0), f),
+            Motion::Ground {
+                v,
+                curvature,
+                roll_per_mps2,
+                pitch_per_mps2,
+            } => {
+                let (vv, dv, _) = v.eval(t);
+                let a_lat = curvature.value(t) * vv * vv;
+                let roll = -roll_per_mps2 * a_lat;
+                let pitch = pitch_per_mps2 * dv;
+                (dcm_from_euler(roll, pitch, psi), f)
+            }
         }
     }
 
@@ -436,6 +471,11 @@ impl Trajectory {
                 }
                 let c = phi.cos();
                 G0 * (dphi / (c * c) * vv - phi.tan() * dv) / (vv * vv)
+            }
+            Motion::Ground { v, curvature, .. } => {
+                let (vv, dv, _) = v.eval(t);
+                let (k, dk, _) = curvature.eval(t);
+                dk * vv + k * dv
             }
             _ => 0.0,
         }
@@ -682,6 +722,73 @@ impl AttitudeBuilder {
                 q0: self.q0,
                 steps: self.steps,
             },
+            self.t,
+        )
+    }
+}
+
+/// Builds a ground-vehicle trajectory (level road) from speed and curvature profiles,
+/// tracking the heading change and the flat-earth displacement.
+pub(crate) struct GroundBuilder {
+    pub t: f64,
+    pub v: Profile,
+    pub curvature: Profile,
+    pub rpm: Profile,
+    /// Heading change from the start, rad.
+    pub psi_rel: f64,
+}
+
+impl GroundBuilder {
+    pub(crate) fn new(rpm0: f64) -> Self {
+        Self {
+            t: 0.0,
+            v: Profile::new(0.0),
+            curvature: Profile::new(0.0),
+            rpm: Profile::new(rpm0),
+            psi_rel: 0.0,
+        }
+    }
+    /// Advance time by `dur`, accumulating the heading change.
+    pub(crate) fn advance(&mut self, dur: f64) {
+        if dur <= 0.0 {
+            return;
+        }
+        let (a, b) = (self.t, self.t + dur);
+        let n = ((dur / 0.02).ceil() as usize).max(2);
+        self.psi_rel += simpson(a, b, n, |t| self.curvature.value(t) * self.v.value(t));
+        self.t = b;
+    }
+    /// Change speed to `v1` (m/s) over `dur` s (and advance), with the engine speed
+    /// following.
+    pub(crate) fn speed(&mut self, v1: f64, dur: f64) {
+        self.v.set(self.t, dur, v1);
+        let rpm = if v1 > 0.5 { 1500.0 + 50.0 * v1 } else { 800.0 };
+        self.rpm.set(self.t, dur.min(3.0), rpm);
+        self.advance(dur);
+    }
+    /// Turn by `dpsi` (rad, positive right) on a curve of radius `radius_m` entered and
+    /// left over `ramp` s of changing curvature each (a clothoid-like transition), at the
+    /// current (constant) speed.
+    pub(crate) fn turn(&mut self, dpsi: f64, radius_m: f64, ramp: f64) {
+        let v = self.v.value(self.t).max(0.5);
+        let k = dpsi.signum() / radius_m;
+        // Heading gained in each transition: ∫ k·s(t/ramp)·v dt = k·v·ramp/2.
+        let per_ramp = 0.5 * k.abs() * v * ramp;
+        let hold = ((dpsi.abs() - 2.0 * per_ramp) / (k.abs() * v)).max(0.0);
+        self.curvature.set(self.t, ramp, k);
+        self.advance(ramp + hold);
+        self.curvature.set(self.t, ramp, 0.0);
+        self.advance(ramp);
+    }
+    pub(crate) fn build(self, roll_per_mps2: f64, pitch_per_mps2: f64) -> (Motion, Profile, f64) {
+        (
+            Motion::Ground {
+                v: self.v,
+                curvature: self.curvature,
+                roll_per_mps2,
+                pitch_per_mps2,
+            },
+            self.rpm,
             self.t,
         )
     }
