@@ -92,6 +92,11 @@ enum Cmd {
         /// Output replay CSV.
         #[arg(long)]
         out: PathBuf,
+        /// What the `truth` rows are: `groundtruth` (the simulator's
+        /// `vehicle_*_groundtruth` topics; an error if the log has none), `estimate`
+        /// (PX4's onboard estimate) or `auto` (ground truth when the log has it).
+        #[arg(long, default_value = "auto", value_parser = ["auto", "groundtruth", "estimate"])]
+        truth: String,
     },
     /// Convert the raw sensor topics of an MCAP recording into replay CSV v1.
     McapToReplay {
@@ -124,10 +129,19 @@ fn read_mcap(input: &PathBuf) -> anyhow::Result<Vec<ground_station::mcap_io::Rec
     Ok(msgs)
 }
 
-fn cmd_ulog(input: PathBuf, out: PathBuf) -> anyhow::Result<()> {
+fn cmd_ulog(input: PathBuf, out: PathBuf, truth: &str) -> anyhow::Result<()> {
+    use ground_station::ulog::{ImportOptions, TruthSource, TruthUsed};
     let bytes =
         std::fs::read(&input).with_context(|| format!("cannot read {}", input.display()))?;
-    let (imp, err) = ground_station::ulog::import(&bytes);
+    let truth = TruthSource::from_name(truth)
+        .with_context(|| format!("--truth `{truth}`: expected auto, groundtruth or estimate"))?;
+    let (imp, err) = ground_station::ulog::import_with(&bytes, &ImportOptions { truth });
+    if truth == TruthSource::Groundtruth && imp.truth_used != TruthUsed::Groundtruth {
+        anyhow::bail!(
+            "{}: --truth groundtruth, but the log has no vehicle_*_groundtruth topic (use --truth estimate for PX4's onboard estimate)",
+            input.display()
+        );
+    }
     if let Some(e) = &err {
         eprintln!(
             "warning: {}: {e}; using the {} records before it",
@@ -152,9 +166,14 @@ fn cmd_ulog(input: PathBuf, out: PathBuf) -> anyhow::Result<()> {
     let mut topics: Vec<_> = imp.counts.iter().collect();
     topics.sort();
     eprintln!(
-        "wrote {}: {} records ({refused} refused); topics read: {:?}{}",
+        "wrote {}: {} records ({refused} refused); truth rows: {}; topics read: {:?}{}",
         out.display(),
         imp.records.len() - refused,
+        match imp.truth_used {
+            TruthUsed::Groundtruth => "simulator ground truth",
+            TruthUsed::Estimate => "PX4 onboard estimate (not ground truth)",
+            TruthUsed::None => "none",
+        },
         topics,
         if imp.superseded.is_empty() {
             String::new()
@@ -571,7 +590,7 @@ fn main() -> anyhow::Result<()> {
         } => cmd_monitor(http, commands, bus),
         #[cfg(feature = "zenoh")]
         Cmd::Tui { commands, bus } => cmd_tui(commands, bus),
-        Cmd::UlogToReplay { input, out } => cmd_ulog(input, out),
+        Cmd::UlogToReplay { input, out, truth } => cmd_ulog(input, out, &truth),
         Cmd::McapToReplay {
             input,
             out,

@@ -14,7 +14,16 @@
 //! `alt_ellipsoid` / `alt` mm or `altitude_*_m`, `vel_*_m_s`, `eph`, `epv`,
 //! `s_variance_m_s`, `fix_type`, `satellites_used`) → `gnss`; `vehicle_attitude.q`
 //! (→ Euler ZYX) and `vehicle_global_position` (`lat`, `lon`, `alt_ellipsoid`) → `truth`
-//! rows, described as "PX4 onboard estimate (not ground truth)". When a log has both
+//! rows, described as "PX4 onboard estimate (not ground truth)" — or, when the log has
+//! the simulator's ground truth (`vehicle_attitude_groundtruth`,
+//! `vehicle_global_position_groundtruth`, `vehicle_local_position_groundtruth` velocities;
+//! PX4 SITL logs them), those instead, described as ground truth ([`TruthSource`]; the
+//! estimate's topics are then not imported). The old (2016–2017) `sensor_combined`
+//! layout also carries the magnetometer (`magnetometer_ga`,
+//! `magnetometer_timestamp_relative`) and barometer (`baro_alt_meter`,
+//! `baro_timestamp_relative`): those become `mag` and `baro_alt` rows, one per new
+//! sample (a relative time stamp of `0x7fffffff` means no sample), unless the log has a
+//! magnetometer or barometer topic of its own. When a log has both
 //! topics for one sensor (newer PX4 logs `vehicle_gps_position` and `sensor_gps`,
 //! `vehicle_magnetometer` and `sensor_mag`, …) only the first named is used, so no
 //! sample is imported twice. A data message may omit the trailing `_padding` bytes of
@@ -26,7 +35,7 @@
 use std::collections::HashMap;
 
 use common::msg::{BaroSample, ClipFlags, FixType, GnssFix, ImuData, ImuSample, MagSample};
-use common::replay::{ReplayMeta, ReplayRecord, Truth};
+use common::replay::{BaroAlt, ReplayMeta, ReplayRecord, Truth};
 
 /// The ULog magic.
 pub const MAGIC: [u8; 7] = [b'U', b'L', b'o', b'g', 0x01, 0x12, 0x35];
@@ -188,9 +197,55 @@ fn layout_of(
     Ok(l)
 }
 
+/// Which topics become the `truth` rows.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum TruthSource {
+    /// The simulator's ground truth when the log has any `vehicle_*_groundtruth` topic,
+    /// else PX4's onboard estimate.
+    #[default]
+    Auto,
+    /// Only the simulator's ground truth (no truth rows if the log has none).
+    Groundtruth,
+    /// Only PX4's onboard estimate (`vehicle_attitude`, `vehicle_global_position`).
+    Estimate,
+}
+
+impl TruthSource {
+    /// Parse `auto`, `groundtruth` or `estimate`.
+    pub fn from_name(s: &str) -> Option<Self> {
+        match s {
+            "auto" => Some(Self::Auto),
+            "groundtruth" => Some(Self::Groundtruth),
+            "estimate" => Some(Self::Estimate),
+            _ => None,
+        }
+    }
+}
+
+/// What the `truth` rows of an import are.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum TruthUsed {
+    /// No truth rows.
+    #[default]
+    None,
+    /// The simulator's ground truth topics.
+    Groundtruth,
+    /// PX4's onboard estimate.
+    Estimate,
+}
+
+/// Options of [`import_with`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct ImportOptions {
+    /// Which topics become the `truth` rows.
+    pub truth: TruthSource,
+}
+
 /// Result of an import.
 #[derive(Debug, Clone, Default)]
 pub struct UlogImport {
+    /// What the `truth` rows are.
+    pub truth_used: TruthUsed,
     /// Records sorted by time.
     pub records: Vec<ReplayRecord>,
     /// Meta data for the replay file.
@@ -203,11 +258,12 @@ pub struct UlogImport {
     pub counts: HashMap<String, usize>,
     /// Topics read but not used because a preferred topic for the same sensor is in the
     /// log (e.g. `sensor_gps` beside `vehicle_gps_position`), so no sample is imported
-    /// twice.
+    /// twice, and the truth topics of the source not chosen ([`TruthSource`]).
     pub superseded: Vec<String>,
 }
 
-/// (sensor group, preference: 0 = best) of a topic that becomes records.
+/// (sensor group, preference: 0 = best) of a topic that becomes records; truth topics
+/// are groups 10 (estimate) and 11 (ground truth), chosen by [`TruthSource`].
 fn preference(topic: &str) -> (u8, u8) {
     match topic {
         "sensor_combined" => (0, 0),
@@ -217,9 +273,28 @@ fn preference(topic: &str) -> (u8, u8) {
         "sensor_baro" => (2, 1),
         "vehicle_gps_position" => (3, 0),
         "sensor_gps" => (3, 1),
-        "vehicle_attitude" => (4, 0),
+        "vehicle_attitude" | "vehicle_global_position" => (GROUP_ESTIMATE, 0),
+        t if t.ends_with("_groundtruth") => (GROUP_GROUNDTRUTH, 0),
         _ => (5, 0),
     }
+}
+
+const GROUP_ESTIMATE: u8 = 10;
+const GROUP_GROUNDTRUTH: u8 = 11;
+/// Rank of the magnetometer and barometer fields of the old `sensor_combined` in their
+/// groups: the last choice.
+const OLD_COMBINED_RANK: u8 = 9;
+
+/// Relative time stamp meaning "no sample" (`RELATIVE_TIMESTAMP_INVALID` of PX4's
+/// `sensor_combined.msg`).
+const RELATIVE_TIMESTAMP_INVALID: f64 = 2_147_483_647.0;
+
+/// Times of the last magnetometer and barometer sample taken from the old
+/// `sensor_combined`, so that each is imported once.
+#[derive(Default)]
+struct OldCombined {
+    mag_t: Option<u64>,
+    baro_t: Option<u64>,
 }
 
 struct Sub {
@@ -227,14 +302,40 @@ struct Sub {
     layout: Layout,
 }
 
-/// Parse a ULog file. Returns what was read, and the error that stopped reading, if any.
+/// Parse a ULog file with the default options ([`TruthSource::Auto`]). Returns what was
+/// read, and the error that stopped reading, if any.
 pub fn import(b: &[u8]) -> (UlogImport, Option<UlogError>) {
+    import_with(b, &ImportOptions::default())
+}
+
+/// Parse a ULog file. Returns what was read, and the error that stopped reading, if any.
+pub fn import_with(b: &[u8], opts: &ImportOptions) -> (UlogImport, Option<UlogError>) {
     let mut out = UlogImport::default();
     let mut from: Vec<(u8, u8)> = Vec::new();
     let err = parse(b, &mut out, &mut from);
-    // Of the topics carrying the same sensor, keep the preferred one present.
+    let has_gt = from.iter().any(|(g, _)| *g == GROUP_GROUNDTRUTH);
+    let has_est = from.iter().any(|(g, _)| *g == GROUP_ESTIMATE);
+    out.truth_used = match opts.truth {
+        TruthSource::Auto if has_gt => TruthUsed::Groundtruth,
+        TruthSource::Auto | TruthSource::Estimate if has_est => TruthUsed::Estimate,
+        TruthSource::Groundtruth if has_gt => TruthUsed::Groundtruth,
+        _ => TruthUsed::None,
+    };
+    let truth_group = match out.truth_used {
+        TruthUsed::Groundtruth => Some(GROUP_GROUNDTRUTH),
+        TruthUsed::Estimate => Some(GROUP_ESTIMATE),
+        TruthUsed::None => None,
+    };
+    // Of the topics carrying the same sensor, keep the preferred one present; of the
+    // truth topics, the chosen source.
     let mut best: HashMap<u8, u8> = HashMap::new();
     for (g, r) in &from {
+        if *g == GROUP_ESTIMATE || *g == GROUP_GROUNDTRUTH {
+            if Some(*g) == truth_group {
+                best.insert(*g, 0);
+            }
+            continue;
+        }
         let e = best.entry(*g).or_insert(*r);
         *e = (*e).min(*r);
     }
@@ -243,6 +344,9 @@ pub fn import(b: &[u8]) -> (UlogImport, Option<UlogError>) {
         .keys()
         .filter(|t| {
             let (g, r) = preference(t);
+            if g == GROUP_ESTIMATE || g == GROUP_GROUNDTRUTH {
+                return from.iter().any(|(fg, _)| *fg == g) && Some(g) != truth_group;
+            }
             best.get(&g).is_some_and(|b| *b < r)
         })
         .cloned()
@@ -270,9 +374,15 @@ pub fn import(b: &[u8]) -> (UlogImport, Option<UlogError>) {
         "t_us = PX4 boot clock (ULog timestamps); mag gauss x100 (uT); GNSS h_m ellipsoidal when the log has alt_ellipsoid, else MSL"
             .into(),
     );
-    out.meta.truth.push(
-        "PX4 onboard estimate (not ground truth): vehicle_attitude, vehicle_global_position".into(),
-    );
+    match out.truth_used {
+        TruthUsed::Groundtruth => out.meta.truth.push(
+            "simulator ground truth (PX4 SITL): vehicle_attitude_groundtruth, vehicle_global_position_groundtruth, vehicle_local_position_groundtruth velocities".into(),
+        ),
+        TruthUsed::Estimate => out.meta.truth.push(
+            "PX4 onboard estimate (not ground truth): vehicle_attitude, vehicle_global_position".into(),
+        ),
+        TruthUsed::None => {}
+    }
     (out, err.err())
 }
 
@@ -294,6 +404,7 @@ fn parse(b: &[u8], out: &mut UlogImport, from: &mut Vec<(u8, u8)>) -> Result<(),
     let mut cache: HashMap<String, Layout> = HashMap::new();
     let mut subs: HashMap<u16, Sub> = HashMap::new();
     let mut appended: Option<usize> = None;
+    let mut old = OldCombined::default();
     while pos < b.len() {
         if let Some(off) = appended {
             if pos < off && pos + 3 <= b.len() {
@@ -401,12 +512,70 @@ fn parse(b: &[u8], out: &mut UlogImport, from: &mut Vec<(u8, u8)>) -> Result<(),
                     out.records.push(r);
                     from.push(preference(&sub.topic));
                 }
+                if sub.topic == "sensor_combined" {
+                    for (r, pref) in decode_old_combined(&sub.layout, data, &mut old) {
+                        out.records.push(r);
+                        from.push(pref);
+                    }
+                }
             }
             _ => {}
         }
         pos = start + size;
     }
     Ok(())
+}
+
+/// The magnetometer and barometer samples of an old-layout `sensor_combined` message
+/// that are new since the last one.
+fn decode_old_combined(
+    l: &Layout,
+    d: &[u8],
+    st: &mut OldCombined,
+) -> Vec<(ReplayRecord, (u8, u8))> {
+    let g = |n: &str| l.fields.get(n).map(|(o, p)| p.read(&d[*o..]));
+    let mut v = Vec::new();
+    let Some(t) = g("timestamp") else {
+        return v;
+    };
+    let at = |rel: Option<f64>| -> Option<u64> {
+        let r = rel?;
+        if r == RELATIVE_TIMESTAMP_INVALID || !r.is_finite() {
+            return None;
+        }
+        let a = t + r;
+        (a >= 0.0).then_some(a as u64)
+    };
+    let mag = match (
+        g("magnetometer_ga[0]"),
+        g("magnetometer_ga[1]"),
+        g("magnetometer_ga[2]"),
+    ) {
+        (Some(x), Some(y), Some(z)) => Some([x, y, z]),
+        _ => None,
+    };
+    if let (Some(tm), Some(m)) = (at(g("magnetometer_timestamp_relative")), mag) {
+        if st.mag_t != Some(tm) && m.iter().all(|x| x.is_finite()) && m != [0.0; 3] {
+            st.mag_t = Some(tm);
+            v.push((
+                ReplayRecord::Mag(MagSample {
+                    t_us: tm,
+                    field_ut: [m[0] * 100.0, m[1] * 100.0, m[2] * 100.0],
+                }),
+                (1, OLD_COMBINED_RANK),
+            ));
+        }
+    }
+    if let (Some(tb), Some(h)) = (at(g("baro_timestamp_relative")), g("baro_alt_meter")) {
+        if st.baro_t != Some(tb) && h.is_finite() {
+            st.baro_t = Some(tb);
+            v.push((
+                ReplayRecord::BaroAlt(BaroAlt { t_us: tb, h_m: h }),
+                (2, OLD_COMBINED_RANK),
+            ));
+        }
+    }
+    v
 }
 
 fn decode(topic: &str, l: &Layout, d: &[u8]) -> Option<ReplayRecord> {
@@ -503,7 +672,7 @@ fn decode(topic: &str, l: &Layout, d: &[u8]) -> Option<ReplayRecord> {
                 ..Default::default()
             }))
         }
-        "vehicle_attitude" => {
+        "vehicle_attitude" | "vehicle_attitude_groundtruth" => {
             let q = [g("q[0]")?, g("q[1]")?, g("q[2]")?, g("q[3]")?];
             finite(&q).then_some(())?;
             let (w, x, y, z) = (q[0], q[1], q[2], q[3]);
@@ -519,7 +688,18 @@ fn decode(topic: &str, l: &Layout, d: &[u8]) -> Option<ReplayRecord> {
                 ..Default::default()
             }))
         }
-        "vehicle_global_position" => {
+        "vehicle_local_position_groundtruth" => {
+            let f = |x: Option<f64>| x.filter(|v| v.is_finite());
+            let t = Truth {
+                t_us,
+                vn: f(g("vx")),
+                ve: f(g("vy")),
+                vd: f(g("vz")),
+                ..Default::default()
+            };
+            (t.vn.is_some() || t.ve.is_some() || t.vd.is_some()).then_some(ReplayRecord::Truth(t))
+        }
+        "vehicle_global_position" | "vehicle_global_position_groundtruth" => {
             let f = |x: Option<f64>| x.filter(|v| v.is_finite());
             let t = Truth {
                 t_us,
@@ -684,6 +864,134 @@ mod tests {
             .truth_description()
             .unwrap()
             .contains("not ground truth"));
+    }
+
+    /// The 2016 `sensor_combined` layout with magnetometer and barometer fields.
+    fn old_layout_log(with_groundtruth: bool) -> Vec<u8> {
+        let mut w = W::new();
+        w.format("sensor_combined:uint64_t timestamp;float[3] gyro_rad;float gyro_integral_dt;int32_t accelerometer_timestamp_relative;float[3] accelerometer_m_s2;float accelerometer_integral_dt;int32_t magnetometer_timestamp_relative;float[3] magnetometer_ga;int32_t baro_timestamp_relative;float baro_alt_meter;float baro_temp_celcius;");
+        w.format("vehicle_attitude:uint64_t timestamp;float[4] q");
+        w.format("vehicle_attitude_groundtruth:uint64_t timestamp;float[4] q");
+        w.sub(0, "sensor_combined");
+        w.sub(1, "vehicle_attitude");
+        w.sub(2, "vehicle_attitude_groundtruth");
+        for i in 0..8u64 {
+            let t = 1_000_000 + i * 4_000;
+            let mut p = t.to_le_bytes().to_vec();
+            p.extend(f32s(&[0.0, 0.0, 0.1, 0.004]));
+            p.extend(0i32.to_le_bytes());
+            p.extend(f32s(&[0.0, 0.0, -9.8, 0.004]));
+            // A new magnetometer sample every second message from the third on (the
+            // others point back to it); no sample before (invalid relative stamp).
+            let mag_rel: i32 = if i < 2 {
+                i32::MAX
+            } else {
+                -((i % 2) as i32) * 4000
+            };
+            p.extend(mag_rel.to_le_bytes());
+            p.extend(f32s(&[0.2, 0.01, 0.4]));
+            let baro_rel: i32 = if i == 5 { -1000 } else { i32::MAX };
+            p.extend(baro_rel.to_le_bytes());
+            p.extend(f32s(&[123.5, 20.0]));
+            w.data(0, &p);
+            let mut a = t.to_le_bytes().to_vec();
+            a.extend(f32s(&[1.0, 0.0, 0.0, 0.0]));
+            w.data(1, &a);
+            if with_groundtruth {
+                let h = std::f32::consts::FRAC_PI_4;
+                let mut a = t.to_le_bytes().to_vec();
+                a.extend(f32s(&[h.cos(), 0.0, 0.0, h.sin()]));
+                w.data(2, &a);
+            }
+        }
+        w.0
+    }
+
+    #[test]
+    fn old_sensor_combined_gives_each_mag_and_baro_sample_once() {
+        let (imp, err) = import(&old_layout_log(false));
+        assert!(err.is_none(), "{err:?}");
+        let mags: Vec<u64> = imp
+            .records
+            .iter()
+            .filter_map(|r| match r {
+                ReplayRecord::Mag(m) => {
+                    assert!((m.field_ut[0] - 20.0).abs() < 1e-4);
+                    assert!((m.field_ut[2] - 40.0).abs() < 1e-4);
+                    Some(m.t_us)
+                }
+                _ => None,
+            })
+            .collect();
+        assert_eq!(mags, [1_008_000, 1_016_000, 1_024_000]);
+        let baro: Vec<_> = imp
+            .records
+            .iter()
+            .filter_map(|r| match r {
+                ReplayRecord::BaroAlt(b) => Some(*b),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(baro.len(), 1);
+        assert_eq!(baro[0].t_us, 1_020_000 - 1_000);
+        assert!((baro[0].h_m - 123.5).abs() < 1e-4);
+        let imu = imp
+            .records
+            .iter()
+            .filter(|r| matches!(r, ReplayRecord::Imu(_)))
+            .count();
+        assert_eq!(imu, 8);
+        assert!(imp.records.windows(2).all(|w| w[0].t_us() <= w[1].t_us()));
+        // No ground truth in this log: the estimate is the reference.
+        assert_eq!(imp.truth_used, TruthUsed::Estimate);
+        assert!(imp.meta.truth[0].contains("not ground truth"));
+        let (gt, _) = import_with(
+            &old_layout_log(false),
+            &ImportOptions {
+                truth: TruthSource::Groundtruth,
+            },
+        );
+        assert_eq!(gt.truth_used, TruthUsed::None);
+        assert!(!gt
+            .records
+            .iter()
+            .any(|r| matches!(r, ReplayRecord::Truth(_))));
+        assert!(gt.meta.truth.is_empty());
+    }
+
+    #[test]
+    fn ground_truth_topics_replace_the_estimate_when_present() {
+        let b = old_layout_log(true);
+        let yaws = |imp: &UlogImport| -> Vec<f64> {
+            imp.records
+                .iter()
+                .filter_map(|r| match r {
+                    ReplayRecord::Truth(t) => t.yaw_deg,
+                    _ => None,
+                })
+                .collect()
+        };
+        for truth in [TruthSource::Auto, TruthSource::Groundtruth] {
+            let (imp, err) = import_with(&b, &ImportOptions { truth });
+            assert!(err.is_none());
+            assert_eq!(imp.truth_used, TruthUsed::Groundtruth);
+            let y = yaws(&imp);
+            assert_eq!(y.len(), 8);
+            assert!(y.iter().all(|y| (y - 90.0).abs() < 1e-4), "{y:?}");
+            assert!(imp.meta.truth[0].starts_with("simulator ground truth"));
+            assert_eq!(imp.superseded, ["vehicle_attitude"]);
+        }
+        let (imp, _) = import_with(
+            &b,
+            &ImportOptions {
+                truth: TruthSource::Estimate,
+            },
+        );
+        assert_eq!(imp.truth_used, TruthUsed::Estimate);
+        let y = yaws(&imp);
+        assert_eq!(y.len(), 8);
+        assert!(y.iter().all(|y| y.abs() < 1e-4), "{y:?}");
+        assert_eq!(imp.superseded, ["vehicle_attitude_groundtruth"]);
     }
 
     #[test]

@@ -1,0 +1,323 @@
+//! The degraded-input matrix (issue "estimators on real recordings"): every recording
+//! available — the real logs in `../shared/data` and `ground-station/tests/data`, and
+//! simulator runs (circuit, car, fixed-wing with a 10 Hz IMU, circuit with consumer-grade
+//! MEMS) — intact and under each input transform of
+//! `sensor_publisher::transform::matrix()` (accuracies, `vd`, `nsv` stripped;
+//! magnetometer, barometer dropped; IMU at 50 and 10 Hz; +3 °/s gyro bias; GNSS 0.2 s
+//! late; GNSS at 1 Hz), through every estimator variant built in. Checks per cell
+//! (`degraded_support::check`): GNSS fused within 5 s, horizontal RMS ≤ 1.5 × intact (or
+//! ≤ the receiver's own error), roll/pitch ≤ 2 × intact (or ≤ 1°), heading ≤ 3° from
+//! 20 s in motion, ≥ 90 % of the epochs flagged valid inside 3σ.
+//!
+//! `degraded_input_matrix` (CI) runs short recordings (40 s of each simulator scenario,
+//! the first 40 s of each real log) and asserts every check that the current filters
+//! meet; the cells they fail are listed in [`PENDING`] — known bugs, each to be removed
+//! from the list when fixed (the test says when a listed cell passes). The full table on
+//! whole recordings:
+//!
+//! ```text
+//! cargo test -p ekf-worker --test degraded_matrix -- --ignored --nocapture
+//! ```
+//!
+//! (`UAVNAV_MATRIX_STRICT=1` makes the CI test assert the pending cells too.)
+
+#[path = "degraded_support/mod.rs"]
+mod degraded_support;
+
+use degraded_support::{check, recordings, row, run, Cell, Check, Recording, HEADER};
+use sensor_publisher::transform::{self, Transform};
+
+/// Cells the current filters fail, as `(recording, variant, transform, check)`; `*`
+/// matches any transform. Known bugs, not accepted results: measured on the filters of
+/// this commit (40 s recordings) and listed so that the fixes can be tracked cell by
+/// cell; the test reports a listed cell that passes, so it can be removed.
+const PENDING: &[(&str, &str, &str, &str)] = &[
+    ("auav-2016 (att)", "eskf", "imu-10hz", "att"),
+    ("cubeorange (rest)", "eskf", "no-acc", "gnss"),
+    ("cubeorange (rest)", "eskf", "no-mag", "gnss"),
+    ("cubeorange (rest)", "eskf", "no-nsv", "gnss"),
+    ("cubeorange (rest)", "thesis", "gyro+3dps", "3σ"),
+    ("cubeorange (rest)", "thesis", "gyro+3dps", "att"),
+    ("fmu-v5", "eskf", "gnss+0.2s", "3σ"),
+    ("fmu-v5", "eskf", "gnss-1hz", "3σ"),
+    ("fmu-v5", "eskf", "gyro+3dps", "3σ"),
+    ("fmu-v5", "eskf", "imu-10hz", "3σ"),
+    ("fmu-v5", "eskf", "imu-50hz", "3σ"),
+    ("fmu-v5", "eskf", "intact", "3σ"),
+    ("fmu-v5", "eskf", "no-acc", "3σ"),
+    ("fmu-v5", "eskf", "no-baro", "3σ"),
+    ("fmu-v5", "eskf", "no-nsv", "3σ"),
+    ("fmu-v5", "eskf", "no-vd", "3σ"),
+    ("fmu-v5", "eskf", "imu-10hz", "att"),
+    ("fmu-v5", "eskf", "no-acc", "gnss"),
+    ("fmu-v5", "eskf", "no-mag", "gnss"),
+    ("fmu-v5", "eskf", "no-nsv", "gnss"),
+    ("fmu-v5", "eskf", "no-acc", "horiz"),
+    ("fmu-v5", "eskf", "no-mag", "horiz"),
+    ("fmu-v5", "eskf", "no-nsv", "horiz"),
+    ("fmu-v5", "thesis", "gyro+3dps", "3σ"),
+    ("fmu-v5", "thesis", "gyro+3dps", "att"),
+    ("fmu-v5", "thesis", "imu-10hz", "att"),
+    ("fmu-v5", "thesis", "gnss-1hz", "horiz"),
+    ("fmu-v5", "thesis", "gyro+3dps", "horiz"),
+    ("fmu-v5", "thesis", "no-vd", "horiz"),
+    ("px4-octo-2015", "eskf", "gnss+0.2s", "3σ"),
+    ("px4-octo-2015", "eskf", "gnss-1hz", "3σ"),
+    ("px4-octo-2015", "eskf", "gyro+3dps", "3σ"),
+    ("px4-octo-2015", "eskf", "imu-10hz", "3σ"),
+    ("px4-octo-2015", "eskf", "imu-50hz", "3σ"),
+    ("px4-octo-2015", "eskf", "intact", "3σ"),
+    ("px4-octo-2015", "eskf", "no-acc", "3σ"),
+    ("px4-octo-2015", "eskf", "no-baro", "3σ"),
+    ("px4-octo-2015", "eskf", "no-nsv", "3σ"),
+    ("px4-octo-2015", "eskf", "no-vd", "3σ"),
+    ("px4-octo-2015", "eskf", "no-acc", "att"),
+    ("px4-octo-2015", "eskf", "no-mag", "att"),
+    ("px4-octo-2015", "eskf", "no-nsv", "att"),
+    ("px4-octo-2015", "eskf", "no-acc", "gnss"),
+    ("px4-octo-2015", "eskf", "no-mag", "gnss"),
+    ("px4-octo-2015", "eskf", "no-nsv", "gnss"),
+    ("px4-octo-2015", "eskf", "no-acc", "horiz"),
+    ("px4-octo-2015", "eskf", "no-mag", "horiz"),
+    ("px4-octo-2015", "eskf", "no-nsv", "horiz"),
+    ("px4-octo-2015", "thesis", "gnss+0.2s", "3σ"),
+    ("px4-octo-2015", "thesis", "gyro+3dps", "3σ"),
+    ("px4-octo-2015", "thesis", "imu-10hz", "3σ"),
+    ("px4-octo-2015", "thesis", "imu-50hz", "3σ"),
+    ("px4-octo-2015", "thesis", "intact", "3σ"),
+    ("px4-octo-2015", "thesis", "no-acc", "3σ"),
+    ("px4-octo-2015", "thesis", "no-baro", "3σ"),
+    ("px4-octo-2015", "thesis", "no-mag", "3σ"),
+    ("px4-octo-2015", "thesis", "no-nsv", "3σ"),
+    ("px4-octo-2015", "thesis", "gyro+3dps", "att"),
+    ("px4-octo-2015", "thesis", "imu-10hz", "att"),
+    ("sim car", "eskf", "*", "3σ"),
+    ("sim car", "eskf", "no-acc", "gnss"),
+    ("sim car", "eskf", "no-mag", "gnss"),
+    ("sim car", "eskf", "no-nsv", "gnss"),
+    ("sim car", "eskf", "no-acc", "hdg"),
+    ("sim car", "eskf", "no-nsv", "hdg"),
+    ("sim car", "eskf", "gnss+0.2s", "horiz"),
+    ("sim car", "eskf", "no-acc", "horiz"),
+    ("sim car", "eskf", "no-nsv", "horiz"),
+    ("sim car", "thesis", "*", "3σ"),
+    ("sim car", "thesis", "gyro+3dps", "att"),
+    ("sim car", "thesis", "gnss-1hz", "hdg"),
+    ("sim car", "thesis", "gyro+3dps", "hdg"),
+    ("sim car", "thesis", "gnss+0.2s", "horiz"),
+    ("sim car", "thesis", "no-vd", "horiz"),
+    ("sim circuit", "eskf", "gnss+0.2s", "3σ"),
+    ("sim circuit", "eskf", "no-acc", "att"),
+    ("sim circuit", "eskf", "no-mag", "att"),
+    ("sim circuit", "eskf", "no-nsv", "att"),
+    ("sim circuit", "eskf", "no-acc", "gnss"),
+    ("sim circuit", "eskf", "no-mag", "gnss"),
+    ("sim circuit", "eskf", "no-nsv", "gnss"),
+    ("sim circuit", "eskf", "gnss+0.2s", "horiz"),
+    ("sim circuit", "eskf", "no-acc", "horiz"),
+    ("sim circuit", "eskf", "no-nsv", "horiz"),
+    ("sim circuit", "thesis", "gnss+0.2s", "3σ"),
+    ("sim circuit", "thesis", "gyro+3dps", "3σ"),
+    ("sim circuit", "thesis", "no-vd", "3σ"),
+    ("sim circuit", "thesis", "gyro+3dps", "att"),
+    ("sim circuit", "thesis", "no-vd", "att"),
+    ("sim circuit", "thesis", "gnss+0.2s", "horiz"),
+    ("sim circuit", "thesis", "no-vd", "horiz"),
+    ("sim circuit consumer", "eskf", "*", "3σ"),
+    ("sim circuit consumer", "eskf", "no-mag", "att"),
+    ("sim circuit consumer", "eskf", "no-acc", "gnss"),
+    ("sim circuit consumer", "eskf", "no-mag", "gnss"),
+    ("sim circuit consumer", "eskf", "no-nsv", "gnss"),
+    ("sim circuit consumer", "eskf", "gnss+0.2s", "horiz"),
+    ("sim circuit consumer", "eskf", "gnss-1hz", "horiz"),
+    ("sim circuit consumer", "eskf", "no-acc", "horiz"),
+    ("sim circuit consumer", "eskf", "no-nsv", "horiz"),
+    ("sim circuit consumer", "thesis", "*", "3σ"),
+    ("sim circuit consumer", "thesis", "no-vd", "att"),
+    ("sim circuit consumer", "thesis", "gnss+0.2s", "horiz"),
+    ("sim circuit consumer", "thesis", "gnss-1hz", "horiz"),
+    ("sim circuit consumer", "thesis", "no-vd", "horiz"),
+    ("sim fixed-wing", "eskf", "gnss+0.2s", "3σ"),
+    ("sim fixed-wing", "eskf", "gnss-1hz", "3σ"),
+    ("sim fixed-wing", "eskf", "imu-10hz", "3σ"),
+    ("sim fixed-wing", "eskf", "imu-50hz", "3σ"),
+    ("sim fixed-wing", "eskf", "intact", "3σ"),
+    ("sim fixed-wing", "eskf", "no-acc", "3σ"),
+    ("sim fixed-wing", "eskf", "no-baro", "3σ"),
+    ("sim fixed-wing", "eskf", "no-mag", "3σ"),
+    ("sim fixed-wing", "eskf", "no-nsv", "3σ"),
+    ("sim fixed-wing", "eskf", "no-vd", "3σ"),
+    ("sim fixed-wing", "eskf", "*", "gnss"),
+    ("sim fixed-wing", "eskf", "*", "hdg"),
+    ("sim fixed-wing", "thesis", "*", "3σ"),
+    ("sim fixed-wing", "thesis", "gyro+3dps", "att"),
+    ("sim fixed-wing", "thesis", "*", "hdg"),
+    ("sim fixed-wing", "thesis", "gnss-1hz", "horiz"),
+    ("sitl-groundtruth", "eskf", "*", "gnss"),
+    ("sitl-groundtruth", "thesis", "gyro+3dps", "att"),
+    ("sitl-mission", "eskf", "no-acc", "gnss"),
+    ("sitl-mission", "eskf", "no-mag", "gnss"),
+    ("sitl-mission", "eskf", "no-nsv", "gnss"),
+    ("sitl-mission", "eskf", "gnss-1hz", "horiz"),
+    ("sitl-mission", "eskf", "no-acc", "horiz"),
+    ("sitl-mission", "eskf", "no-mag", "horiz"),
+    ("sitl-mission", "eskf", "no-nsv", "horiz"),
+    ("sitl-mission", "thesis", "gyro+3dps", "3σ"),
+    ("sitl-mission", "thesis", "gyro+3dps", "att"),
+    ("sitl-mission", "thesis", "gyro+3dps", "horiz"),
+];
+
+fn pending(rec: &str, variant: &str, tname: &str, c: Check) -> bool {
+    PENDING.iter().any(|(r, v, t, k)| {
+        *r == rec && *v == variant && (*t == tname || *t == "*") && *k == c.name()
+    })
+}
+
+struct Result1 {
+    rec: String,
+    variant: String,
+    tname: &'static str,
+    cell: Cell,
+    fails: Vec<(Check, String)>,
+}
+
+fn run_matrix(recs: &[Recording]) -> Vec<Result1> {
+    let transforms = transform::matrix();
+    let variants = ekf_worker::registry::variants();
+    // Jobs: (recording, transform index); each job runs every variant.
+    let jobs: Vec<(usize, usize)> = (0..recs.len())
+        .flat_map(|r| (0..transforms.len()).map(move |t| (r, t)))
+        .collect();
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let out = std::sync::Mutex::new(Vec::<(usize, usize, usize, Cell)>::new());
+    let threads = std::thread::available_parallelism().map_or(2, |n| n.get().min(4));
+    std::thread::scope(|s| {
+        for _ in 0..threads {
+            s.spawn(|| loop {
+                let j = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                let Some(&(ri, ti)) = jobs.get(j) else { break };
+                let (recs_t, _) = transforms[ti]
+                    .1
+                    .apply(&recs[ri].records)
+                    .expect("transform");
+                for (vi, v) in variants.iter().enumerate() {
+                    let c = run(v, &recs_t);
+                    out.lock().unwrap().push((ri, ti, vi, c));
+                }
+            });
+        }
+    });
+    let mut cells = out.into_inner().unwrap();
+    cells.sort_by_key(|(r, t, v, _)| (*r, *v, *t));
+    let mut res = Vec::new();
+    for &(ri, ti, vi, c) in &cells {
+        let intact = cells
+            .iter()
+            .find(|(r, t, v, _)| *r == ri && *t == 0 && *v == vi)
+            .map(|x| x.3)
+            .unwrap_or_default();
+        let tr: &Transform = &transforms[ti].1;
+        let fails = Check::ALL
+            .iter()
+            .filter_map(|k| check(*k, &c, &intact, tr).err().map(|e| (*k, e)))
+            .collect();
+        res.push(Result1 {
+            rec: recs[ri].name.clone(),
+            variant: variants[vi].to_string(),
+            tname: transforms[ti].0,
+            cell: c,
+            fails,
+        });
+    }
+    res
+}
+
+fn table(res: &[Result1]) -> String {
+    let mut s = String::from(HEADER);
+    for r in res {
+        let f: Vec<Check> = r.fails.iter().map(|x| x.0).collect();
+        s.push('\n');
+        s.push_str(&row(&r.rec, &r.variant, r.tname, &r.cell, &f));
+    }
+    s
+}
+
+/// Assert the cells; returns (failures outside PENDING, pending cells now passing).
+fn judge(res: &[Result1], strict: bool) -> (Vec<String>, Vec<String>) {
+    let mut bad = Vec::new();
+    for r in res {
+        for (c, why) in &r.fails {
+            if strict || !pending(&r.rec, &r.variant, r.tname, *c) {
+                bad.push(format!(
+                    "{} / {} / {}: {} — {why}",
+                    r.rec,
+                    r.variant,
+                    r.tname,
+                    c.name()
+                ));
+            }
+        }
+    }
+    let mut fixed = Vec::new();
+    for (rec, v, t, k) in PENDING {
+        let still = res.iter().any(|r| {
+            r.rec == *rec
+                && r.variant == *v
+                && (*t == "*" || r.tname == *t)
+                && r.fails.iter().any(|(c, _)| c.name() == *k)
+        });
+        let present = res.iter().any(|r| r.rec == *rec && r.variant == *v);
+        if present && !still {
+            fixed.push(format!("{rec} / {v} / {t} / {k}"));
+        }
+    }
+    (bad, fixed)
+}
+
+#[test]
+fn degraded_input_matrix() {
+    let t0 = std::time::Instant::now();
+    let recs = recordings(40.0, Some(40.0));
+    let t_rec = t0.elapsed().as_secs_f64();
+    let res = run_matrix(&recs);
+    println!("{}", table(&res));
+    println!(
+        "{} cells in {:.1} s (recordings {:.1} s)",
+        res.len(),
+        t0.elapsed().as_secs_f64(),
+        t_rec
+    );
+    let strict = std::env::var("UAVNAV_MATRIX_STRICT").is_ok_and(|v| v == "1");
+    let (bad, fixed) = judge(&res, strict);
+    if !fixed.is_empty() {
+        println!(
+            "pending cells that now pass (remove them from PENDING):\n  {}",
+            fixed.join("\n  ")
+        );
+    }
+    assert!(
+        bad.is_empty(),
+        "{} failing cells:\n  {}",
+        bad.len(),
+        bad.join("\n  ")
+    );
+}
+
+#[test]
+#[ignore = "full table on whole recordings: run with --ignored --nocapture"]
+fn degraded_input_matrix_full_table() {
+    let t0 = std::time::Instant::now();
+    let recs = recordings(120.0, None);
+    let res = run_matrix(&recs);
+    println!("{}", table(&res));
+    let (bad, _) = judge(&res, true);
+    println!(
+        "{} cells, {} failed checks, {:.1} s",
+        res.len(),
+        bad.len(),
+        t0.elapsed().as_secs_f64()
+    );
+    for b in &bad {
+        println!("FAIL {b}");
+    }
+}

@@ -1,0 +1,564 @@
+//! The degraded-input matrix: recordings × input transforms × estimator variants, with
+//! the figures the issue "estimators on real recordings" asks for.
+//!
+//! Recordings: the real logs beside the repository (`../shared/data`: the 2015 PX4
+//! octocopter replay CSV and the three PX4 ULog samples; the two ULog samples in
+//! `ground-station/tests/data`) converted with the ground station's ULog importer, and
+//! simulator runs (circuit, car, fixed-wing with telemetry-rate IMU, and the circuit with
+//! consumer-grade MEMS sensors). Transforms: `sensor_publisher::transform::matrix()`.
+//!
+//! Per run (`Cell`):
+//! - `gnss_s`: time from the first usable 3-D fix fed to the first epoch flagged
+//!   `GNSS_FUSED` (None: never);
+//! - `h_rms_m`: horizontal position error RMS over the epochs flagged `POSITION_VALID`,
+//!   and the availability (fraction of reference epochs from 10 s after the first fix
+//!   with `POSITION_VALID`);
+//! - `roll_rms_deg`, `pitch_rms_deg`: over the epochs flagged `ATTITUDE_VALID`;
+//! - `heading_rms_deg`: yaw error RMS over every epoch that is not `Invalid` from 20 s
+//!   after the reference first moves faster than 5 m/s (None when it never does);
+//! - `honesty`: the smallest, over north, east, roll, pitch and yaw, of the fraction of
+//!   epochs flagged valid for that quantity whose error lies inside 3σ (with the count).
+//!
+//! Errors are estimate minus reference at every reference row (the state after the
+//! records before it), horizontal position in a local frame at the first reference
+//! position.
+
+#![allow(dead_code)]
+
+use std::path::{Path, PathBuf};
+
+use common::msg::{FixType, NavFlags, NavState, SolutionStatus};
+use common::replay::{ReplayRecord, Truth};
+use ekf_worker::estimator::Estimator;
+use sensor_publisher::sim::{self, ScenarioKind, SensorGrade, Simulation};
+use sensor_publisher::transform::Transform;
+
+/// A recording ready for the matrix.
+#[derive(Clone)]
+pub struct Recording {
+    /// Short name for the table.
+    pub name: String,
+    /// Records in time order (truth rows included).
+    pub records: Vec<ReplayRecord>,
+    /// The reference is ground truth (else another estimator's output).
+    pub ground_truth: bool,
+}
+
+fn wrap_deg(a: f64) -> f64 {
+    (a + 540.0).rem_euclid(360.0) - 180.0
+}
+
+/// The shared data directory (`../shared/data` beside the repository).
+pub fn shared_data() -> Option<PathBuf> {
+    let m = Path::new(env!("CARGO_MANIFEST_DIR"));
+    [
+        m.join("../../shared/data"),
+        m.join("../shared/data"),
+        PathBuf::from("/work/shared/data"),
+    ]
+    .into_iter()
+    .find(|p| p.join("px4-octocopter-2015.csv").exists())
+}
+
+/// Keep records with `t0 ≤ t < t0 + len_s` (seconds from the first record).
+fn window(mut v: Vec<ReplayRecord>, len_s: Option<f64>) -> Vec<ReplayRecord> {
+    if let (Some(l), Some(first)) = (len_s, v.first().map(|r| r.t_us())) {
+        let end = first + (l * 1e6) as u64;
+        v.retain(|r| r.t_us() < end);
+    }
+    v
+}
+
+/// The 2015 octocopter log (replay CSV v1).
+pub fn octocopter(dir: &Path, len_s: Option<f64>) -> Recording {
+    let f = std::fs::File::open(dir.join("px4-octocopter-2015.csv")).expect("octocopter log");
+    let (recs, meta, _) = common::replay::read_all(std::io::BufReader::new(f)).expect("parse");
+    Recording {
+        name: "px4-octo-2015".into(),
+        records: window(recs, len_s),
+        ground_truth: ekf_worker::offline::reference_label(&meta) == "truth",
+    }
+}
+
+/// A PX4 ULog converted with the ground station's importer (ground truth when the log
+/// has it).
+pub fn ulog(path: &Path, name: &str, len_s: Option<f64>) -> Recording {
+    let b = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let (imp, err) = ground_station::ulog::import(&b);
+    assert!(err.is_none(), "{}: {err:?}", path.display());
+    Recording {
+        name: name.into(),
+        records: window(imp.records, len_s),
+        ground_truth: imp.truth_used == ground_station::ulog::TruthUsed::Groundtruth,
+    }
+}
+
+/// A simulator run as records (the order `write_replay` gives: by time of validity).
+pub fn simulated(
+    name: &str,
+    kind: ScenarioKind,
+    grade: SensorGrade,
+    seed: u64,
+    len_s: f64,
+) -> Recording {
+    let cfg = sim::ScenarioConfig::new(kind, seed)
+        .with_duration(len_s)
+        .with_sensor_grade(grade)
+        .with_truth_rate(10.0);
+    let mut v: Vec<ReplayRecord> = Simulation::new(cfg)
+        .expect("scenario")
+        .filter_map(|e| e.to_replay())
+        .collect();
+    v.sort_by_key(|r| r.t_us());
+    Recording {
+        name: name.into(),
+        records: v,
+        ground_truth: true,
+    }
+}
+
+/// Every recording of the matrix. `sim_s`: length of the simulator runs; `real_s`: the
+/// real logs are cut to this length (None: whole).
+pub fn recordings(sim_s: f64, real_s: Option<f64>) -> Vec<Recording> {
+    let mut v = Vec::new();
+    let dir = shared_data().expect(
+        "../shared/data (px4-octocopter-2015.csv and the PX4 ULog samples) not found beside the repository",
+    );
+    v.push(octocopter(&dir, real_s));
+    for (f, n) in [
+        ("px4-sitl-mission-events.ulg", "sitl-mission"),
+        ("px4-sitl-groundtruth.ulg", "sitl-groundtruth"),
+        ("px4-auav-x21-2016.ulg", "auav-2016 (att)"),
+    ] {
+        v.push(ulog(&dir.join(f), n, real_s));
+    }
+    let gs = Path::new(env!("CARGO_MANIFEST_DIR")).join("../ground-station/tests/data");
+    for (f, n) in [
+        ("px4-fmu-v5-sample-small.ulg", "fmu-v5"),
+        ("px4-cubeorange-sample-log-small.ulg", "cubeorange (rest)"),
+    ] {
+        v.push(ulog(&gs.join(f), n, real_s));
+    }
+    v.push(simulated(
+        "sim circuit",
+        ScenarioKind::Circuit,
+        SensorGrade::Thesis,
+        7,
+        sim_s,
+    ));
+    v.push(simulated(
+        "sim car",
+        ScenarioKind::Car,
+        SensorGrade::Thesis,
+        7,
+        sim_s,
+    ));
+    v.push(simulated(
+        "sim fixed-wing",
+        ScenarioKind::FixedWing,
+        SensorGrade::Thesis,
+        7,
+        sim_s,
+    ));
+    v.push(simulated(
+        "sim circuit consumer",
+        ScenarioKind::Circuit,
+        SensorGrade::Consumer,
+        7,
+        sim_s,
+    ));
+    v
+}
+
+/// Figures of one run.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Cell {
+    /// The recording has usable 3-D fixes.
+    pub has_gnss: bool,
+    /// Seconds from the first usable 3-D fix to the first `GNSS_FUSED` epoch.
+    pub gnss_s: Option<f64>,
+    /// Seconds from the first usable 3-D fix to the first `POSITION_VALID` epoch.
+    pub pos_valid_s: Option<f64>,
+    /// Horizontal RMS over `POSITION_VALID` epochs, m.
+    pub h_rms_m: Option<f64>,
+    /// Fraction of reference epochs (from 10 s after the first fix) with position valid.
+    pub availability: Option<f64>,
+    /// Roll / pitch RMS over `ATTITUDE_VALID` epochs, deg.
+    pub roll_rms_deg: Option<f64>,
+    /// Pitch RMS, deg.
+    pub pitch_rms_deg: Option<f64>,
+    /// Heading RMS from 20 s after first > 5 m/s, deg.
+    pub heading_rms_deg: Option<f64>,
+    /// Smallest 3σ containment over the quantities flagged valid, and which.
+    pub honesty: Option<(f64, &'static str)>,
+    /// Horizontal RMS of the receiver's fixes against the reference, m.
+    pub receiver_h_rms_m: Option<f64>,
+}
+
+#[derive(Default)]
+struct Rms {
+    s: f64,
+    n: u64,
+}
+impl Rms {
+    fn add(&mut self, e: f64) {
+        self.s += e * e;
+        self.n += 1;
+    }
+    fn get(&self) -> Option<f64> {
+        (self.n > 0).then(|| (self.s / self.n as f64).sqrt())
+    }
+}
+
+#[derive(Default)]
+struct Inside {
+    inside: u64,
+    n: u64,
+}
+impl Inside {
+    fn add(&mut self, e: f64, sigma: f64) {
+        if !(e.is_finite() && sigma.is_finite()) {
+            return;
+        }
+        self.n += 1;
+        if e.abs() <= 3.0 * sigma {
+            self.inside += 1;
+        }
+    }
+}
+
+const R_EARTH_M: f64 = 6_378_137.0;
+
+fn ne_m(lat0: f64, lon0: f64, lat: f64, lon: f64) -> [f64; 2] {
+    [
+        (lat - lat0).to_radians() * R_EARTH_M,
+        wrap_deg(lon - lon0).to_radians() * R_EARTH_M * lat0.to_radians().cos(),
+    ]
+}
+
+/// The reference's horizontal velocity at a row, if it has one.
+fn ref_speed(t: &Truth) -> Option<f64> {
+    Some(t.vn?.hypot(t.ve?))
+}
+
+/// Horizontal RMS of the receiver's fixes against the nearest earlier reference
+/// position (within 0.2 s).
+fn receiver_rms(recs: &[ReplayRecord]) -> Option<f64> {
+    let mut last: Option<(u64, f64, f64)> = None;
+    let mut rms = Rms::default();
+    for r in recs {
+        match r {
+            ReplayRecord::Truth(t) => {
+                if let (Some(a), Some(b)) = (t.lat_deg, t.lon_deg) {
+                    last = Some((t.t_us, a, b));
+                }
+            }
+            ReplayRecord::Gnss(g) if g.fix as u8 >= FixType::Fix3D as u8 => {
+                if let Some((tt, a, b)) = last {
+                    if g.t_us.abs_diff(tt) <= 200_000 {
+                        let e = ne_m(a, b, g.lat_deg, g.lon_deg);
+                        rms.add(e[0].hypot(e[1]));
+                    }
+                }
+            }
+            _ => {}
+        }
+    }
+    rms.get()
+}
+
+/// First time (µs) the reference moves faster than 5 m/s (from its velocity, or from
+/// successive positions when it has none).
+fn first_motion_us(recs: &[ReplayRecord]) -> Option<u64> {
+    let mut prev: Option<(u64, f64, f64)> = None;
+    for r in recs {
+        if let ReplayRecord::Truth(t) = r {
+            if let Some(v) = ref_speed(t) {
+                if v > 5.0 {
+                    return Some(t.t_us);
+                }
+                continue;
+            }
+            if let (Some(a), Some(b)) = (t.lat_deg, t.lon_deg) {
+                if let Some((tp, pa, pb)) = prev {
+                    let dt = (t.t_us - tp) as f64 * 1e-6;
+                    if dt >= 0.5 {
+                        let d = ne_m(pa, pb, a, b);
+                        if d[0].hypot(d[1]) / dt > 5.0 {
+                            return Some(t.t_us);
+                        }
+                        prev = Some((t.t_us, a, b));
+                    }
+                } else {
+                    prev = Some((t.t_us, a, b));
+                }
+            }
+        }
+    }
+    None
+}
+
+/// Run one variant over `recs` and score it.
+pub fn run(variant: &str, recs: &[ReplayRecord]) -> Cell {
+    let mut est: Box<dyn Estimator> =
+        ekf_worker::registry::create(variant, "matrix").expect("variant");
+    let mut cell = Cell {
+        receiver_h_rms_m: receiver_rms(recs),
+        ..Default::default()
+    };
+    let t_motion = first_motion_us(recs);
+    let mut first_fix: Option<u64> = None;
+    let mut origin: Option<(f64, f64)> = None;
+    let (mut h, mut roll, mut pitch, mut yaw) = (
+        Rms::default(),
+        Rms::default(),
+        Rms::default(),
+        Rms::default(),
+    );
+    let mut ins: [Inside; 5] = Default::default();
+    let (mut avail_n, mut avail_ok) = (0u64, 0u64);
+    let mut imu_seen = false;
+    let mut st: Option<NavState> = None;
+    for r in recs {
+        let fed = match r {
+            ReplayRecord::Imu(s) => {
+                imu_seen = true;
+                let _ = est.feed_imu(s);
+                true
+            }
+            ReplayRecord::Gnss(g) => {
+                if first_fix.is_none() && g.fix as u8 >= FixType::Fix3D as u8 {
+                    first_fix = Some(g.t_us);
+                    cell.has_gnss = true;
+                }
+                let _ = est.feed_gnss(g);
+                true
+            }
+            ReplayRecord::Baro(b) => {
+                let _ = est.feed_baro(b);
+                true
+            }
+            ReplayRecord::BaroAlt(b) => {
+                let _ = est.feed_baro(&common::msg::BaroSample {
+                    t_us: b.t_us,
+                    pressure_pa: common::atmosphere::isa_pressure(b.h_m),
+                    temp_c: None,
+                });
+                true
+            }
+            ReplayRecord::Mag(m) => {
+                let _ = est.feed_mag(m);
+                true
+            }
+            ReplayRecord::Truth(_) | ReplayRecord::Airspeed(_) => false,
+        };
+        if fed {
+            // Flags of the latest state matter only at GNSS and IMU epochs: look at the
+            // state lazily, at reference rows and while waiting for the first fusion.
+            if let (Some(ff), true) = (
+                first_fix,
+                cell.gnss_s.is_none() || cell.pos_valid_s.is_none(),
+            ) {
+                if matches!(r, ReplayRecord::Imu(_)) {
+                    let s = est.state();
+                    let dt = (s.t_us.saturating_sub(ff)) as f64 * 1e-6;
+                    if cell.gnss_s.is_none() && s.flags.has(NavFlags::GNSS_FUSED) {
+                        cell.gnss_s = Some(dt);
+                    }
+                    if cell.pos_valid_s.is_none() && s.flags.has(NavFlags::POSITION_VALID) {
+                        cell.pos_valid_s = Some(dt);
+                    }
+                }
+            }
+            st = None;
+            continue;
+        }
+        let ReplayRecord::Truth(t) = r else { continue };
+        if !imu_seen {
+            continue;
+        }
+        let s = st.get_or_insert_with(|| est.state());
+        if s.status == SolutionStatus::Invalid {
+            if let (Some(ff), Some(_)) = (first_fix, t.lat_deg) {
+                if t.t_us >= ff + 10_000_000 {
+                    avail_n += 1;
+                }
+            }
+            continue;
+        }
+        let f = s.flags;
+        if let (Some(a), Some(b)) = (t.lat_deg, t.lon_deg) {
+            let o = *origin.get_or_insert((a, b));
+            if let Some(ff) = first_fix {
+                if t.t_us >= ff + 10_000_000 {
+                    avail_n += 1;
+                    if f.has(NavFlags::POSITION_VALID) {
+                        avail_ok += 1;
+                    }
+                }
+            }
+            if f.has(NavFlags::POSITION_VALID) {
+                let r_ = ne_m(o.0, o.1, a, b);
+                let e_ = ne_m(o.0, o.1, s.lat_deg, s.lon_deg);
+                let e = [e_[0] - r_[0], e_[1] - r_[1]];
+                h.add(e[0].hypot(e[1]));
+                ins[0].add(e[0], s.sigma.pos_ned_m[0]);
+                ins[1].add(e[1], s.sigma.pos_ned_m[1]);
+            }
+        }
+        if f.has(NavFlags::ATTITUDE_VALID) {
+            if let Some(rr) = t.roll_deg {
+                let e = wrap_deg(s.roll_deg - rr);
+                roll.add(e);
+                ins[2].add(e, s.sigma.att_rad[0].to_degrees());
+            }
+            if let Some(pr) = t.pitch_deg {
+                let e = wrap_deg(s.pitch_deg - pr);
+                pitch.add(e);
+                ins[3].add(e, s.sigma.att_rad[1].to_degrees());
+            }
+        }
+        if let Some(yr) = t.yaw_deg {
+            let e = wrap_deg(s.yaw_deg - yr);
+            if f.has(NavFlags::HEADING_VALID) {
+                ins[4].add(e, s.sigma.att_rad[2].to_degrees());
+            }
+            if let Some(tm) = t_motion {
+                if t.t_us >= tm + 20_000_000 {
+                    yaw.add(e);
+                }
+            }
+        }
+    }
+    cell.h_rms_m = h.get();
+    cell.roll_rms_deg = roll.get();
+    cell.pitch_rms_deg = pitch.get();
+    cell.heading_rms_deg = yaw.get();
+    cell.availability = (avail_n > 0).then(|| avail_ok as f64 / avail_n as f64);
+    let names = ["north", "east", "roll", "pitch", "yaw"];
+    cell.honesty = ins
+        .iter()
+        .zip(names)
+        .filter(|(i, _)| i.n >= 20)
+        .map(|(i, n)| (i.inside as f64 / i.n as f64, n))
+        .min_by(|a, b| a.0.total_cmp(&b.0));
+    cell
+}
+
+/// A check of a cell against the issue's thresholds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Check {
+    /// GNSS fused within 5 s of the first usable 3-D fix.
+    GnssFused,
+    /// Horizontal RMS ≤ 1.5 × intact, or ≤ the receiver's own error.
+    Horizontal,
+    /// Roll and pitch RMS ≤ 2 × intact, or ≤ 1°.
+    RollPitch,
+    /// Heading RMS ≤ 3° from 20 s after first moving faster than 5 m/s.
+    Heading,
+    /// ≥ 90 % of the epochs flagged valid inside 3σ, for every quantity.
+    Honesty,
+}
+
+impl Check {
+    /// All checks.
+    pub const ALL: [Check; 5] = [
+        Check::GnssFused,
+        Check::Horizontal,
+        Check::RollPitch,
+        Check::Heading,
+        Check::Honesty,
+    ];
+    /// Short name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Check::GnssFused => "gnss",
+            Check::Horizontal => "horiz",
+            Check::RollPitch => "att",
+            Check::Heading => "hdg",
+            Check::Honesty => "3σ",
+        }
+    }
+}
+
+/// Ok(()) when the check passes or does not apply; Err(why) when it fails.
+pub fn check(c: Check, cell: &Cell, intact: &Cell, transform: &Transform) -> Result<(), String> {
+    let gnss_dropped = transform
+        .drop
+        .contains(&sensor_publisher::transform::Drop::Gnss);
+    match c {
+        Check::GnssFused => {
+            if !cell.has_gnss || gnss_dropped {
+                return Ok(());
+            }
+            match cell.gnss_s {
+                Some(s) if s <= 5.0 => Ok(()),
+                Some(s) => Err(format!("first GNSS fusion {s:.1} s after the first fix")),
+                None => Err("no GNSS fix fused".into()),
+            }
+        }
+        Check::Horizontal => {
+            let Some(base) = intact.h_rms_m else {
+                return Ok(());
+            };
+            let limit = (1.5 * base).max(cell.receiver_h_rms_m.unwrap_or(0.0));
+            match cell.h_rms_m {
+                Some(x) if x <= limit => Ok(()),
+                Some(x) => Err(format!("horizontal {x:.2} m > {limit:.2} m")),
+                None => Err("position never valid".into()),
+            }
+        }
+        Check::RollPitch => {
+            for (name, x, b) in [
+                ("roll", cell.roll_rms_deg, intact.roll_rms_deg),
+                ("pitch", cell.pitch_rms_deg, intact.pitch_rms_deg),
+            ] {
+                let Some(b) = b else { continue };
+                let limit = (2.0 * b).max(1.0);
+                match x {
+                    Some(x) if x <= limit => {}
+                    Some(x) => return Err(format!("{name} {x:.2}° > {limit:.2}°")),
+                    None => return Err(format!("{name} never valid")),
+                }
+            }
+            Ok(())
+        }
+        Check::Heading => match cell.heading_rms_deg {
+            Some(x) if x > 3.0 => Err(format!("heading {x:.1}° > 3°")),
+            _ => Ok(()),
+        },
+        Check::Honesty => match cell.honesty {
+            Some((f, q)) if f < 0.9 => Err(format!("{q} {:.0} % inside 3σ", f * 100.0)),
+            _ => Ok(()),
+        },
+    }
+}
+
+fn opt(v: Option<f64>, prec: usize) -> String {
+    v.map_or("–".into(), |x| format!("{x:.prec$}"))
+}
+
+/// One Markdown table row of a cell, with the failed checks.
+pub fn row(rec: &str, variant: &str, tname: &str, c: &Cell, fails: &[Check]) -> String {
+    let f: Vec<&str> = fails.iter().map(|c| c.name()).collect();
+    format!(
+        "| {rec} | {variant} | {tname} | {} | {} | {} | {} | {}/{} | {} | {} | {} |",
+        opt(c.gnss_s, 1),
+        opt(c.h_rms_m, 2),
+        opt(c.receiver_h_rms_m, 2),
+        opt(c.availability.map(|x| 100.0 * x), 0),
+        opt(c.roll_rms_deg, 2),
+        opt(c.pitch_rms_deg, 2),
+        opt(c.heading_rms_deg, 2),
+        c.honesty
+            .map_or("–".into(), |(x, q)| format!("{:.0} % ({q})", 100.0 * x)),
+        if f.is_empty() {
+            "ok".into()
+        } else {
+            format!("**FAIL {}**", f.join(","))
+        }
+    )
+}
+
+/// The table header.
+pub const HEADER: &str = "| recording | variant | transform | GNSS fused s | horiz RMS m | receiver m | avail % | roll/pitch RMS ° | heading RMS ° (20 s in motion) | min 3σ honesty | checks |\n|---|---|---|---|---|---|---|---|---|---|---|";
