@@ -48,12 +48,12 @@ fn sitl_log_with_ground_truth_uses_it_unless_asked_for_the_estimate() {
     // vehicle_local_position_groundtruth 540 messages.
     assert_eq!((att, pos, vel), (1078, 109, 540));
     assert_eq!(t.len(), 1078 + 109 + 540);
-    // The ground-truth position is PX4 SITL's default home (Zürich, 47.397° N 8.546° E)
-    // with an ellipsoidal height.
+    // The ground-truth position is PX4 SITL's default home (Zürich, 47.397° N 8.546° E);
+    // the simulator logs `alt_ellipsoid` as 0, so the height is unknown, not 0 m.
     let p = t.iter().find(|x| x.lat_deg.is_some()).unwrap();
     assert!((p.lat_deg.unwrap() - 47.397).abs() < 0.01, "{p:?}");
     assert!((p.lon_deg.unwrap() - 8.546).abs() < 0.01, "{p:?}");
-    assert!(p.h_m.is_some());
+    assert!(p.h_m.is_none(), "{p:?}");
     // The replay file says so, and the offline replay calls it truth.
     let mut csv = Vec::new();
     let mut w = common::replay::ReplayWriter::with_meta(&mut csv, &imp.meta).unwrap();
