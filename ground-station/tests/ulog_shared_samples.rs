@@ -81,8 +81,7 @@ fn sitl_log_with_ground_truth_uses_it_unless_asked_for_the_estimate() {
     for e in t.iter().filter(|x| x.roll_deg.is_some()) {
         if let Some(g) = gt
             .iter()
-            .filter(|g| g.roll_deg.is_some() && g.t_us <= e.t_us)
-            .last()
+            .rfind(|g| g.roll_deg.is_some() && g.t_us <= e.t_us)
         {
             if e.t_us - g.t_us < 20_000 {
                 worst = worst.max((e.roll_deg.unwrap() - g.roll_deg.unwrap()).abs());
