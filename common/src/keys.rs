@@ -9,6 +9,7 @@
 //! uavnav/<vehicle>/nav/selected                                             SelectedNav
 //! uavnav/<vehicle>/cmd/<node>/<verb>                                        queryables (JSON)
 //! uavnav/<vehicle>/sim/truth                                                simulator truth (JSON)
+//! uavnav/<vehicle>/ref/<source>                                             a flight controller's own estimate (JSON, reference only)
 //! ```
 //!
 //! `selected` is reserved: no estimator may be called that. Names (vehicle, node,
@@ -174,6 +175,16 @@ mod std_keys {
         pub fn sim_truth(&self) -> String {
             self.k("sim/truth")
         }
+        /// `uavnav/<v>/ref/<source>`: another system's own estimate (JSON, like
+        /// `sim/truth`), e.g. a MAVLink flight controller's — a reference to compare
+        /// against, never an estimator input or a selector candidate.
+        pub fn reference(&self, source: &str) -> String {
+            self.k(&format!("ref/{source}"))
+        }
+        /// `uavnav/<v>/ref/*`.
+        pub fn reference_all(&self) -> String {
+            self.k("ref/*")
+        }
         /// Estimator id from a `nav/<id>` key of this vehicle (not `selected`).
         /// Called for every solution the selector receives, so it parses the key in
         /// place (no prefix string is built).
@@ -203,6 +214,7 @@ mod std_keys {
             assert_eq!(k.nav_selected(), "uavnav/ul-01/nav/selected");
             assert_eq!(k.alive("w1"), "uavnav/ul-01/alive/w1");
             assert_eq!(k.cmd("w1", "status"), "uavnav/ul-01/cmd/w1/status");
+            assert_eq!(k.reference("sensors"), "uavnav/ul-01/ref/sensors");
             assert_eq!(k.estimator_of("uavnav/ul-01/nav/eskf-a"), Some("eskf-a"));
             assert_eq!(k.estimator_of("uavnav/ul-01/nav/selected"), None);
             assert_eq!(k.node_of("uavnav/ul-01/alive/w1"), Some("w1"));

@@ -1,5 +1,6 @@
 //! `sensor-publisher`: publish raw sensor streams on Zenoh (default command), or write a
-//! simulated scenario to a replay file (`simulate`), or calibrate sensors (`calibrate`).
+//! simulated scenario to a replay file (`simulate`), calibrate sensors (`calibrate`), or
+//! convert a MAVLink telemetry log (`mavlink-to-replay`).
 use clap::{Parser, Subcommand};
 
 mod cli;
@@ -27,6 +28,8 @@ enum Cmd {
     /// Calibrate sensors and characterise their noise (Allan variance).
     #[command(subcommand)]
     Calibrate(cli::calibrate::Cmd),
+    /// Convert a MAVLink telemetry log (.tlog) to a replay CSV file.
+    MavlinkToReplay(cli::mavlink_to_replay::Args),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -36,6 +39,7 @@ fn main() -> anyhow::Result<()> {
     match c.cmd {
         Some(Cmd::Simulate(a)) => cli::simulate::main(a),
         Some(Cmd::Calibrate(c)) => cli::calibrate::main(c),
+        Some(Cmd::MavlinkToReplay(a)) => cli::mavlink_to_replay::main(a),
         #[cfg(feature = "zenoh")]
         None => cli::publish::main(c.publish),
         #[cfg(not(feature = "zenoh"))]

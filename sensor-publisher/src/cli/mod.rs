@@ -1,4 +1,5 @@
 pub mod calibrate;
+pub mod mavlink_to_replay;
 #[cfg(feature = "zenoh")]
 pub mod publish;
 pub mod simulate;

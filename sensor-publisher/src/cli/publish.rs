@@ -30,7 +30,9 @@ use zenoh::Wait;
 #[derive(clap::Args, Debug)]
 pub struct Args {
     /// Source: `sim:SCENARIO`, `replay:FILE`, `ibl:PORT[@BAUD]`, `ibl:tcp:HOST:PORT`,
-    /// `ubx:PORT[@BAUD]`, `nmea:PORT[@BAUD]` (also `ubx:tcp:…`, `nmea:tcp:…`).
+    /// `ubx:PORT[@BAUD]`, `nmea:PORT[@BAUD]` (also `ubx:tcp:…`, `nmea:tcp:…`),
+    /// `mavlink:PORT[:BAUD]`, `mavlink:udp:BIND:PORT`, `mavlink:udpout:HOST:PORT`,
+    /// `mavlink:tcp:HOST:PORT`.
     #[arg(long, short, value_name = "SPEC")]
     source: Option<String>,
     /// Pace recorded sources at this multiple of real time.
@@ -45,7 +47,7 @@ pub struct Args {
     /// Simulator duration, s (scenario default otherwise).
     #[arg(long, value_name = "S")]
     duration: Option<f64>,
-    /// Simulator IMU rate, Hz.
+    /// Simulator IMU rate, Hz (`mavlink:`: the IMU rate requested from the board).
     #[arg(long, value_name = "HZ")]
     imu_rate: Option<f64>,
     /// Node name (`status/<NODE>`, `health/<NODE>`, `alive/<NODE>`).
@@ -74,6 +76,7 @@ struct Published {
     gnss: u64,
     vibration: u64,
     truth: u64,
+    reference: u64,
     errors: u64,
 }
 
@@ -173,6 +176,7 @@ struct Status<'a> {
     corrected: Corrected,
     calibration: Option<String>,
     link: Option<common::msg::LinkStats>,
+    detail: Option<serde_json::Value>,
     finished: bool,
 }
 
@@ -227,6 +231,11 @@ pub fn main(a: Args) -> anyhow::Result<()> {
         let truth = bus
             .session()
             .declare_publisher(k.sim_truth())
+            .await
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        let reference = bus
+            .session()
+            .declare_publisher(k.reference(&a.node))
             .await
             .map_err(|e| anyhow::anyhow!("{e}"))?;
         let status_key = k.status(&a.node);
@@ -315,6 +324,14 @@ pub fn main(a: Args) -> anyhow::Result<()> {
                             }
                             Ok(())
                         }
+                        Event::Reference(r) => {
+                            if let Ok(body) = serde_json::to_vec(r) {
+                                if reference.put(body).wait().is_ok() {
+                                    n.reference += 1;
+                                }
+                            }
+                            Ok(())
+                        }
                     };
                     match r {
                         Ok(()) => {
@@ -347,6 +364,7 @@ pub fn main(a: Args) -> anyhow::Result<()> {
                         },
                         calibration: current(&calibration).map(|c| c.file.display().to_string()),
                         link,
+                        detail: src.detail(),
                         finished,
                     };
                     if let Ok(body) = serde_json::to_vec(&s) {

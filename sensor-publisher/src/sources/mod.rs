@@ -8,6 +8,7 @@
 //! | `ibl:tcp:HOST:PORT` | the emulated sensor board over TCP |
 //! | `ubx:PORT[@BAUD]`, `ubx:tcp:HOST:PORT` | a u-blox receiver (NAV-PVT, [`common::ubx`]) |
 //! | `nmea:PORT[@BAUD]`, `nmea:tcp:HOST:PORT` | an NMEA 0183 receiver (GGA + RMC) |
+//! | `mavlink:PORT[:BAUD]`, `mavlink:udp:…`, `mavlink:udpout:…`, `mavlink:tcp:…` | a MAVLink flight controller ([`mavlink`]) |
 //!
 //! Every source yields [`Timed`] events: the sample and its delivery time on the sensor
 //! clock. Recorded sources (simulator, replay) are paced by the caller ([`Pacer`]); live
@@ -17,6 +18,9 @@
 pub mod gnss;
 pub mod ibl;
 pub mod link;
+pub mod mavlink;
+pub mod mavlink_frame;
+pub mod mavlink_tlog;
 pub mod replay;
 pub mod sim;
 
@@ -109,6 +113,8 @@ pub enum Event {
     Vibration(VibrationMetrics),
     /// Ground truth.
     Truth(TruthJson),
+    /// A flight controller's own estimate (`ref/<node>`): a reference, never an input.
+    Reference(mavlink::ReferenceJson),
 }
 
 /// An event with its delivery time (sensor clock, µs), for pacing.
@@ -142,6 +148,10 @@ pub trait Source: Send {
     fn live(&self) -> bool;
     /// Link statistics of a serial or TCP source.
     fn link_stats(&self) -> Option<LinkStats> {
+        None
+    }
+    /// Source-specific status detail (JSON), for the status topic.
+    fn detail(&self) -> Option<serde_json::Value> {
         None
     }
     /// Short description for logs.
@@ -222,6 +232,8 @@ pub enum SourceSpec {
     Ubx(Endpoint),
     /// `nmea:…`.
     Nmea(Endpoint),
+    /// `mavlink:…`.
+    Mavlink(mavlink::MavEndpoint),
 }
 
 impl FromStr for SourceSpec {
@@ -229,7 +241,7 @@ impl FromStr for SourceSpec {
     fn from_str(s: &str) -> Result<Self, SourceError> {
         let (kind, rest) = s.split_once(':').ok_or_else(|| SourceError::Spec {
             spec: s.into(),
-            reason: "expected KIND:ARG (sim:, replay:, ibl:, ubx:, nmea:)".into(),
+            reason: "expected KIND:ARG (sim:, replay:, ibl:, ubx:, nmea:, mavlink:)".into(),
         })?;
         Ok(match kind {
             "sim" => SourceSpec::Sim(rest.into()),
@@ -237,6 +249,7 @@ impl FromStr for SourceSpec {
             "ibl" => SourceSpec::Ibl(Endpoint::parse(s, rest, 921_600)?),
             "ubx" => SourceSpec::Ubx(Endpoint::parse(s, rest, 115_200)?),
             "nmea" => SourceSpec::Nmea(Endpoint::parse(s, rest, 9_600)?),
+            "mavlink" => SourceSpec::Mavlink(mavlink::MavEndpoint::parse(s, rest)?),
             other => {
                 return Err(SourceError::Spec {
                     spec: s.into(),
@@ -254,7 +267,8 @@ pub struct SimOptions {
     pub seed: u64,
     /// Duration, s (scenario default if `None`).
     pub duration_s: Option<f64>,
-    /// IMU rate, Hz (scenario default if `None`).
+    /// IMU rate, Hz (scenario default if `None`); for `mavlink:` the IMU rate requested
+    /// from the board (100 Hz if `None`).
     pub imu_hz: Option<f64>,
 }
 
@@ -266,6 +280,10 @@ pub fn open(spec: &SourceSpec, sim: &SimOptions) -> Result<Box<dyn Source>, Sour
         SourceSpec::Ibl(e) => Box::new(ibl::IblSource::new(e.clone())),
         SourceSpec::Ubx(e) => Box::new(gnss::GnssSource::ubx(e.clone())),
         SourceSpec::Nmea(e) => Box::new(gnss::GnssSource::nmea(e.clone())),
+        SourceSpec::Mavlink(e) => Box::new(mavlink::MavlinkSource::new(
+            e.clone(),
+            sim.imu_hz.unwrap_or(100.0),
+        )),
     })
 }
 
