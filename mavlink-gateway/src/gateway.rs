@@ -356,16 +356,17 @@ impl Gateway {
         let s = self.classify(now_us);
         let repeat = u64::from(self.cfg.alarm_repeat_ms) * 1000;
         match (self.state, s) {
-            (a, b) if a == b => {
-                if b == NavInput::Lost && now_us.saturating_sub(self.last_alarm_us) >= repeat {
-                    self.last_alarm_us = now_us;
-                    self.text(
-                        apm::MavSeverity::MAV_SEVERITY_CRITICAL,
-                        "uavnav: navigation lost, output stopped",
-                        out,
-                    );
-                }
+            (NavInput::Lost, NavInput::Lost)
+                if now_us.saturating_sub(self.last_alarm_us) >= repeat =>
+            {
+                self.last_alarm_us = now_us;
+                self.text(
+                    apm::MavSeverity::MAV_SEVERITY_CRITICAL,
+                    "uavnav: navigation lost, output stopped",
+                    out,
+                );
             }
+            (a, b) if a == b => {}
             (_, NavInput::Lost) => {
                 self.last_alarm_us = now_us;
                 self.text(

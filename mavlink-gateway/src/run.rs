@@ -14,6 +14,8 @@ use crate::gateway::{Gateway, Kind, NavInput, Role, Stats};
 use crate::link::{Link, LinkCounters};
 
 /// An input.
+// A GNSS fix is a fraction of a solution; boxing it too buys nothing at 10 Hz.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone)]
 pub enum Input {
     /// The selected solution (boxed: it is large).

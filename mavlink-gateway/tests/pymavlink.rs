@@ -38,11 +38,11 @@ fn free_udp_port() -> u16 {
 }
 
 fn nav(k: u32, id: &str) -> NavState {
-    let yaw = 45.0;
+    let yaw: f64 = 45.0;
     let q = common::geo::euler_to_quat(
         (2.0 + 0.1 * k as f64).to_radians(),
         (-1.0f64).to_radians(),
-        (yaw as f64).to_radians(),
+        f64::to_radians(yaw),
     );
     NavState {
         t_us: 1_000_000 + u64::from(k) * 20_000,

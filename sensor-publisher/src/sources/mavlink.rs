@@ -326,10 +326,11 @@ impl Transport {
             None => return false,
             Some(Conn::Serial(p)) => p.write_all(bytes),
             Some(Conn::Tcp(s)) => s.write_all(bytes),
-            Some(Conn::Udp { sock, peer }) => match peer {
-                Some(p) => sock.send_to(bytes, *p).map(|_| ()),
-                None => return false,
-            },
+            Some(Conn::Udp {
+                sock,
+                peer: Some(p),
+            }) => sock.send_to(bytes, *p).map(|_| ()),
+            Some(Conn::Udp { peer: None, .. }) => return false,
         };
         match r {
             Ok(()) => true,
@@ -947,11 +948,9 @@ impl Converter {
                 m.vel_acc,
                 out,
             ),
-            MavMessage::SYSTEM_TIME(m) => {
-                if m.time_unix_usec >= UNIX_THRESHOLD_US {
-                    self.unix_minus_boot_us =
-                        Some(m.time_unix_usec as i64 - i64::from(m.time_boot_ms) * 1000);
-                }
+            MavMessage::SYSTEM_TIME(m) if m.time_unix_usec >= UNIX_THRESHOLD_US => {
+                self.unix_minus_boot_us =
+                    Some(m.time_unix_usec as i64 - i64::from(m.time_boot_ms) * 1000);
             }
             MavMessage::ATTITUDE(m) => {
                 let r = ReferenceJson {

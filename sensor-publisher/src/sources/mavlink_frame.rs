@@ -142,7 +142,7 @@ impl FrameDecoder {
                 Step::Frame(f, n) => {
                     self.buf.drain(..n);
                     self.in_garbage = false;
-                    out(f);
+                    out(*f);
                 }
                 Step::Consumed(n) => {
                     self.buf.drain(..n);
@@ -209,14 +209,14 @@ impl FrameDecoder {
                 }
                 self.count_seq(sys, comp, seq);
                 Step::Frame(
-                    Frame {
+                    Box::new(Frame {
                         version,
                         system_id: sys,
                         component_id: comp,
                         seq,
                         signed,
                         msg,
-                    },
+                    }),
                     total,
                 )
             }
@@ -243,7 +243,7 @@ enum Step {
     NeedMore,
     Skip(usize),
     Consumed(usize),
-    Frame(Frame, usize),
+    Frame(Box<Frame>, usize),
 }
 
 /// Encode `msg` as one MAVLink 2 frame (unsigned).
