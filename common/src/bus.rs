@@ -1,8 +1,10 @@
 //! Zenoh helpers shared by every uavnav process (feature `zenoh`).
 //!
 //! - [`BusArgs`]: the common command-line options (`--vehicle`, `--mode peer|client`,
-//!   `--connect`, `--listen`, `--zenoh-config`, `--multicast-scouting`), flattened into each
-//!   binary's `clap` arguments; [`Bus::open`] turns them into a session. Multicast scouting
+//!   `--connect`, `--listen`, `--zenoh-config`, `--multicast-scouting`, `--zenoh-login`),
+//!   flattened into each binary's `clap` arguments; [`Bus::open`] turns them into a session
+//!   (`--zenoh-login FILE` / `UAVNAV_ZENOH_LOGIN`: the `user:password` sent to a router that
+//!   asks for logins, kept out of the configuration file). Multicast scouting
 //!   is **off** unless asked for; a peer without `--listen` listens on
 //!   `tcp/127.0.0.1:0` (loopback, any port) so that peers find each other by gossip.
 //! - [`Bus::publisher`] → [`TypedPublisher`]: puts [`crate::wire`] envelopes with a
@@ -21,7 +23,18 @@
 //! - JSON commands on `cmd/<node>/<verb>`: [`Bus::query_json`] (client side) and
 //!   [`query_body`], [`reply_json`], [`reply_error`] for queryables. Command payloads and
 //!   replies are plain UTF-8 JSON (no envelope) so any Zenoh tool can issue them;
-//!   `status/<node>` values are plain JSON too ([`Bus::put_json`]).
+//!   `status/<node>` values are plain JSON too ([`Bus::put_json`]). A queryable replies
+//!   on its **concrete** key (`cmd/eskf-a/status`, never the query's `cmd/*/status`), so
+//!   a wildcard query gathers one reply per node instead of Zenoh consolidating them
+//!   into one.
+//!
+//! Metadata: every sample says what it is. Envelopes are put with the encoding
+//! [`crate::wire::postcard_encoding`] (`application/x-uavnav-postcard;kind=NavState;v=1`:
+//! message kind and schema version, the type named as in `schema/uavnav-v<N>.json`), JSON
+//! values and replies with `application/json`, error replies with `text/plain`.
+//! [`BusArgs::to_config`] turns Zenoh's timestamping on, so every put carries the
+//! session's HLC timestamp (NTP64 time of publication plus the session id), which
+//! subscribers, recorders and other Zenoh tools see as the sample's timestamp.
 //!
 //! Process set-up: every uavnav binary calls [`init_process`] first thing in `main` (before
 //! any thread exists): unless the user set `ZENOH_RUNTIME`, it puts all of Zenoh's internal
@@ -55,6 +68,7 @@ use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, AtomicU8, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+use zenoh::bytes::Encoding;
 use zenoh::key_expr::KeyExpr;
 use zenoh::liveliness::LivelinessToken;
 use zenoh::pubsub::{Publisher, Subscriber};
@@ -165,6 +179,10 @@ pub struct BusArgs {
     /// Enable multicast scouting (off by default).
     #[arg(long)]
     pub multicast_scouting: bool,
+    /// Log in to the router with the `user:password` on the first line of this file
+    /// (Zenoh user/password authentication; the secret stays out of the configuration).
+    #[arg(long = "zenoh-login", value_name = "FILE", env = "UAVNAV_ZENOH_LOGIN")]
+    pub zenoh_login: Option<PathBuf>,
 }
 
 impl Default for BusArgs {
@@ -176,6 +194,7 @@ impl Default for BusArgs {
             listen: Vec::new(),
             zenoh_config: None,
             multicast_scouting: false,
+            zenoh_login: None,
         }
     }
 }
@@ -224,6 +243,10 @@ impl BusArgs {
             )
             .map_err(zerr)?;
         }
+        // Every sample carries its publication time (the session's HLC), whatever the
+        // file says: recorders, monitors and other Zenoh tools rely on it.
+        c.insert_json5("timestamping/enabled", "true")
+            .map_err(zerr)?;
         if self.multicast_scouting || self.zenoh_config.is_none() {
             c.insert_json5(
                 "scouting/multicast/enabled",
@@ -234,6 +257,13 @@ impl BusArgs {
                 },
             )
             .map_err(zerr)?;
+        }
+        if let Some(p) = &self.zenoh_login {
+            let (user, password) = read_login(p)?;
+            c.insert_json5("transport/auth/usrpwd/user", &j(&user))
+                .map_err(zerr)?;
+            c.insert_json5("transport/auth/usrpwd/password", &j(&password))
+                .map_err(zerr)?;
         }
         Ok(c)
     }
@@ -261,7 +291,25 @@ impl BusArgs {
         if self.multicast_scouting {
             v.push("--multicast-scouting".into());
         }
+        if let Some(p) = &self.zenoh_login {
+            v.push("--zenoh-login".into());
+            v.push(p.display().to_string());
+        }
         v
+    }
+}
+
+/// The `user:password` on the first line of a login file (`--zenoh-login`).
+pub fn read_login(p: &std::path::Path) -> Result<(String, String), BusError> {
+    let t = std::fs::read_to_string(p)
+        .map_err(|e| BusError::Zenoh(format!("login file {}: {e}", p.display())))?;
+    let line = t.lines().next().unwrap_or("").trim();
+    match line.split_once(':') {
+        Some((u, pw)) if !u.is_empty() && !pw.is_empty() => Ok((u.to_string(), pw.to_string())),
+        _ => Err(BusError::Zenoh(format!(
+            "login file {}: the first line must be user:password",
+            p.display()
+        ))),
     }
 }
 
@@ -600,6 +648,7 @@ impl Bus {
             .priority(qos.priority)
             .congestion_control(qos.congestion)
             .express(qos.express)
+            .encoding(encoding_of(T::KIND))
             .await
             .map_err(zerr)?;
         Ok(TypedPublisher {
@@ -745,6 +794,7 @@ impl Bus {
         let body = serde_json::to_vec(v).map_err(|e| BusError::Json(e.to_string()))?;
         self.session
             .put(key.to_string(), body)
+            .encoding(Encoding::APPLICATION_JSON)
             .priority(Qos::STATUS.priority)
             .await
             .map_err(zerr)
@@ -760,7 +810,9 @@ impl Bus {
     ) -> Result<Vec<(String, Result<serde_json::Value, String>)>, BusError> {
         let mut get = self.session.get(key.to_string()).timeout(timeout);
         if let Some(b) = body {
-            get = get.payload(serde_json::to_vec(b).map_err(|e| BusError::Json(e.to_string()))?);
+            get = get
+                .payload(serde_json::to_vec(b).map_err(|e| BusError::Json(e.to_string()))?)
+                .encoding(Encoding::APPLICATION_JSON);
         }
         let replies = get.await.map_err(zerr)?;
         let mut out = Vec::new();
@@ -796,21 +848,71 @@ pub fn query_body(q: &Query) -> Result<Option<serde_json::Value>, String> {
     }
 }
 
-/// Reply to `q` with a JSON value on the query's own key.
-pub fn reply_json<S: serde::Serialize>(q: &Query, v: &S) -> Result<(), BusError> {
+/// The Zenoh encoding of envelopes of `kind` ([`crate::wire::postcard_encoding`]).
+pub fn encoding_of(kind: wire::MsgKind) -> Encoding {
+    Encoding::from(wire::postcard_encoding(kind))
+}
+
+/// The encoding a payload should be put with: [`encoding_of`] its kind for an envelope
+/// of this schema version, `application/json` for JSON, `zenoh/bytes` otherwise (for
+/// relays of recorded payloads).
+pub fn encoding_for_payload(bytes: &[u8]) -> Encoding {
+    match wire::read_header(bytes)
+        .ok()
+        .and_then(|h| wire::MsgKind::from_u8(h.kind))
+    {
+        Some(k) if k != wire::MsgKind::Json => encoding_of(k),
+        _ => match bytes.iter().find(|b| !b.is_ascii_whitespace()) {
+            Some(b'{' | b'[') if serde_json::from_slice::<serde_json::Value>(bytes).is_ok() => {
+                Encoding::APPLICATION_JSON
+            }
+            _ => Encoding::ZENOH_BYTES,
+        },
+    }
+}
+
+/// Check that `key` is concrete (no wildcard) and intersects the query's key: the key a
+/// queryable must reply on.
+fn reply_key(q: &Query, key: &str) -> Result<KeyExpr<'static>, BusError> {
+    let k = KeyExpr::try_from(key.to_string()).map_err(zerr)?;
+    if key.contains('*') || key.contains('$') {
+        return Err(BusError::Zenoh(format!(
+            "reply key `{key}` is not concrete (a wildcard query would lose replies)"
+        )));
+    }
+    if !q.key_expr().intersects(&k) {
+        return Err(BusError::Zenoh(format!(
+            "reply key `{key}` does not match the query `{}`",
+            q.key_expr()
+        )));
+    }
+    Ok(k)
+}
+
+/// Reply to `q` with a JSON value (`application/json`) on `key`, the queryable's
+/// concrete key (e.g. `cmd/eskf-a/status` for a query on `cmd/*/status`): replies on
+/// distinct keys are all delivered to a wildcard query.
+pub fn reply_json<S: serde::Serialize>(q: &Query, key: &str, v: &S) -> Result<(), BusError> {
     let body = serde_json::to_vec(v).map_err(|e| BusError::Json(e.to_string()))?;
-    q.reply(q.key_expr().clone(), body).wait().map_err(zerr)
+    q.reply(reply_key(q, key)?, body)
+        .encoding(Encoding::APPLICATION_JSON)
+        .wait()
+        .map_err(zerr)
 }
 
-/// Reply to `q` with an error text.
+/// Reply to `q` with an error text (`text/plain`).
 pub fn reply_error(q: &Query, msg: &str) -> Result<(), BusError> {
-    q.reply_err(msg.to_string()).wait().map_err(zerr)
+    q.reply_err(msg.to_string())
+        .encoding(Encoding::TEXT_PLAIN)
+        .wait()
+        .map_err(zerr)
 }
 
-/// Reply to `q` with a postcard envelope (e.g. the latest `NavState` for a late
-/// subscriber).
+/// Reply to `q` on the concrete `key` with a postcard envelope (e.g. the latest
+/// `NavState` for a late subscriber), with its [`encoding_of`].
 pub fn reply_msg<T: Message>(q: &Query, key: &str, msg: &T, seq: u32) -> Result<(), BusError> {
-    q.reply(key.to_string(), wire::encode(msg, seq))
+    q.reply(reply_key(q, key)?, wire::encode(msg, seq))
+        .encoding(encoding_of(T::KIND))
         .wait()
         .map_err(zerr)
 }
@@ -897,6 +999,7 @@ mod tests {
             .unwrap()
             .contains("127.0.0.1:0"));
         assert_eq!(c.get_json("scouting/multicast/enabled").unwrap(), "false");
+        assert_eq!(c.get_json("timestamping/enabled").unwrap(), "true");
         assert_eq!(
             a.to_cli(),
             [
@@ -1019,5 +1122,93 @@ mod tests {
         let (n, al) = lrx.recv_timeout(Duration::from_secs(5)).unwrap();
         assert_eq!((n.as_str(), al), ("w1", false));
         drop(hb);
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn wildcard_query_gathers_every_node_and_samples_carry_encoding_and_time() {
+        let ep = format!("tcp/127.0.0.1:{}", free_port());
+        let a = Bus::open(&BusArgs {
+            listen: vec![ep.clone()],
+            ..Default::default()
+        })
+        .await
+        .unwrap();
+        let b = Bus::open(&BusArgs {
+            connect: vec![ep],
+            ..Default::default()
+        })
+        .await
+        .unwrap();
+        // Two nodes answering `cmd/<node>/status`, like two workers.
+        let mut qs = Vec::new();
+        for node in ["n1", "n2"] {
+            let key = a.keys().cmd(node, "status");
+            let q = a
+                .session()
+                .declare_queryable(a.keys().cmd_all(node))
+                .callback(move |q| {
+                    let _ = reply_json(&q, &key, &serde_json::json!({ "node": node }));
+                })
+                .await
+                .unwrap();
+            qs.push(q);
+        }
+        let (tx, rx) = std::sync::mpsc::channel();
+        let _sub = b
+            .session()
+            .declare_subscriber("uavnav/ul-01/**")
+            .callback(move |s| {
+                let _ = tx.send((
+                    s.key_expr().as_str().to_string(),
+                    s.encoding().to_string(),
+                    s.timestamp().is_some(),
+                ));
+            })
+            .await
+            .unwrap();
+        let p = a
+            .publisher::<ImuSample>(&a.keys().raw(crate::keys::RawTopic::Imu), Qos::SENSOR)
+            .await
+            .unwrap();
+        let deadline = Instant::now() + Duration::from_secs(20);
+        let mut got = Vec::new();
+        while got.len() < 2 && Instant::now() < deadline {
+            p.put(&imu(1)).unwrap();
+            a.put_json(&a.keys().status("n1"), &serde_json::json!({"x": 1}))
+                .await
+                .unwrap();
+            while let Ok(x) = rx.recv_timeout(Duration::from_millis(50)) {
+                if !got.iter().any(|g: &(String, String, bool)| g.0 == x.0) {
+                    got.push(x);
+                }
+            }
+        }
+        got.sort();
+        assert_eq!(
+            got,
+            [
+                (
+                    "uavnav/ul-01/raw/imu".to_string(),
+                    "application/x-uavnav-postcard;kind=ImuSample;v=1".to_string(),
+                    true
+                ),
+                (
+                    "uavnav/ul-01/status/n1".to_string(),
+                    "application/json".to_string(),
+                    true
+                ),
+            ]
+        );
+        let mut replies = b
+            .query_json("uavnav/ul-01/cmd/*/status", None, Duration::from_secs(5))
+            .await
+            .unwrap();
+        replies.sort_by(|x, y| x.0.cmp(&y.0));
+        let keys: Vec<_> = replies.iter().map(|r| r.0.as_str()).collect();
+        assert_eq!(
+            keys,
+            ["uavnav/ul-01/cmd/n1/status", "uavnav/ul-01/cmd/n2/status"]
+        );
+        assert_eq!(replies[1].1.as_ref().unwrap()["node"], "n2");
     }
 }

@@ -1,4 +1,4 @@
-//! The wire envelope of every Zenoh payload: a fixed 8-byte header followed by the
+//! The wire envelope of every Zenoh payload: a fixed 12-byte header followed by the
 //! postcard encoding of the message.
 //!
 //! ```text
@@ -17,6 +17,9 @@
 //! duplicate, reorder and restart events.
 
 use serde::{de::DeserializeOwned, Serialize};
+
+#[cfg(feature = "std")]
+pub mod schema;
 
 use crate::msg::{
     BaroSample, GnssFix, Heartbeat, ImuSample, MagSample, NavState, SelectedNav, VibrationMetrics,
@@ -69,6 +72,65 @@ impl MsgKind {
             _ => return None,
         })
     }
+
+    /// Every kind, in header-byte order.
+    pub const ALL: [MsgKind; 9] = [
+        Self::Imu,
+        Self::Mag,
+        Self::Baro,
+        Self::Gnss,
+        Self::Nav,
+        Self::SelectedNav,
+        Self::Heartbeat,
+        Self::Vibration,
+        Self::Json,
+    ];
+
+    /// The name of the message type (`NavState`), as in the published schema's `$defs`
+    /// and in the Zenoh encoding ([`postcard_encoding`]).
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Imu => "ImuSample",
+            Self::Mag => "MagSample",
+            Self::Baro => "BaroSample",
+            Self::Gnss => "GnssFix",
+            Self::Nav => "NavState",
+            Self::SelectedNav => "SelectedNav",
+            Self::Heartbeat => "Heartbeat",
+            Self::Vibration => "VibrationMetrics",
+            Self::Json => "Json",
+        }
+    }
+}
+
+/// MIME type of the Zenoh encoding of envelopes: [`postcard_encoding`] adds the message
+/// kind and the schema version as parameters.
+pub const POSTCARD_MIME: &str = "application/x-uavnav-postcard";
+
+/// The Zenoh encoding every envelope of `kind` is published with, e.g.
+/// `application/x-uavnav-postcard;kind=NavState;v=1` (the kind is the type's name in the
+/// published schema `schema/uavnav-v<v>.json`).
+#[cfg(feature = "std")]
+pub fn postcard_encoding(kind: MsgKind) -> String {
+    format!("{POSTCARD_MIME};kind={};v={SCHEMA_VERSION}", kind.name())
+}
+
+/// The `(kind, schema version)` named by an encoding string of [`postcard_encoding`]'s
+/// form; `None` for any other encoding (parameters in any order, unknown ones ignored).
+pub fn parse_postcard_encoding(enc: &str) -> Option<(&str, u16)> {
+    let mut parts = enc.split(';').map(str::trim);
+    if parts.next()? != POSTCARD_MIME {
+        return None;
+    }
+    let (mut kind, mut v) = (None, None);
+    for p in parts {
+        match p.split_once('=') {
+            Some(("kind", k)) => kind = Some(k),
+            Some(("v", n)) => v = n.parse().ok(),
+            _ => {}
+        }
+    }
+    Some((kind?, v?))
 }
 
 /// A message type that can travel in the envelope.
@@ -409,6 +471,25 @@ mod tests {
         let b = encode(&s, 1);
         assert!(b.len() <= ENCODE_CAPACITY, "{} bytes", b.len());
         assert_eq!(decode::<SelectedNav>(&b).unwrap().1, s);
+    }
+
+    #[test]
+    fn encoding_names_kind_and_version() {
+        let e = postcard_encoding(MsgKind::Nav);
+        assert_eq!(e, "application/x-uavnav-postcard;kind=NavState;v=1");
+        assert_eq!(parse_postcard_encoding(&e), Some(("NavState", 1)));
+        assert_eq!(
+            parse_postcard_encoding("application/x-uavnav-postcard;v=3;x=y;kind=GnssFix"),
+            Some(("GnssFix", 3))
+        );
+        assert_eq!(parse_postcard_encoding("application/json"), None);
+        assert_eq!(
+            parse_postcard_encoding("application/x-uavnav-postcard"),
+            None
+        );
+        for k in MsgKind::ALL {
+            assert_eq!(MsgKind::from_u8(k as u8), Some(k));
+        }
     }
 
     #[test]

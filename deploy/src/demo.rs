@@ -44,6 +44,8 @@ pub struct DemoOptions {
     pub workers: Vec<(String, String)>,
     /// Replay / simulator speed factor.
     pub speed: f64,
+    /// Calibration file the sensor publisher applies (see [`prepare_calibration`]).
+    pub calibration: Option<PathBuf>,
 }
 
 impl Default for DemoOptions {
@@ -60,7 +62,62 @@ impl Default for DemoOptions {
                 ("eskf".into(), "eskf".into()),
             ],
             speed: 1.0,
+            calibration: None,
         }
+    }
+}
+
+/// The calibration of the simulated unit, shipped with the demo: made by the calibration
+/// tools on the simulator's own calibration runs (the commands are in the file's
+/// header), checked against the simulator's true sensor errors by
+/// `sensor-publisher/tests/demo_calibration.rs`.
+pub const SIM_UNIT_CALIBRATION: &str = include_str!("../calibration/sim-unit.toml");
+
+/// What the demo did about the sensors' calibration.
+#[derive(Debug, Clone, PartialEq)]
+pub enum DemoCalibration {
+    /// The simulated unit's shipped calibration file, written to this path and applied
+    /// by the sensor publisher (`--calibration`).
+    Shipped(PathBuf),
+    /// Not applied, and why.
+    NotApplied(String),
+}
+
+impl DemoCalibration {
+    /// One line for the demo's output.
+    pub fn describe(&self) -> String {
+        match self {
+            Self::Shipped(p) => format!(
+                "calibration: the simulated unit's shipped calibration file \
+                 (deploy/calibration/sim-unit.toml, made with `sensor-publisher calibrate \
+                 accel|gyro|mag` on the simulator's calibration scenarios), copied to {} and \
+                 applied by sensor-publisher --calibration",
+                p.display()
+            ),
+            Self::NotApplied(why) => format!("calibration: none applied — {why}"),
+        }
+    }
+}
+
+/// Write the simulated unit's calibration into `log_dir` when the demo's sensors are the
+/// simulated unit (simulator, or the emulated board fed with the simulator's raw words,
+/// whose flash holds no calibration table), and say what was done. A replay file or an
+/// external board is another unit: its samples are used as they come.
+pub fn prepare_calibration(o: &DemoOptions, log_dir: &Path) -> DemoCalibration {
+    if o.replay.is_some() {
+        return DemoCalibration::NotApplied(
+            "a replay file is another unit's recording, used as recorded".into(),
+        );
+    }
+    if o.firmware.as_deref().is_some_and(|f| f != QEMU_BOARD) {
+        return DemoCalibration::NotApplied(
+            "an external sensor board applies its own calibration table".into(),
+        );
+    }
+    let p = log_dir.join("sim-unit-calibration.toml");
+    match std::fs::write(&p, SIM_UNIT_CALIBRATION) {
+        Ok(()) => DemoCalibration::Shipped(p),
+        Err(e) => DemoCalibration::NotApplied(format!("cannot write {}: {e}", p.display())),
     }
 }
 
@@ -276,7 +333,7 @@ pub fn demo_launch(
     let dur = format!("{}", o.duration_s + 5.0);
     let rate = format!("{}", o.imu_rate_hz);
     let speed = format!("{}", o.speed);
-    let sp = bus(&[
+    let mut sp = bus(&[
         "--source",
         &source,
         "--duration",
@@ -288,6 +345,9 @@ pub fn demo_launch(
         "--start-delay-ms",
         "2000",
     ]);
+    if let Some(c) = &o.calibration {
+        sp.extend(["--calibration".to_string(), c.display().to_string()]);
+    }
     let mut sensors = proc("sensors", "sensor-publisher", sp, Restart::Never);
     // Publish after every consumer is up.
     sensors.start_after_ms = 500;
@@ -631,6 +691,43 @@ mod tests {
         assert!(sensors.args.contains(&"sim:circuit".to_string()));
         assert!(sensors.args.contains(&"tcp/127.0.0.1:1".to_string()));
         assert!(!names.contains(&"board"));
+    }
+
+    #[test]
+    fn simulated_unit_gets_its_calibration_other_sources_do_not() {
+        let dir = std::env::temp_dir().join(format!("uavnav-demo-cal-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let mut o = DemoOptions::default();
+        let c = prepare_calibration(&o, &dir);
+        let DemoCalibration::Shipped(p) = &c else {
+            panic!("{c:?}")
+        };
+        assert_eq!(std::fs::read_to_string(p).unwrap(), SIM_UNIT_CALIBRATION);
+        assert!(c.describe().contains("shipped calibration file"));
+        o.calibration = Some(p.clone());
+        let f = demo_launch(&o, "tcp/127.0.0.1:1", None, &dir);
+        let sensors = f.processes.last().unwrap();
+        let i = sensors
+            .args
+            .iter()
+            .position(|a| a == "--calibration")
+            .unwrap();
+        assert_eq!(sensors.args[i + 1], p.display().to_string());
+        o.firmware = Some(QEMU_BOARD.into());
+        assert!(matches!(
+            prepare_calibration(&o, &dir),
+            DemoCalibration::Shipped(_)
+        ));
+        o.firmware = Some("10.0.0.2:5000".into());
+        assert!(matches!(
+            prepare_calibration(&o, &dir),
+            DemoCalibration::NotApplied(_)
+        ));
+        o.firmware = None;
+        o.replay = Some("flight.csv".into());
+        let c = prepare_calibration(&o, &dir);
+        assert!(c.describe().starts_with("calibration: none applied"));
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]

@@ -6,5 +6,6 @@
 //! `deploy/README.md`).
 #![warn(missing_docs)]
 
+pub mod bench;
 pub mod demo;
 pub mod launch;

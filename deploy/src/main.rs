@@ -164,6 +164,11 @@ fn demo(a: DemoArgs) -> anyhow::Result<()> {
         ..Default::default()
     };
     uavnav_deploy::demo::preflight(&opts).map_err(anyhow::Error::msg)?;
+    let calibration = uavnav_deploy::demo::prepare_calibration(&opts, &log_dir);
+    let mut opts = opts;
+    if let uavnav_deploy::demo::DemoCalibration::Shipped(p) = &calibration {
+        opts.calibration = Some(p.clone());
+    }
     let hub = format!("tcp/127.0.0.1:{}", free_port()?);
     let bus_args = BusArgs {
         vehicle: opts.vehicle.clone(),
@@ -237,6 +242,7 @@ fn demo(a: DemoArgs) -> anyhow::Result<()> {
             p.spec.args.join(" ")
         );
     }
+    println!("uavnav demo: {}", calibration.describe());
     sup.start_all()?;
     let mut next_line = Instant::now() + Duration::from_secs(1);
     let mut failover_done = false;
@@ -274,6 +280,7 @@ fn demo(a: DemoArgs) -> anyhow::Result<()> {
     let summary = mon.lock().map(|m| m.summary(now)).unwrap_or_default();
     sup.stop(Duration::from_secs(5));
     println!("\n==== summary ====");
+    println!("{}", calibration.describe());
     print!("{summary}");
     println!("payloads refused on nav/selected: {}", sel_rej.rejected());
     for p in sup.procs() {

@@ -39,6 +39,7 @@ mod params;
 mod ring;
 pub mod synth;
 mod wind;
+mod yaw_gsf;
 
 pub use params::EskfParams;
 
@@ -48,7 +49,7 @@ use common::msg::{
 };
 use nalgebra::{Matrix3, UnitQuaternion, Vector3};
 
-use crate::estimator::{Estimator, InputError, ParamError, ParamValue};
+use crate::estimator::{Estimator, GnssReport, InputError, ParamError, ParamValue};
 use common::geo::{self, CurvilinearNed as Origin};
 use fuse::{Cov, ErrVec, BA, BG, BH, BM, GP, MN, N, POS, TH, VEL, WD};
 use ring::Ring;
@@ -80,7 +81,7 @@ const VAR_BOUNDS: [(f64, f64); N] = {
         } else if i < BG {
             (1e-6, 1e10)
         } else if i < BA {
-            (1e-16, 0.01)
+            (1e-16, 0.04)
         } else if i < BH {
             (1e-12, 4.0)
         } else if i >= WD {
@@ -289,8 +290,11 @@ struct GnssMeas {
     hacc: f64,
     vacc: f64,
     sacc: f64,
-    /// Passed the quality checks and their settling time.
-    usable: bool,
+    /// The receiver reported `hacc`, `vacc`, `sacc` (else a default refined from the
+    /// innovations is used).
+    hacc_known: bool,
+    vacc_known: bool,
+    sacc_known: bool,
 }
 
 /// A buffered barometric altitude.
@@ -515,8 +519,15 @@ pub struct Eskf {
     frozen_run: u32,
     pos_reject_since: Option<u64>,
     vel_reject_since: Option<u64>,
+    hgt_reject_since: Option<u64>,
     baro_reject_since: Option<u64>,
     mag3d_fail_run: u32,
+    first_good_gnss_t: Option<u64>,
+    gnss_report: GnssReport,
+    acc_adapt: gnss::AccAdapt,
+    gsf: yaw_gsf::YawGsf,
+    gsf_resets: u32,
+    moving_since: Option<u64>,
     ever_gnss_aided: bool,
     last_zupt_us: u64,
     last_sideslip_us: u64,
@@ -605,8 +616,15 @@ impl Eskf {
             frozen_run: 0,
             pos_reject_since: None,
             vel_reject_since: None,
+            hgt_reject_since: None,
             baro_reject_since: None,
             mag3d_fail_run: 0,
+            first_good_gnss_t: None,
+            gnss_report: GnssReport::default(),
+            acc_adapt: gnss::AccAdapt::default(),
+            gsf: yaw_gsf::YawGsf::default(),
+            gsf_resets: 0,
+            moving_since: None,
             ever_gnss_aided: false,
             last_zupt_us: 0,
             last_sideslip_us: 0,
@@ -686,7 +704,10 @@ impl Eskf {
         self.prev_rate = None;
         self.pos_reject_since = None;
         self.vel_reject_since = None;
+        self.hgt_reject_since = None;
         self.baro_reject_since = None;
+        self.moving_since = None;
+        self.gsf.clear();
         self.gnss_prev = None;
         self.frozen_run = 0;
         self.mag3d_fail_run = 0;
@@ -718,7 +739,7 @@ impl Eskf {
         set(&mut d, VEL, 3, vel_sd);
         set(&mut d, POS, 3, 10.0);
         set(&mut d, BG, 3, bg_sd);
-        set(&mut d, BA, 3, 0.1);
+        set(&mut d, BA, 3, self.params.accel_bias_init_sd);
         d[BH] = if self.origin_set {
             5.0 * 5.0
         } else {
@@ -800,8 +821,19 @@ impl Eskf {
         let tilt_sd = if stationary { 1.5_f64 } else { 5.0 }.to_radians();
         let yaw_sd = if yaw_ok { 8.0_f64.to_radians() } else { 1.0 };
         let vel_sd = if stationary { 0.3 } else { 10.0 };
-        let bg_sd = if stationary { 0.03_f64 } else { 0.5 }.to_radians();
+        // At rest the mean rate is the bias (less the Earth rate) to the rate noise over
+        // the averaging time; in motion the bias is unknown within the raw sensor's
+        // range (`gyro_bias_init_sd`).
+        let bg_sd = if stationary {
+            (vw.max(0.0) / n).sqrt().max(0.03_f64.to_radians())
+        } else {
+            self.params.gyro_bias_init_sd
+        };
         self.initial_covariance(tilt_sd, yaw_sd, vel_sd, bg_sd);
+        if !yaw_ok {
+            // No heading: the yaw estimator bank starts from this tilt.
+            self.gsf.init_ahrs(&self.x.q);
+        }
         self.static_aligned = stationary;
         self.yaw_source = if yaw_ok {
             YawSource::Mag
@@ -912,6 +944,11 @@ impl Eskf {
         let (bg, ba) = (self.x.bg, self.x.ba);
         let dv_n = Self::strapdown(&mut self.x, &self.env, &bg, &ba, dt, &s.dtheta, &s.dvel);
         self.filter_rate = s.rate - self.x.bg;
+        if self.yaw_source != YawSource::Mag && self.gsf.is_running() {
+            // The bank sees the increments corrected by this filter's biases.
+            self.gsf
+                .predict(&(s.dtheta - bg * dt), &(s.dvel - ba * dt), dt);
+        }
 
         // F P Fᵀ exploiting the sparsity of F = I + A (only θ, v, p rows/cols change),
         // in place: row deltas from the old P, then column deltas from F P.
@@ -1011,7 +1048,11 @@ impl Eskf {
 
     /// Run every buffered IMU increment that has fallen behind the fusion horizon.
     fn run_horizon(&mut self, now_us: u64) {
-        let delay_us = (self.params.fusion_delay_s * 1e6) as u64;
+        // The horizon stays behind the GNSS latency, so a fix stamped at arrival is
+        // still fused at its time of validity.
+        let pr = &self.params;
+        let delay_s = pr.fusion_delay_s.max(pr.gnss_delay_s + pr.filter_dt_s);
+        let delay_us = (delay_s * 1e6) as u64;
         let horizon = now_us.saturating_sub(delay_us);
         while let Some(s) = self.imu_buf.front().copied() {
             if s.t_us > horizon && self.imu_buf.len() < IMU_BUF - 1 {
@@ -1061,10 +1102,12 @@ impl Eskf {
         self.fuse_sideslip();
     }
 
-    /// Zero-velocity pseudo-measurement while stationary before any GNSS aiding
+    /// Zero-velocity pseudo-measurement while stationary before any GNSS aiding, or
+    /// while GNSS only holds position and velocity because the heading is unknown
     /// (keeps velocity and tilt bounded on the ground; PX4 EKF2 `ZeroVelocityUpdate`).
     fn fuse_zero_velocity(&mut self) {
-        if self.ever_gnss_aided || !self.static_aligned || !self.still.still() {
+        let gnss_aiding = self.ever_gnss_aided && self.yaw_source != YawSource::None;
+        if gnss_aiding || !self.static_aligned || !self.still.still() {
             return;
         }
         if self.t_filter_us.saturating_sub(self.last_zupt_us) < 100_000 {
@@ -1247,7 +1290,16 @@ impl Eskf {
     fn status_and_flags(&self, sig: &NavSigma) -> (SolutionStatus, NavFlags) {
         let mut f = NavFlags::default();
         let pr = &self.params;
-        let tilt_ok = self.aligned && sig.att_rad[0].max(sig.att_rad[1]) < 5f64.to_radians();
+        // Tilt is vouched for while its σ is small and it is observed: GNSS velocity or
+        // position fused in the last `max_unaided_att_s`, or at rest (zero-velocity
+        // updates). Unaided, the strapdown tilt in accelerated motion is only as good as
+        // the gyro bias estimate, which is not checked by anything.
+        let tilt_aided = self.within(self.t_gnss_vel_fused, pr.max_unaided_att_s)
+            || self.within(self.t_gnss_pos_fused, pr.max_unaided_att_s)
+            || (self.static_aligned && !self.ever_gnss_aided)
+            || self.still.still();
+        let tilt_ok =
+            self.aligned && tilt_aided && sig.att_rad[0].max(sig.att_rad[1]) < 5f64.to_radians();
         let yaw_ok = self.aligned
             && self.yaw_source != YawSource::None
             && sig.att_rad[2] < 10f64.to_radians();
@@ -1292,7 +1344,7 @@ impl Eskf {
         f.set(NavFlags::STATIONARY, self.still.still());
         let status = if !self.aligned {
             SolutionStatus::Invalid
-        } else if !self.origin_set || self.yaw_source == YawSource::None || !self.ever_gnss_aided {
+        } else if !self.origin_set || !self.ever_gnss_aided {
             SolutionStatus::Aligning
         } else if gnss_recent
             && f.has(NavFlags::ATTITUDE_VALID | NavFlags::HEADING_VALID)
@@ -1520,6 +1572,8 @@ impl Estimator for Eskf {
 
     fn feed_gnss(&mut self, fix: &GnssFix) -> Result<(), InputError> {
         if let Err(e) = fix.validate() {
+            self.gnss_report.fed = self.gnss_report.fed.saturating_add(1);
+            self.refuse(gnss::Refusal::Invalid);
             self.counters.gnss_invalid += 1;
             self.mark_bad_input();
             return Err(InputError::Invalid(e.field));
@@ -1549,11 +1603,23 @@ impl Estimator for Eskf {
         self.build_state()
     }
 
+    fn gnss_report(&self) -> GnssReport {
+        let mut r = self.gnss_report;
+        if r.hacc_unknown > 0 {
+            let (dh, _, ds) = gnss::default_accuracy(common::msg::FixType::Fix3D);
+            r.hacc_assumed_m = Some(self.acc_adapt.hacc(dh, &self.params));
+            r.sacc_assumed_mps = Some(self.acc_adapt.sacc(ds));
+        }
+        r
+    }
+
     fn reset(&mut self) {
         let resets = self.resets;
         let rejected = self.rejected_inputs;
         let last = self.last_imu_t;
+        let gnss = self.gnss_report;
         *self = Self::with_params(self.id.as_str(), self.params);
+        self.gnss_report = gnss;
         self.resets = resets;
         self.resets.reinit = self.resets.reinit.wrapping_add(1);
         self.rejected_inputs = rejected;

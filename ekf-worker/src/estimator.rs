@@ -27,6 +27,91 @@ pub enum InputError {
     Duplicate(u64),
 }
 
+/// GNSS fixes an estimator did not use, counted by the reason it can name. A fix is
+/// counted once, under the first reason that refused it.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+pub struct GnssRefusals {
+    /// Invalid field, duplicate or backwards time stamp.
+    pub invalid: u32,
+    /// Fix type below 3-D (none or 2-D).
+    pub no_3d_fix: u32,
+    /// Fewer satellites than required (only when the receiver reports a count).
+    pub few_satellites: u32,
+    /// Dilution of precision above the limit (only when reported).
+    pub dop: u32,
+    /// Reported horizontal accuracy above the limit.
+    pub hacc: u32,
+    /// Reported vertical accuracy above the limit.
+    pub vacc: u32,
+    /// Reported speed accuracy above the limit.
+    pub sacc: u32,
+    /// Quality checks passed for less than the settling time.
+    pub settling: u32,
+    /// Arrived before the filter was aligned (levelled).
+    pub before_alignment: u32,
+    /// The same position and velocity again (frozen receiver output).
+    pub frozen: u32,
+    /// Older than the fusion horizon can use.
+    pub too_late: u32,
+    /// Position innovation outside its gate.
+    pub pos_gate: u32,
+    /// Velocity innovation outside its gate.
+    pub vel_gate: u32,
+}
+
+impl GnssRefusals {
+    /// All reasons as `(name, count)`, in declaration order.
+    pub fn list(&self) -> [(&'static str, u32); 13] {
+        [
+            ("invalid", self.invalid),
+            ("no_3d_fix", self.no_3d_fix),
+            ("few_satellites", self.few_satellites),
+            ("dop", self.dop),
+            ("hacc", self.hacc),
+            ("vacc", self.vacc),
+            ("sacc", self.sacc),
+            ("settling", self.settling),
+            ("before_alignment", self.before_alignment),
+            ("frozen", self.frozen),
+            ("too_late", self.too_late),
+            ("pos_gate", self.pos_gate),
+            ("vel_gate", self.vel_gate),
+        ]
+    }
+    /// Sum over all reasons.
+    pub fn total(&self) -> u64 {
+        self.list().iter().map(|(_, n)| u64::from(*n)).sum()
+    }
+}
+
+/// How an estimator used its GNSS input: what it fused, what it refused and why, the
+/// accuracies it assumed where the receiver reported none.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct GnssReport {
+    /// Fixes fed.
+    pub fed: u32,
+    /// Fixes that updated the state (fused or reset to).
+    pub used: u32,
+    /// Fixes not used, by reason.
+    pub refused: GnssRefusals,
+    /// Resets of position to GNSS after continuous rejection.
+    pub timeout_resets: u32,
+    /// Fixes whose horizontal accuracy was unknown (a default per fix type was used).
+    pub hacc_unknown: u32,
+    /// Fixes without vertical velocity (horizontal velocity fused only).
+    pub vd_unknown: u32,
+    /// Fixes without a satellite count (the satellite check was skipped).
+    pub nsv_unknown: u32,
+    /// Horizontal position 1σ assumed for unknown accuracies at the end of the run
+    /// (default refined from the innovations), m.
+    pub hacc_assumed_m: Option<f64>,
+    /// Velocity 1σ assumed for unknown speed accuracies at the end of the run, m/s.
+    pub sacc_assumed_mps: Option<f64>,
+    /// Time of the first fused fix after the first fix that passed the quality checks,
+    /// s (`None` before).
+    pub first_use_after_s: Option<f64>,
+}
+
 /// Named, typed parameter value (for `param get|set`).
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub enum ParamValue {
@@ -61,6 +146,11 @@ pub trait Estimator: Send {
     fn feed_mag(&mut self, mag: &MagSample) -> Result<(), InputError>;
     /// The current navigation state with its health.
     fn state(&self) -> NavState;
+    /// How the GNSS input was used so far (fused, refused by reason). Variants that
+    /// do not count it (`px4`: EKF2's gates are internal) report nothing (all zero).
+    fn gnss_report(&self) -> GnssReport {
+        GnssReport::default()
+    }
     /// Reset to the uninitialised state (keeps parameters).
     fn reset(&mut self);
     /// List of `(name, value)` parameters.

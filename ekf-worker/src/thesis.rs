@@ -32,7 +32,7 @@ use common::msg::{
 };
 use nalgebra::{SMatrix, SVector, Vector3};
 
-use crate::estimator::{Estimator, InputError, ParamError, ParamValue};
+use crate::estimator::{Estimator, GnssReport, InputError, ParamError, ParamValue};
 use model::{
     baro_model, dcm_bn, h_vel_ned, p0_from, vel_ned, wrap_angle, wrap_pi, AttitudeTerms,
     Linearisation, StateMat, StateVec, A_COL0, A_ROW_COLS, I_ATT, I_BIAS, I_P0, I_POS, I_VEL,
@@ -280,6 +280,8 @@ pub struct ThesisEkf {
     rejected: u32,
     /// Numerically failed updates (singular innovation covariance).
     failed_updates: u32,
+    /// GNSS use and refusals by reason.
+    gnss_report: GnssReport,
 }
 
 fn recent(t: Option<u64>, now: u64, win: u64) -> bool {
@@ -338,6 +340,7 @@ impl ThesisEkf {
             t_ratio: [None; 4],
             resets: ResetCounters::default(),
             rejected: 0,
+            gnss_report: GnssReport::default(),
             failed_updates: 0,
         }
     }
@@ -863,11 +866,26 @@ impl ThesisEkf {
         let fu = self.fuse(nu, h, r);
         any |= fu.applied;
         rejected |= !fu.applied && self.prm.gating;
+        let pos_refused = !fu.applied;
         self.set_ratio(0, fu.ratio);
         if !self.prm.use_baro || !self.p0_valid {
             self.set_ratio(2, fu.ratio);
         }
         // Velocity: h = C_bⁿ v_b (26), H from (33) with C_bⁿ inserted (ch. 5.2.1).
+        let mut vel_refused = false;
+        if let (Some(vn), Some(ve), None) = (fix.vel_n_mps, fix.vel_e_mps, fix.vel_d_mps) {
+            // Vertical velocity unknown: the two horizontal rows of (26)/(33) only.
+            let pred = vel_ned(&self.x);
+            let nu = SVector::<f64, 2>::new(vn - pred.x, ve - pred.y);
+            let hv = h_vel_ned(&self.x);
+            let h = SMatrix::<f64, 2, NX>::from_fn(|i, j| hv[(i, j)]);
+            let r = SVector::<f64, 2>::new(rvn * rvn, rvn * rvn);
+            let fu = self.fuse(nu, h, r);
+            any |= fu.applied;
+            rejected |= !fu.applied && self.prm.gating;
+            vel_refused = !fu.applied;
+            self.set_ratio(1, fu.ratio);
+        }
         if let Some(v) = fix.vel_ned_mps() {
             // NED acceleration C_bⁿ f_b + [0, 0, g] for the latency compensation.
             let a_n = match (dt > 0.0, self.last_u) {
@@ -884,6 +902,7 @@ impl ThesisEkf {
             let fu = self.fuse(nu, h, r);
             any |= fu.applied;
             rejected |= !fu.applied && self.prm.gating;
+            vel_refused = !fu.applied;
             self.set_ratio(1, fu.ratio);
         }
         // Heading from course above 8 m/s (ch. 5.2.1).
@@ -909,6 +928,12 @@ impl ThesisEkf {
         }
         if any {
             self.t_gnss_fused = Some(self.t_us);
+            self.gnss_report.used += 1;
+        }
+        if pos_refused {
+            self.gnss_report.refused.pos_gate += 1;
+        } else if vel_refused {
+            self.gnss_report.refused.vel_gate += 1;
         }
         if rejected {
             self.t_rejected_gnss = Some(self.t_us);
@@ -1283,27 +1308,40 @@ impl Estimator for ThesisEkf {
     }
 
     fn feed_gnss(&mut self, fix: &GnssFix) -> Result<(), InputError> {
+        let g = &mut self.gnss_report;
+        g.fed = g.fed.saturating_add(1);
+        g.nsv_unknown += u32::from(fix.num_sv == 0);
+        g.hacc_unknown += u32::from(fix.hacc_m.is_none());
+        g.vd_unknown += u32::from(fix.vel_d_mps.is_none());
         if let Err(e) = fix.validate() {
+            self.gnss_report.refused.invalid += 1;
             return self.reject(InputError::Invalid(e.field));
         }
         if let Some(last) = self.last_gnss_us {
             if fix.t_us < last {
+                self.gnss_report.refused.invalid += 1;
                 return self.reject(InputError::TimeBackwards {
                     t_us: fix.t_us,
                     last_us: last,
                 });
             }
             if fix.t_us == last {
+                self.gnss_report.refused.invalid += 1;
                 return Ok(());
             }
         }
         self.last_gnss_us = Some(fix.t_us);
         self.advance_clock(fix.t_us);
         if !fix.fix.is_3d() {
+            self.gnss_report.refused.no_3d_fix += 1;
             return Ok(());
         }
         if !self.running {
-            self.initialise(fix);
+            if self.initialise(fix) {
+                self.gnss_report.used += 1;
+            } else {
+                self.gnss_report.refused.before_alignment += 1;
+            }
         } else {
             self.fuse_gnss(fix);
         }
@@ -1339,6 +1377,10 @@ impl Estimator for ThesisEkf {
             return self.reject(InputError::Invalid(e.field));
         }
         Ok(())
+    }
+
+    fn gnss_report(&self) -> GnssReport {
+        self.gnss_report
     }
 
     fn state(&self) -> NavState {
@@ -1421,7 +1463,9 @@ impl Estimator for ThesisEkf {
         let mut resets = self.resets;
         resets.reinit = resets.reinit.saturating_add(1);
         let t = self.t_us;
+        let gnss = self.gnss_report;
         *self = Self::with_params(&id, prm);
+        self.gnss_report = gnss;
         self.resets = resets;
         self.rejected = rejected;
         self.t_us = t;

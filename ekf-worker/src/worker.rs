@@ -127,6 +127,9 @@ pub struct WorkerStatus {
     pub mag: StreamStats,
     /// Latest solution (none before the first IMU sample).
     pub nav: Option<NavSummary>,
+    /// How the estimator used the GNSS fixes: fused, refused by reason, unknown
+    /// fields and the accuracies assumed for them.
+    pub gnss_use: crate::estimator::GnssReport,
 }
 
 /// The headline values of a solution.
@@ -507,6 +510,7 @@ impl Core {
             baro: s[BARO],
             mag: s[MAG],
             nav: self.latest.as_ref().map(NavSummary::from),
+            gnss_use: self.est.gnss_report(),
         }
     }
 
@@ -527,9 +531,16 @@ impl Core {
         } else {
             key.rsplit('/').next().unwrap_or("")
         };
+        // Replies go on the concrete key, so a wildcard query (`cmd/*/status`) gets one
+        // reply per worker.
+        let reply_key = if key == nav_key {
+            nav_key.clone()
+        } else {
+            self.keys.cmd(&self.cfg.id, verb)
+        };
         let ok = serde_json::json!({"ok": true});
         let r = match verb {
-            "status" => bus::reply_json(q, &self.status()),
+            "status" => bus::reply_json(q, &reply_key, &self.status()),
             "params" => {
                 let m: serde_json::Map<String, serde_json::Value> = self
                     .est
@@ -537,7 +548,7 @@ impl Core {
                     .into_iter()
                     .map(|(n, v)| (n, param_to_json(v)))
                     .collect();
-                bus::reply_json(q, &m)
+                bus::reply_json(q, &reply_key, &m)
             }
             "param_set" => {
                 let body = bus::query_body(q)?
@@ -549,13 +560,13 @@ impl Core {
                 let value = param_from_json(body.get("value").ok_or("missing \"value\"")?)?;
                 self.est.set_param(name, value).map_err(|e| e.to_string())?;
                 tracing::info!(id = %self.cfg.id, name, ?value, "parameter set");
-                bus::reply_json(q, &ok)
+                bus::reply_json(q, &reply_key, &ok)
             }
             "reset" => {
                 self.est.reset();
                 self.next_out_us = None;
                 tracing::info!(id = %self.cfg.id, "estimator reset");
-                bus::reply_json(q, &ok)
+                bus::reply_json(q, &reply_key, &ok)
             }
             "reinit" => {
                 let mut e =
@@ -566,11 +577,11 @@ impl Core {
                 self.est = e;
                 self.next_out_us = None;
                 tracing::info!(id = %self.cfg.id, "estimator re-initialised");
-                bus::reply_json(q, &ok)
+                bus::reply_json(q, &reply_key, &ok)
             }
             "latest" => {
                 let st = self.latest.as_ref().ok_or("no solution yet")?;
-                bus::reply_msg(q, q.key_expr().as_str(), st, self.nav_pub.next_seq())
+                bus::reply_msg(q, &reply_key, st, self.nav_pub.next_seq())
             }
             other => {
                 return Err(format!(

@@ -6,12 +6,18 @@
 //! - [`command`]: selection and reset commands behind an unlock code.
 //! - [`report`]: HTML flight report from an `ekf-worker replay` output (inline SVG).
 //! - `live` (feature `zenoh`): recording from and playing onto Zenoh.
-//! - [`mcap_io`]: MCAP recordings of the wire payloads, conversion to replay CSV v1.
+//! - [`mcap_io`]: MCAP recordings Foxglove decodes natively, conversion to replay CSV v1.
+//! - [`foxglove_schemas`]: samples as JSON with JSON Schema and Foxglove's well-known
+//!   schemas (shared by the recorder and the live server).
+//! - `foxglove` (feature `zenoh`): the live Foxglove WebSocket server.
 //! - [`ulog`]: PX4 ULog import into replay records.
 //! - [`svg`]: the small SVG chart renderer the report uses.
 #![warn(missing_docs)]
 
 pub mod command;
+#[cfg(feature = "zenoh")]
+pub mod foxglove;
+pub mod foxglove_schemas;
 #[cfg(feature = "zenoh")]
 pub mod live;
 pub mod mcap_io;

@@ -179,8 +179,8 @@ impl Watch {
     }
 }
 
-/// Subscribe to heartbeats, every `nav/<id>`, `nav/selected`, `raw/gnss` and the
-/// liveliness tokens, feeding `state` (the monitors' data model). Only subscribes: it
+/// Subscribe to heartbeats, every `nav/<id>`, `nav/selected`, `raw/gnss`, the other raw
+/// streams (counted only) and the liveliness tokens, feeding `state` (the monitors' data model). Only subscribes: it
 /// declares no publisher, queryable or token (read-only).
 pub async fn watch(
     bus: &common::bus::Bus,
@@ -236,6 +236,30 @@ pub async fn watch(
         .await?;
     keep.push(Box::new(n));
     rejects.push(st);
+    // The other raw streams: only their arrivals are counted (rates, loss, staleness).
+    macro_rules! count_raw {
+        ($ty:ty, $topic:expr, $name:literal) => {{
+            let s = state.clone();
+            let (n, st) = bus
+                .subscribe::<$ty, _>(&keys.raw($topic), move |r| {
+                    if let Ok(mut g) = s.lock() {
+                        g.on_raw($name, r.header.seq, r.at);
+                    }
+                })
+                .await?;
+            keep.push(Box::new(n));
+            rejects.push(st);
+        }};
+    }
+    use common::keys::RawTopic;
+    count_raw!(common::msg::ImuSample, RawTopic::Imu, "imu");
+    count_raw!(common::msg::MagSample, RawTopic::Mag, "mag");
+    count_raw!(common::msg::BaroSample, RawTopic::Baro, "baro");
+    count_raw!(
+        common::msg::VibrationMetrics,
+        RawTopic::Vibration,
+        "vibration"
+    );
     let s = state.clone();
     let alive = bus
         .watch_alive(move |node, up| {

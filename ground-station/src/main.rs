@@ -71,6 +71,8 @@ enum Cmd {
         #[arg(long, default_value = "127.0.0.1:8080")]
         http: String,
         #[command(flatten)]
+        limits: HttpLimits,
+        #[command(flatten)]
         commands: CommandOpts,
         #[command(flatten)]
         bus: BusOpts,
@@ -81,6 +83,24 @@ enum Cmd {
     Tui {
         #[command(flatten)]
         commands: CommandOpts,
+        #[command(flatten)]
+        bus: BusOpts,
+    },
+    /// Serve the bus live to Foxglove over its WebSocket protocol (`foxglove.websocket.v1`):
+    /// every key as JSON with its JSON Schema, plus LocationFix, PoseInFrame,
+    /// FrameTransform and Log channels. In Foxglove: Open connection → Foxglove WebSocket →
+    /// `ws://HOST:8765`.
+    #[cfg(feature = "zenoh")]
+    Foxglove {
+        /// Address to serve the WebSocket on.
+        #[arg(long, default_value = "127.0.0.1:8765")]
+        listen: String,
+        /// Key expression to serve (default: every key of the vehicle, `uavnav/<vehicle>/**`).
+        #[arg(long)]
+        keys: Option<String>,
+        /// Most simultaneous clients.
+        #[arg(long, default_value_t = 16)]
+        max_clients: usize,
         #[command(flatten)]
         bus: BusOpts,
     },
@@ -253,9 +273,14 @@ fn cmd_record(
 }
 
 #[cfg(feature = "zenoh")]
-fn cmd_monitor(http: String, commands: CommandOpts, bus: BusOpts) -> anyhow::Result<()> {
+fn cmd_monitor(
+    http: String,
+    limits: HttpLimits,
+    commands: CommandOpts,
+    bus: BusOpts,
+) -> anyhow::Result<()> {
     use ground_station::command::{self, CommandGate};
-    use ground_station::monitor::{serve_with_commands, MonitorState};
+    use ground_station::monitor::{serve_with, Limits, MonitorState};
     use std::sync::{Arc, Mutex};
     let rt = tokio::runtime::Runtime::new()?;
     let stop = stop_on_ctrl_c(&rt);
@@ -272,8 +297,15 @@ fn cmd_monitor(http: String, commands: CommandOpts, bus: BusOpts) -> anyhow::Res
             handle.block_on(command::send(&b2, &g2, c, timeout))
         });
         let (s, g3, w) = (state.clone(), gate.clone(), watch.clone());
-        let srv = serve_with_commands(
+        let limits = Limits {
+            max_connections: limits.max_connections,
+            max_per_ip: limits.max_per_ip,
+            max_streams: limits.max_streams,
+            ..Limits::default()
+        };
+        let srv = serve_with(
             &http,
+            limits,
             move || {
                 let now = std::time::Instant::now();
                 let mut v = match s.lock() {
@@ -288,7 +320,7 @@ fn cmd_monitor(http: String, commands: CommandOpts, bus: BusOpts) -> anyhow::Res
                 }
                 v
             },
-            command::routes(gate.clone(), dispatch),
+            Some(command::routes(gate.clone(), dispatch)),
         )
         .with_context(|| format!("cannot listen on {http}"))?;
         eprintln!(
@@ -430,6 +462,20 @@ fn cmd_play(input: PathBuf, speed: f64, bus: BusOpts) -> anyhow::Result<()> {
 
 #[derive(clap::Args)]
 #[cfg(feature = "zenoh")]
+struct HttpLimits {
+    /// Open HTTP connections in all (more are closed at once).
+    #[arg(long, default_value_t = 512)]
+    max_connections: usize,
+    /// Open HTTP connections from one client address.
+    #[arg(long, default_value_t = 128)]
+    max_per_ip: usize,
+    /// Live event streams (pages beyond fall back to polling).
+    #[arg(long, default_value_t = 64)]
+    max_streams: usize,
+}
+
+#[derive(clap::Args)]
+#[cfg(feature = "zenoh")]
 struct CommandOpts {
     /// Code that unlocks the commands (estimator selection, worker reset); without it the
     /// monitor stays read-only. Prefer the environment variable (not shown by `ps`).
@@ -438,6 +484,43 @@ struct CommandOpts {
     /// Reply timeout of a command, ms.
     #[arg(long, default_value_t = 2000)]
     command_timeout_ms: u64,
+}
+
+#[cfg(feature = "zenoh")]
+fn cmd_foxglove(
+    listen: String,
+    keys: Option<String>,
+    max_clients: usize,
+    bus: BusOpts,
+) -> anyhow::Result<()> {
+    let rt = tokio::runtime::Runtime::new()?;
+    rt.block_on(async move {
+        let b = common::bus::Bus::open(&bus.bus).await?;
+        let keys = keys.unwrap_or_else(|| format!("uavnav/{}/**", b.keys().vehicle()));
+        let opts = ground_station::foxglove::Options {
+            max_clients,
+            ..Default::default()
+        };
+        let srv = ground_station::foxglove::serve(b.session(), &keys, &listen, opts).await?;
+        eprintln!(
+            "foxglove websocket on ws://{} serving {keys} (Ctrl-C to stop)",
+            srv.addr
+        );
+        common::bus::shutdown_signal().await;
+        let st = &srv.stats;
+        let n = |a: &std::sync::atomic::AtomicU64| a.load(std::sync::atomic::Ordering::Relaxed);
+        eprintln!(
+            "served {} samples as {} messages ({} untranslatable, {} lost by slow clients, {} connections refused)",
+            n(&st.samples),
+            n(&st.sent),
+            n(&st.untranslatable),
+            n(&st.lagged),
+            n(&st.refused)
+        );
+        drop(srv);
+        let _ = b.session().close().await;
+        anyhow::Ok(())
+    })
 }
 
 #[derive(clap::Args)]
@@ -585,11 +668,19 @@ fn main() -> anyhow::Result<()> {
         #[cfg(feature = "zenoh")]
         Cmd::Monitor {
             http,
+            limits,
             commands,
             bus,
-        } => cmd_monitor(http, commands, bus),
+        } => cmd_monitor(http, limits, commands, bus),
         #[cfg(feature = "zenoh")]
         Cmd::Tui { commands, bus } => cmd_tui(commands, bus),
+        #[cfg(feature = "zenoh")]
+        Cmd::Foxglove {
+            listen,
+            keys,
+            max_clients,
+            bus,
+        } => cmd_foxglove(listen, keys, max_clients, bus),
         Cmd::UlogToReplay { input, out, truth } => cmd_ulog(input, out, &truth),
         Cmd::McapToReplay {
             input,

@@ -6,12 +6,14 @@
 //! presses into [`Action`]s; the binary runs the loop (crossterm events, Zenoh
 //! subscriptions, commands through [`crate::command`]).
 //!
-//! Screen: a title line with the command state (read-only or unlocked); the nodes with
-//! health, heartbeat rate, age of the last heartbeat, loss and their link counters; the
-//! estimators side by side (the selected one marked) with status, attitude, height,
-//! speed and the innovation test ratios (above 1 = rejected, highlighted); the selected
-//! solution as a text artificial horizon with roll, pitch, heading, altitude and speeds;
-//! GNSS fix, satellites and DOP; the track; and a key help / status line.
+//! Screen: a title line with the command state (read-only or unlocked), UTC and flight
+//! time; the active alarms; the nodes with health, heartbeat rate (counted over a
+//! window), age of the last heartbeat, loss and their link counters; the estimators side
+//! by side (the selected one marked) with status (`STALE` in red once their data is
+//! older than the timeout), attitude, height, speed and the innovation test ratios
+//! (above 1 = rejected, highlighted); the selected solution as a text artificial horizon
+//! with roll, pitch, heading, altitude and speeds; its position, σ and MSL height; GNSS
+//! fix, satellites and DOP; the track; and a key help / status line.
 
 use ratatui::layout::{Constraint, Layout, Rect};
 use ratatui::style::{Color, Modifier, Style};
@@ -148,8 +150,12 @@ fn num(v: &Value, digits: usize) -> String {
 
 fn health_style(h: &str) -> Style {
     match h {
-        "ok" => Style::default().fg(Color::Green),
-        "starting" | "degraded" | "stale" => Style::default().fg(Color::Yellow),
+        "ok" | "Valid" => Style::default().fg(Color::Green),
+        "starting" | "degraded" | "Aligning" | "Degraded" => Style::default().fg(Color::Yellow),
+        "stale" | "gone" | "STALE" => Style::default()
+            .fg(Color::White)
+            .bg(Color::Red)
+            .add_modifier(Modifier::BOLD),
         _ => Style::default().fg(Color::Red),
     }
 }
@@ -173,27 +179,136 @@ fn ratio_cell(v: &Value) -> Cell<'static> {
 /// Draw one frame of the terminal monitor. `gate` is
 /// [`crate::command::CommandGate::to_json`].
 pub fn draw(f: &mut Frame, snap: &Value, gate: &Value, view: &View) {
-    let [title, nodes, ests, bottom, keys] = Layout::vertical([
+    let [title, alarms, nodes, ests, bottom, keys] = Layout::vertical([
         Constraint::Length(1),
+        Constraint::Length(alarms_height(snap)),
         Constraint::Length(nodes_height(snap)),
         Constraint::Length(ests_height(snap)),
         Constraint::Min(8),
         Constraint::Length(2),
     ])
     .areas(f.area());
-    draw_title(f, title, gate, view);
+    draw_title(f, title, snap, gate, view);
+    draw_alarms(f, alarms, snap);
     draw_nodes(f, nodes, snap);
     draw_estimators(f, ests, snap, view);
-    let [att, gnss, track] = Layout::horizontal([
-        Constraint::Percentage(45),
-        Constraint::Percentage(30),
-        Constraint::Percentage(25),
+    let [att, pos, gnss, track] = Layout::horizontal([
+        Constraint::Percentage(34),
+        Constraint::Percentage(24),
+        Constraint::Percentage(22),
+        Constraint::Percentage(20),
     ])
     .areas(bottom);
     draw_attitude(f, att, &snap["selected"]);
+    draw_position(f, pos, snap);
     draw_gnss(f, gnss, snap);
     draw_track(f, track, snap);
     draw_keys(f, keys, gate, view);
+}
+
+fn alarms_height(snap: &Value) -> u16 {
+    (arr(&snap["alarms"]["active"]).len().max(1) as u16 + 2).min(8)
+}
+
+fn level_style(l: &str) -> Style {
+    match l {
+        "critical" => Style::default()
+            .fg(Color::White)
+            .bg(Color::Red)
+            .add_modifier(Modifier::BOLD),
+        "warning" => Style::default().fg(Color::Yellow),
+        _ => Style::default(),
+    }
+}
+
+fn draw_alarms(f: &mut Frame, a: Rect, snap: &Value) {
+    let act = arr(&snap["alarms"]["active"]);
+    let lines: Vec<Line> = if act.is_empty() {
+        vec![Line::from("none")]
+    } else {
+        act.iter()
+            .map(|x| {
+                let l = x["level"].as_str().unwrap_or("?");
+                Line::from(vec![
+                    Span::styled(format!(" {} ", l.to_uppercase()), level_style(l)),
+                    Span::raw(format!(" {}", x["text"].as_str().unwrap_or(""))),
+                ])
+            })
+            .collect()
+    };
+    f.render_widget(
+        Paragraph::new(lines).block(
+            Block::default()
+                .borders(Borders::ALL)
+                .title(format!(" alarms · {} active ", act.len())),
+        ),
+        a,
+    );
+}
+
+/// `h:mm:ss` of seconds.
+fn hms(s: f64) -> String {
+    let s = s.max(0.0) as u64;
+    format!("{}:{:02}:{:02}", s / 3600, s / 60 % 60, s % 60)
+}
+
+/// UTC of ms since 1970, `YYYY-MM-DD hh:mm:ss`.
+fn utc_text(ms: i64) -> String {
+    let u = common::msg::UtcTime::from_unix_us(ms.saturating_mul(1000));
+    format!(
+        "{:04}-{:02}-{:02} {:02}:{:02}:{:02}",
+        u.year, u.month, u.day, u.hour, u.minute, u.second
+    )
+}
+
+fn lat_lon(v: &Value, pos: char, neg: char) -> String {
+    v.as_f64().map_or("—".into(), |x| {
+        format!("{:.7}° {}", x.abs(), if x >= 0.0 { pos } else { neg })
+    })
+}
+
+fn draw_position(f: &mut Frame, a: Rect, snap: &Value) {
+    let s = &snap["selected"];
+    let t = &snap["time"];
+    let mut text = vec![
+        Line::from(format!(
+            "UTC {} ({})",
+            t["utc_unix_ms"].as_i64().map_or("—".into(), utc_text),
+            t["utc_source"].as_str().unwrap_or("?")
+        )),
+        Line::from(format!(
+            "flight {} ({})",
+            t["flight"]["flight_s"].as_f64().map_or("—".into(), hms),
+            t["flight"]["state"].as_str().unwrap_or("?")
+        )),
+    ];
+    if s.is_object() {
+        let sa = &s["sigma_att_deg"];
+        text.extend([
+            Line::from(format!("lat  {}", lat_lon(&s["lat_deg"], 'N', 'S'))),
+            Line::from(format!("lon  {}", lat_lon(&s["lon_deg"], 'E', 'W'))),
+            Line::from(format!(
+                "MSL  {}",
+                s["h_msl_m"]
+                    .as_f64()
+                    .map_or("— (no geoid in GNSS)".into(), |h| format!("{h:.1} m"))
+            )),
+            Line::from(format!(
+                "σ h {} v {} m",
+                num(&s["sigma_h_m"], 2),
+                num(&s["sigma_v_m"], 2)
+            )),
+            Line::from(format!(
+                "σ yaw {}° vel {} m/s",
+                num(&sa[2], 2),
+                num(&s["sigma_vel_mps"], 2)
+            )),
+        ]);
+    }
+    f.render_widget(
+        Paragraph::new(text).block(Block::default().borders(Borders::ALL).title(" position ")),
+        a,
+    );
 }
 
 fn nodes_height(snap: &Value) -> u16 {
@@ -204,7 +319,7 @@ fn ests_height(snap: &Value) -> u16 {
     (arr(&snap["estimators"]).len().max(1) as u16 + 3).min(10)
 }
 
-fn draw_title(f: &mut Frame, a: Rect, gate: &Value, view: &View) {
+fn draw_title(f: &mut Frame, a: Rect, snap: &Value, gate: &Value, view: &View) {
     let state = if gate["unlocked"].as_bool() == Some(true) {
         Span::styled(
             format!(
@@ -234,6 +349,15 @@ fn draw_title(f: &mut Frame, a: Rect, gate: &Value, view: &View) {
                 Style::default().add_modifier(Modifier::BOLD),
             ),
             state,
+            Span::raw(format!(
+                "  {} UTC · flight {}",
+                snap["time"]["utc_unix_ms"]
+                    .as_i64()
+                    .map_or("—".into(), utc_text),
+                snap["time"]["flight"]["flight_s"]
+                    .as_f64()
+                    .map_or("—".into(), hms)
+            )),
         ])),
         a,
     );
@@ -261,7 +385,7 @@ fn draw_nodes(f: &mut Frame, a: Rect, snap: &Value) {
             Row::new(vec![
                 Cell::from(n["name"].as_str().unwrap_or("?").to_string()),
                 Cell::from(n["role"].as_str().unwrap_or("—").to_string()),
-                Cell::from(h.to_string()).style(health_style(h)),
+                Cell::from(h.to_uppercase()).style(health_style(h)),
                 Cell::from(num(&hb["rate_hz"], 1)),
                 Cell::from(num(&hb["age_ms"], 0)),
                 Cell::from(
@@ -329,7 +453,10 @@ fn draw_estimators(f: &mut Frame, a: Rect, snap: &Value, view: &View) {
             let row = Row::new(vec![
                 Cell::from(format!("{mark}{}", e["id"].as_str().unwrap_or("?"))),
                 Cell::from(e["variant"].as_str().unwrap_or("—").to_string()),
-                Cell::from(e["status"].as_str().unwrap_or("—").to_string()),
+                {
+                    let st = e["status"].as_str().unwrap_or("—");
+                    Cell::from(st.to_string()).style(health_style(st))
+                },
                 Cell::from(num(&st["rate_hz"], 0)),
                 Cell::from(num(&st["age_ms"], 0)),
                 Cell::from(
@@ -493,7 +620,13 @@ fn draw_attitude(f: &mut Frame, a: Rect, s: &Value) {
             "climb   {:>7.1} m/s",
             s["climb_mps"].as_f64().unwrap_or(0.0)
         )),
-        Line::from(format!("status  {}", s["status"].as_str().unwrap_or("?"))),
+        Line::from(vec![
+            Span::raw("status  "),
+            Span::styled(
+                s["status"].as_str().unwrap_or("?").to_string(),
+                health_style(s["status"].as_str().unwrap_or("?")),
+            ),
+        ]),
     ];
     f.render_widget(Paragraph::new(text), nums);
 }
@@ -740,10 +873,11 @@ mod tests {
         eprintln!("{text}");
         assert!(line_with(&lines, "uavnav ground station").contains("READ-ONLY"));
         assert!(text.contains("u unlock commands"), "{text}");
-        // Nodes: health, heartbeat rate 20 Hz, the lost heartbeat, link counters.
+        // Nodes: health, heartbeat rate (20 heartbeats 50 ms apart, counted over the
+        // 1 s since the first: 19 Hz), the lost heartbeat, link counters.
         let sensors = line_with(&lines, "sensors");
-        assert!(sensors.contains("SensorPublisher") && sensors.contains("ok"));
-        assert!(sensors.contains("20.0"), "{sensors}");
+        assert!(sensors.contains("SensorPublisher") && sensors.contains("OK"));
+        assert!(sensors.contains("19.0"), "{sensors}");
         assert!(
             sensors.contains("ok 5000 crc 3 lost 7 resync 2 reconn 1"),
             "{sensors}"

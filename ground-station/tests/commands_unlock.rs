@@ -24,7 +24,7 @@ fn http(addr: std::net::SocketAddr, method: &str, path: &str, body: &Value) -> (
     let mut c = TcpStream::connect(addr).unwrap();
     write!(
         c,
-        "{method} {path} HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\nContent-Length: {}\r\n\r\n{b}",
+        "{method} {path} HTTP/1.1\r\nHost: x\r\nConnection: close\r\nContent-Type: application/json\r\nContent-Length: {}\r\n\r\n{b}",
         b.len()
     )
     .unwrap();

@@ -125,7 +125,11 @@ fn err<T>(s: impl Into<String>) -> Result<T, ParseError> {
     Err(ParseError(s.into()))
 }
 
-/// Highest streaming / NMEA rate accepted, Hz (a 115200-baud line carries about 11 kB/s).
+/// Highest `stream` / `nmea` rate the parser accepts, Hz. A line of B baud (8N1) carries
+/// B/10 bytes/s — 11 520 at 115 200, 960 at 9600 — so what really fits is set by the
+/// bytes of each epoch: `nmea on` is further limited to what the port's baud rate carries
+/// for the enabled sentences ([`crate::nmea_out::NmeaConfig::max_rate_hz`]: ~19 Hz at
+/// 115 200 and ~1.6 Hz at 9600 with every sentence).
 pub const MAX_RATE_HZ: f64 = 50.0;
 
 fn rate(word: Option<&str>, usage: &str) -> Result<f64, ParseError> {
@@ -195,7 +199,7 @@ pub const USAGE: &[(&str, &str, &str)] = &[
     (
         "nmea",
         "nmea on [RATE_HZ] | nmea off",
-        "NMEA 0183 output mode (GGA, RMC, VTG, HDT, PUAVATT)",
+        "NMEA 0183 output (PSRFEPE RMC VTG GSA ZDA PASHR HDT GST GGA XDR PUAVATT; rate limited by the baud rate)",
     ),
     ("unlock", "unlock CODE", "enter service mode"),
     ("lock", "lock", "leave service mode"),

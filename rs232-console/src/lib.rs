@@ -8,7 +8,7 @@
 //!
 //! Layers: [`line`] (bounded line assembly from raw bytes), [`command`] (parsing),
 //! [`session`] (the console state machine over a [`unit::Unit`]), [`nmea_out`]
-//! (sentences), [`coverage`] (calibration capture coverage), [`port`] (the serial port
+//! (sentences), [`nmea_stream`] (epoch timing), [`utc`] (leap seconds), [`coverage`] (calibration capture coverage), [`port`] (the serial port
 //! loop that survives unplugging), and, with feature `zenoh`, [`live`] (the unit as seen
 //! over the Zenoh pipeline).
 #![warn(missing_docs)]
@@ -19,6 +19,8 @@ pub mod line;
 #[cfg(feature = "zenoh")]
 pub mod live;
 pub mod nmea_out;
+pub mod nmea_stream;
 pub mod port;
 pub mod session;
 pub mod unit;
+pub mod utc;

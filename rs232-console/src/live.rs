@@ -83,9 +83,14 @@ impl Capture {
     }
 }
 
+/// Selected solutions kept for interpolating the NMEA epochs (at least 1 s at 400 Hz).
+const HISTORY: usize = 400;
+
 #[derive(Default)]
 struct State {
     selected: Option<(SelectedNav, Instant)>,
+    /// Recent selected solutions, oldest first.
+    history: VecDeque<NavState>,
     navs: BTreeMap<String, (NavState, Instant)>,
     beats: BTreeMap<String, (Heartbeat, Instant)>,
     alive: BTreeMap<String, bool>,
@@ -129,7 +134,17 @@ impl LiveUnit {
         let st = state.clone();
         let (s, r) = bus
             .subscribe::<SelectedNav, _>(&k.nav_selected(), move |m| {
-                lock(&st).selected = Some((m.msg, m.at));
+                let mut g = lock(&st);
+                // A solution older than the newest one (another estimator after a
+                // switch, a reset) restarts the history so it stays in time order.
+                if g.history.back().is_some_and(|b| b.t_us >= m.msg.nav.t_us) {
+                    g.history.clear();
+                }
+                if g.history.len() >= HISTORY {
+                    g.history.pop_front();
+                }
+                g.history.push_back(m.msg.nav.clone());
+                g.selected = Some((m.msg, m.at));
             })
             .await?;
         subs.push(Box::new(s));
@@ -266,6 +281,12 @@ impl LiveUnit {
         }
     }
 
+    /// The subscriptions' counters: messages accepted and refused, for the heartbeat's
+    /// `msgs_in` and `msgs_rejected`.
+    pub fn reject_stats(&self) -> Vec<Arc<RejectStats>> {
+        self.rejects.clone()
+    }
+
     fn check_estimator(&self, id: &str) -> Result<(), UnitError> {
         if lock(&self.state).navs.contains_key(id) {
             Ok(())
@@ -299,6 +320,28 @@ fn flatten(prefix: &str, v: &Value, out: &mut Vec<(String, String)>) {
 }
 
 impl Unit for LiveUnit {
+    fn latest_selected(&self) -> Option<(NavState, f64)> {
+        let g = lock(&self.state);
+        g.selected
+            .as_ref()
+            .map(|(s, t)| (s.nav.clone(), t.elapsed().as_secs_f64()))
+    }
+
+    fn latest_gnss(&self) -> Option<(GnssFix, f64)> {
+        lock(&self.state)
+            .gnss
+            .map(|(f, t)| (f, t.elapsed().as_secs_f64()))
+    }
+
+    fn selected_around(&self, t_us: u64) -> (Option<NavState>, Option<NavState>) {
+        let g = lock(&self.state);
+        let i = g.history.partition_point(|n| n.t_us <= t_us);
+        (
+            i.checked_sub(1).and_then(|j| g.history.get(j).cloned()),
+            g.history.get(i).cloned(),
+        )
+    }
+
     fn snapshot(&self) -> Snapshot {
         let now = Instant::now();
         let g = lock(&self.state);

@@ -19,7 +19,8 @@ use serde_json::{json, Value};
 
 use crate::command::{self, CaptureKind, Command, Format, StreamKind, USAGE};
 use crate::line::{LineEvent, LineReader};
-use crate::nmea_out;
+use crate::nmea_out::NmeaConfig;
+use crate::nmea_stream::NmeaStream;
 use crate::unit::{CaptureProgress, Snapshot, Unit};
 use common::msg::{NavFlags, NavState, SolutionStatus};
 
@@ -36,8 +37,10 @@ pub struct SessionConfig {
     pub max_lines_per_s: u32,
     /// Version string for `version`.
     pub version: String,
-    /// NMEA talker ids.
-    pub talkers: nmea_out::Talkers,
+    /// NMEA sentences and talkers.
+    pub nmea: NmeaConfig,
+    /// Baud rate of the port (8N1): NMEA rates whose sentences do not fit are refused.
+    pub baud: u32,
     /// A solution older than this is reported as stale, s.
     pub stale_after_s: f64,
 }
@@ -50,7 +53,8 @@ impl Default for SessionConfig {
             max_line: crate::line::DEFAULT_MAX_LINE,
             max_lines_per_s: 20,
             version: env!("CARGO_PKG_VERSION").into(),
-            talkers: nmea_out::Talkers::default(),
+            nmea: NmeaConfig::default(),
+            baud: 115_200,
             stale_after_s: 0.5,
         }
     }
@@ -90,7 +94,7 @@ pub struct Session {
     failed_unlocks: u32,
     unlock_blocked_until: Option<Instant>,
     stream: Option<(StreamKind, Periodic)>,
-    nmea: Option<Periodic>,
+    nmea: Option<NmeaStream>,
     window_start: Instant,
     window_lines: u32,
     flood_reported: bool,
@@ -131,12 +135,26 @@ impl Session {
         self.service_until.is_some_and(|t| now < t)
     }
 
-    /// Greeting written when the port opens.
+    /// Greeting written when the port opens (ASCII); none in NMEA mode, where a listener
+    /// expects sentences only.
     pub fn banner(&self) -> Vec<String> {
+        if self.nmea.is_some() {
+            return Vec::new();
+        }
         vec![format!(
-            "uavnav rs232-console {} — type `help`\r\n",
+            "uavnav rs232-console {} - type `help`\r\n",
             self.cfg.version
         )]
+    }
+
+    /// True while NMEA output is on.
+    pub fn nmea_on(&self) -> bool {
+        self.nmea.is_some()
+    }
+
+    /// The NMEA stream, while on (its counters).
+    pub fn nmea_stream(&self) -> Option<&NmeaStream> {
+        self.nmea.as_ref()
     }
 
     fn error(&mut self, msg: &str) -> String {
@@ -337,15 +355,27 @@ impl Session {
                 let name = if f == Format::Json { "json" } else { "human" };
                 self.ok_text("format", format!("format {name}"), json!({"format": name}))
             }
-            Command::Nmea(Some(r)) => {
-                self.nmea = Some(Periodic::new(r, now));
-                self.stream = None;
-                self.ok_text(
-                    "nmea",
-                    format!("NMEA output at {r} Hz (`nmea off` to stop)"),
-                    json!({"nmea": "on", "rate_hz": r}),
-                )
-            }
+            Command::Nmea(Some(r)) => match self.cfg.nmea.check_rate(r, self.cfg.baud) {
+                Err(e) => self.error(&e),
+                Ok(()) => {
+                    self.nmea = Some(NmeaStream::new(
+                        r,
+                        self.cfg.nmea.clone(),
+                        self.cfg.stale_after_s,
+                        now,
+                    ));
+                    self.stream = None;
+                    let names: Vec<_> = self.cfg.nmea.sentences.iter().map(|s| s.name()).collect();
+                    self.ok_text(
+                        "nmea",
+                        format!(
+                            "NMEA output at {r} Hz: {} (`nmea off` to stop)",
+                            names.join(",")
+                        ),
+                        json!({"nmea": "on", "rate_hz": r, "sentences": names}),
+                    )
+                }
+            },
             Command::Nmea(None) => {
                 self.nmea = None;
                 self.ok_text("nmea", "NMEA output off".into(), json!({"nmea": "off"}))
@@ -388,17 +418,8 @@ impl Session {
     /// Periodic output; call often (every few ms).
     pub fn tick(&mut self, unit: &mut dyn Unit, now: Instant) -> Vec<String> {
         let mut out = Vec::new();
-        if self.nmea.as_mut().is_some_and(|p| p.due(now)) {
-            let snap = unit.snapshot();
-            if let Some((sel, age)) = &snap.selected {
-                if *age <= self.cfg.stale_after_s {
-                    out.extend(nmea_out::epoch(
-                        &sel.nav,
-                        snap.last_gnss.as_ref().map(|g| &g.0),
-                        &self.cfg.talkers,
-                    ));
-                }
-            }
+        if let Some(n) = self.nmea.as_mut() {
+            out.extend(n.poll(unit, now));
         }
         let due = self
             .stream
@@ -451,16 +472,17 @@ impl Session {
         out
     }
 
-    fn nav_line(&self, n: &NavState, age: f64) -> String {
+    fn nav_line(&self, n: &NavState, age: f64, msl: Option<f64>) -> String {
         let stale = if age > self.cfg.stale_after_s {
             format!(" STALE {age:.1}s")
         } else {
             String::new()
         };
         format!(
-            "nav {} [{}] {:?}{stale} t={:.3}s att r{:+.2} p{:+.2} y{:06.2} deg  pos {:.7} {:.7} h{:.1}m  vel N{:+.2} E{:+.2} D{:+.2} m/s  1σ pos {:.1}m vel {:.2}m/s att {:.2}deg",
+            "nav {} [{}] {:?}{stale} t={:.3}s att r{:+.2} p{:+.2} y{:06.2} deg  pos {:.7} {:.7} h{:.1}m ellipsoid{}  vel N{:+.2} E{:+.2} D{:+.2} m/s  1σ pos {:.1}m vel {:.2}m/s att {:.2}deg",
             n.estimator_id, n.variant, n.status, n.t_us as f64 * 1e-6,
             n.roll_deg, n.pitch_deg, n.yaw_deg, n.lat_deg, n.lon_deg, n.height_m,
+            msl.map_or(String::new(), |m| format!(" ({m:.1}m MSL)")),
             n.vel_ned_mps[0], n.vel_ned_mps[1], n.vel_ned_mps[2],
             (n.sigma.pos_ned_m[0].powi(2) + n.sigma.pos_ned_m[1].powi(2)).sqrt(),
             n.sigma.vel_ned_mps[0].max(n.sigma.vel_ned_mps[1]),
@@ -474,16 +496,22 @@ impl Session {
             Some((sel, age)) => {
                 let n = &sel.nav;
                 let stale = *age > self.cfg.stale_after_s;
+                // MSL through the geoid separation of the last fix (ellipsoid − MSL).
+                let msl = s.last_gnss.as_ref().and_then(|(g, _)| {
+                    g.height_msl_m
+                        .map(|m| n.height_m - (g.height_ellipsoid_m - m))
+                });
                 let v = json!({
                     "estimator": n.estimator_id.as_str(), "variant": n.variant.as_str(),
                     "status": format!("{:?}", n.status), "stale": stale, "age_s": age,
                     "t_us": n.t_us, "roll_deg": n.roll_deg, "pitch_deg": n.pitch_deg, "yaw_deg": n.yaw_deg,
                     "lat_deg": n.lat_deg, "lon_deg": n.lon_deg, "h_m": n.height_m,
+                    "height_ellipsoid_m": n.height_m, "height_msl_m": msl,
                     "vel_ned_mps": n.vel_ned_mps, "sigma_pos_ned_m": n.sigma.pos_ned_m,
                     "sigma_vel_ned_mps": n.sigma.vel_ned_mps, "sigma_att_rad": n.sigma.att_rad,
                     "flags": n.flags.0, "switches": sel.switches, "manual": sel.manual,
                 });
-                let h = self.nav_line(n, *age);
+                let h = self.nav_line(n, *age, msl);
                 self.ok_text("nav", h, v)
             }
         }

@@ -134,6 +134,24 @@ pub trait Unit {
     ) -> Result<(), UnitError>;
     /// Progress of a running capture (0–1), or its report once finished (returned once).
     fn cal_capture_poll(&mut self) -> Option<Result<CaptureProgress, UnitError>>;
+    /// The latest selected solution and its age, s (what [`Snapshot::selected`] holds,
+    /// without building a whole snapshot).
+    fn latest_selected(&self) -> Option<(NavState, f64)> {
+        self.snapshot().selected.map(|(s, age)| (s.nav, age))
+    }
+    /// The latest GNSS fix and its age, s.
+    fn latest_gnss(&self) -> Option<(GnssFix, f64)> {
+        self.snapshot().last_gnss
+    }
+    /// From the recent selected solutions: the last one at or before sensor time `t_us`
+    /// and the first one after it (either `None` when the history does not reach there).
+    fn selected_around(&self, t_us: u64) -> (Option<NavState>, Option<NavState>) {
+        match self.latest_selected() {
+            Some((n, _)) if n.t_us <= t_us => (Some(n), None),
+            Some((n, _)) => (None, Some(n)),
+            None => (None, None),
+        }
+    }
 }
 
 /// State of a running capture.

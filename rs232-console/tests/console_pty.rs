@@ -68,6 +68,7 @@ fn commands_over_a_pty_and_replug() {
         ..PortConfig::new(link.to_str().unwrap())
     };
     let st = stop.clone();
+    let lines_out = cfg.lines_out.clone();
     let h = std::thread::spawn(move || {
         let mut u = FakeUnit::new();
         let mut s = Session::new(SessionConfig::default(), Instant::now());
@@ -83,6 +84,16 @@ fn commands_over_a_pty_and_replug() {
     p1.master.write_all(b"nmea on 5\r").unwrap();
     let out = read_until(&mut p1.master, "$PUAVATT", Duration::from_secs(5));
     assert!(out.contains("$GNGGA"), "{out}");
+    // The heartbeat's msgs_out counts what went out: at least the banner, two replies
+    // and the NMEA sentences read so far (it read 0 while 549 sentences went out).
+    let n = lines_out.load(Ordering::Relaxed);
+    assert!(
+        n >= 3 + out.matches('$').count() as u64,
+        "{n} lines counted"
+    );
+    // Sentences only in NMEA mode: the banner comes back once it is off.
+    p1.master.write_all(b"nmea off\r").unwrap();
+    read_until(&mut p1.master, "NMEA output off", Duration::from_secs(5));
     // Unplug: the device disappears.
     drop(p1);
     std::fs::remove_file(&link).unwrap();
@@ -97,4 +108,39 @@ fn commands_over_a_pty_and_replug() {
     let stats = h.join().unwrap();
     assert!(stats.opens >= 2, "{stats:?}");
     assert!(stats.disconnects >= 1, "{stats:?}");
+}
+
+#[test]
+fn a_pty_nobody_reads_drops_output_but_stays_open() {
+    let mut p = pty();
+    let stop = Arc::new(AtomicBool::new(false));
+    let cfg = PortConfig::new(&p.path);
+    let st = stop.clone();
+    let h = std::thread::spawn(move || {
+        let t0 = Instant::now();
+        let mut u = FakeUnit::new();
+        let mut s = Session::new(SessionConfig::default(), t0);
+        assert!(s.input(b"nmea on 19\r", &mut u, t0)[0].contains("NMEA output at 19 Hz"));
+        run(&cfg, &mut s, &mut u, &st)
+    });
+    // Nobody reads for 4 s: the pseudo-terminal's buffer fills and stays full.
+    std::thread::sleep(Duration::from_secs(4));
+    // Then a reader comes: NMEA flows again on the same open port.
+    let mut buf = vec![0u8; 1 << 16];
+    let t0 = Instant::now();
+    let mut drained = 0;
+    while t0.elapsed() < Duration::from_millis(500) {
+        match p.master.read(&mut buf) {
+            Ok(n) if n > 0 => drained += n,
+            _ => std::thread::sleep(Duration::from_millis(5)),
+        }
+    }
+    assert!(drained > 0);
+    let out = read_until(&mut p.master, "GGA,", Duration::from_secs(5));
+    assert!(!out.contains("type `help`"), "no banner in NMEA mode");
+    stop.store(true, Ordering::Relaxed);
+    let stats = h.join().unwrap();
+    assert_eq!(stats.disconnects, 0, "{stats:?}");
+    assert_eq!(stats.opens, 1, "{stats:?}");
+    assert!(stats.dropped_lines > 0, "{stats:?}");
 }

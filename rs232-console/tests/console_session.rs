@@ -35,6 +35,10 @@ fn help_status_nav_version() {
     assert!(st.contains("imu 500.0 Hz"));
     let n = say(&mut s, &mut u, "nav", t0);
     assert!(n.contains("r+30.00 p+2.50 y095.00"), "{n}");
+    // The height says its datum, and MSL through the fix's geoid separation (620 − 575).
+    assert!(n.contains("h620.0m ellipsoid (575.0m MSL)"), "{n}");
+    let h = say(&mut s, &mut u, "help nmea", t0);
+    assert!(h.contains("XDR") && h.contains("PASHR"), "{h}");
     assert!(say(&mut s, &mut u, "version", t0).contains("schema 1"));
     assert!(
         say(&mut s, &mut u, "frobnicate", t0).starts_with("error: unknown command `frobnicate`")
@@ -171,18 +175,36 @@ fn streams_and_nmea_at_their_rates() {
     assert!((9..=11).contains(&n), "{n} nav lines in 1 s at 10 Hz");
     say(&mut s, &mut u, "stream off", t0);
     assert!(s.tick(&mut u, t0 + Duration::from_secs(5)).is_empty());
-    say(&mut s, &mut u, "nmea on 2", t0 + Duration::from_secs(5));
+    let t5 = t0 + Duration::from_secs(5);
+    say(&mut s, &mut u, "nmea on 2", t5);
+    assert!(s.banner().is_empty(), "no banner in NMEA mode");
+    let t_nav0 = u.snap.selected.as_ref().unwrap().0.nav.t_us;
     let mut sentences = Vec::new();
-    for k in 0..1000 {
-        sentences.extend(s.tick(
-            &mut u,
-            t0 + Duration::from_secs(5) + Duration::from_millis(k),
-        ));
+    for k in 0..1000u64 {
+        // The solution advances with the clock (sensor µs = console ms).
+        u.snap.selected.as_mut().unwrap().0.nav.t_us = t_nav0 + k * 1000;
+        sentences.extend(s.tick(&mut u, t5 + Duration::from_millis(k)));
     }
-    let gga = sentences.iter().filter(|l| l.starts_with("$GNGGA")).count();
-    assert_eq!(gga, 2, "{sentences:?}");
-    assert!(sentences.iter().any(|l| l.starts_with("$HEHDT,95.0,T*")));
-    // Stale solution: no NMEA.
+    let gga: Vec<_> = sentences
+        .iter()
+        .filter(|l| l.starts_with("$GNGGA"))
+        .collect();
+    assert_eq!(gga.len(), 2, "{sentences:?}");
+    // UTC from the fix (10:20:30.000 at sensor 12.300 s), on the 2 Hz grid.
+    assert!(gga[0].starts_with("$GNGGA,102030.50,"), "{}", gga[0]);
+    // The solution at the epoch (49.8 m/s east moves it 0.03 m in the 0.7 ms between the
+    // sample and the epoch); no altitude: the fake's height is not flagged valid.
+    assert!(
+        gga[1].starts_with("$GNGGA,102031.00,5006.00000,N,01415.5999"),
+        "{}",
+        gga[1]
+    );
+    assert!(gga[1].contains(",E,1,11,0.9,,M,,M,,*"), "{}", gga[1]);
+    assert!(sentences.iter().any(|l| l.starts_with("$GNHDT,95.0,T*")));
+    assert!(sentences
+        .iter()
+        .any(|l| l.starts_with("$PASHR,102031.00,95.00,T,30.00,2.50,")));
+    // Stale solution: the console keeps sending, at the rate, with empty fields.
     u.snap.selected.as_mut().unwrap().1 = 3.0;
     let out: Vec<_> = (0..1000)
         .flat_map(|k| {
@@ -192,7 +214,40 @@ fn streams_and_nmea_at_their_rates() {
             )
         })
         .collect();
-    assert!(out.is_empty(), "{out:?}");
+    let gga: Vec<_> = out.iter().filter(|l| l.starts_with("$GNGGA")).collect();
+    // The epochs of the second without ticks come at once, then 2 a second.
+    assert!((2..=4).contains(&gga.len()), "{out:?}");
+    assert!(gga.iter().all(|l| l.contains(",,,,,0,")), "{gga:?}");
+    assert!(out
+        .iter()
+        .any(|l| l.starts_with("$GNRMC,") && l.contains(",V,,,,,,,")));
+    assert!(out.iter().all(|l| !l.contains("HDT")));
+}
+
+#[test]
+fn nmea_rate_must_fit_the_baud_rate() {
+    let t0 = Instant::now();
+    let mut u = FakeUnit::new();
+    let cfg = SessionConfig {
+        baud: 4800,
+        ..Default::default()
+    };
+    let mut s = Session::new(cfg, t0);
+    let out = say(&mut s, &mut u, "nmea on 5", t0);
+    assert!(out.starts_with("error: NMEA at 5 Hz needs"), "{out}");
+    assert!(out.contains("4800 baud carries 480 bytes/s"), "{out}");
+    assert!(!s.nmea_on());
+    let cfg = SessionConfig {
+        baud: 4800,
+        nmea: rs232_console::nmea_out::NmeaConfig {
+            sentences: rs232_console::nmea_out::NmeaConfig::parse_sentences("RMC,GGA").unwrap(),
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    let mut s = Session::new(cfg, t0);
+    let out = say(&mut s, &mut u, "nmea on 2", t0);
+    assert!(out.contains("NMEA output at 2 Hz: RMC,GGA"), "{out}");
 }
 
 #[test]

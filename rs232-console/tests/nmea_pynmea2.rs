@@ -4,7 +4,7 @@
 use std::process::Command;
 
 use common::msg::*;
-use rs232_console::nmea_out::{epoch, Talkers};
+use rs232_console::nmea_out::{epoch, Epoch, NmeaConfig};
 
 fn have_pynmea2() -> bool {
     Command::new("python3")
@@ -35,6 +35,7 @@ fn pynmea2_parses_and_matches() {
         second: 58,
         nanos: 0,
     };
+    let cfg = NmeaConfig::default();
     for k in 0..40u64 {
         let valid = k % 13 != 5;
         let lat = -60.0 + k as f64 * 3.1234567;
@@ -49,7 +50,12 @@ fn pynmea2_parses_and_matches() {
                 SolutionStatus::Invalid
             },
             flags: NavFlags(if valid {
-                NavFlags::POSITION_VALID | NavFlags::ATTITUDE_VALID | NavFlags::HEADING_VALID
+                NavFlags::POSITION_VALID
+                    | NavFlags::ATTITUDE_VALID
+                    | NavFlags::HEADING_VALID
+                    | NavFlags::VELOCITY_VALID
+                    | NavFlags::HEIGHT_VALID
+                    | NavFlags::GNSS_FUSED
             } else {
                 0
             }),
@@ -61,6 +67,11 @@ fn pynmea2_parses_and_matches() {
             roll_deg: -20.0 + k as f64,
             pitch_deg: 5.0 - k as f64 * 0.25,
             yaw_deg: (k as f64 * 17.3) % 360.0,
+            sigma: NavSigma {
+                pos_ned_m: [1.5 + 0.01 * k as f64, 1.2, 2.5],
+                att_rad: [0.002, 0.003, 0.01],
+                ..Default::default()
+            },
             ..Default::default()
         };
         let gnss = GnssFix {
@@ -71,11 +82,20 @@ fn pynmea2_parses_and_matches() {
             height_ellipsoid_m: 300.0,
             height_msl_m: Some(255.0),
             hdop: Some(1.1),
+            pdop: Some(1.9),
+            vdop: Some(1.5),
             lat_deg: lat,
             lon_deg: lon,
             ..Default::default()
         };
-        for s in epoch(&nav, Some(&gnss), &Talkers::default()) {
+        let utc = base.advanced_by_us((nav.t_us - gnss.t_us) as i64);
+        let e = Epoch {
+            utc: Some(utc),
+            nav: Some(&nav),
+            gnss: Some(&gnss),
+            first: false,
+        };
+        for s in epoch(&e, &cfg) {
             text += &s;
         }
         let speed = (vn * vn + ve * ve).sqrt();
@@ -88,7 +108,8 @@ fn pynmea2_parses_and_matches() {
             "valid": valid, "speed_mps": speed, "lat_deg": lat, "lon_deg": lon, "h_m": nav.height_m,
             "speed_kn": (speed * 3600.0 / 1852.0 * 100.0).round() / 100.0,
             "track_deg": (common::geo::wrap_360(ve.atan2(vn).to_degrees()) * 10.0).round() / 10.0,
-            "yaw_deg": (nav.yaw_deg * 10.0).round() / 10.0, "pitch_deg": nav.pitch_deg,
+            "yaw_deg": nav.yaw_deg, "pitch_deg": nav.pitch_deg, "roll_deg": nav.roll_deg,
+            "sigma_pos_ned_m": nav.sigma.pos_ned_m,
             "date": date,
         }));
     }

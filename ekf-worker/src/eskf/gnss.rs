@@ -2,13 +2,100 @@
 //! fusion with innovation gates, and the resets (PX4 EKF2 `gps_checks.cpp`,
 //! `gps_control.cpp`, `gnss_height_control.cpp`).
 
-use common::msg::GnssFix;
+use common::msg::{FixType, GnssFix};
 use nalgebra::Vector3;
 
 use super::fuse::{self, ErrVec, HRow, BH, GP, POS, TH, VEL};
 use super::{skew, Eskf, GnssMeas, Ratio, YawSource};
 use crate::estimator::InputError;
 use common::geo::CurvilinearNed as Origin;
+
+/// Why a fix was not used (counted in [`crate::estimator::GnssRefusals`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) enum Refusal {
+    Invalid,
+    No3dFix,
+    FewSatellites,
+    Dop,
+    Hacc,
+    Vacc,
+    Sacc,
+    Settling,
+    BeforeAlignment,
+    Frozen,
+    TooLate,
+    PosGate,
+    VelGate,
+}
+
+/// Accuracies (1σ horizontal position m, vertical position m, velocity m/s) assumed for
+/// a fix whose receiver reports none, by fix type: a single-point consumer receiver
+/// under open sky (u-blox M8/M9 class: 2.5 m CEP-like 1σ, vertical 1.6× horizontal,
+/// 0.5 m/s as NMEA-only receivers smooth their Doppler speed), SBAS/DGNSS, RTK float
+/// and RTK fixed. Refined from the innovations while the fixes arrive
+/// ([`AccAdapt`], `EQUATIONS.md` §15).
+pub(super) fn default_accuracy(fix: FixType) -> (f64, f64, f64) {
+    match fix {
+        FixType::Dgnss => (1.0, 1.6, 0.3),
+        FixType::RtkFloat => (0.5, 0.8, 0.2),
+        FixType::RtkFixed => (0.05, 0.1, 0.1),
+        _ => (2.5, 4.0, 0.5),
+    }
+}
+
+/// Covariance matching of the GNSS measurement noise (Mehra 1972, *Approaches to
+/// adaptive filtering*, IEEE TAC 17(5); Mohamed & Schwarz 1999, *Adaptive Kalman
+/// filtering for INS/GPS*, J. Geodesy 73, eq. 19): `R̂ = E[ν²] − H P Hᵀ` over the recent
+/// innovations, per channel (horizontal position white part, vertical position white
+/// part, velocity), used only for fixes whose receiver did not report the accuracy.
+/// Before [`AccAdapt::MIN_N`] samples, and as a floor/ceiling afterwards, the default
+/// of the fix type bounds it: `R̂ ∈ [(¼ d)², (3 d)²]`.
+#[derive(Debug, Clone, Copy, Default)]
+pub(super) struct AccAdapt {
+    /// Running means of `ν² − HPHᵀ`: horizontal white, vertical white, velocity.
+    r: [f64; 3],
+    n: [u32; 3],
+}
+
+impl AccAdapt {
+    const MIN_N: u32 = 20;
+    /// Length of the running mean, samples.
+    const WINDOW: u32 = 200;
+
+    fn update(&mut self, ch: usize, nu: f64, hph: f64) {
+        self.n[ch] = self.n[ch].saturating_add(1);
+        let a = 1.0 / f64::from(self.n[ch].min(Self::WINDOW));
+        self.r[ch] += (nu * nu - hph - self.r[ch]) * a;
+    }
+
+    fn white(&self, ch: usize, default_white_sd: f64) -> f64 {
+        let d2 = default_white_sd * default_white_sd;
+        if self.n[ch] < Self::MIN_N {
+            d2
+        } else {
+            self.r[ch].clamp(d2 / 16.0, 9.0 * d2)
+        }
+    }
+
+    /// Horizontal accuracy (total, white and correlated) for a default `d`, m.
+    pub(super) fn hacc(&self, d: f64, p: &super::EskfParams) -> f64 {
+        let gm = p.gnss_gm_h_sd * p.gnss_gm_h_sd;
+        let w = (d * d - gm).max(p.gnss_pos_noise_min.powi(2));
+        (self.white(0, w.sqrt()) + gm).sqrt()
+    }
+
+    /// Vertical accuracy for a default `d`, m.
+    pub(super) fn vacc(&self, d: f64, p: &super::EskfParams) -> f64 {
+        let gm = p.gnss_gm_v_sd * p.gnss_gm_v_sd;
+        let w = (d * d - gm).max(p.gnss_hgt_noise_min.powi(2));
+        (self.white(1, w.sqrt()) + gm).sqrt()
+    }
+
+    /// Velocity accuracy for a default `d`, m/s.
+    pub(super) fn sacc(&self, d: f64) -> f64 {
+        self.white(2, d).sqrt()
+    }
+}
 
 impl Eskf {
     fn lever_arm(&self) -> Vector3<f64> {
@@ -20,16 +107,63 @@ impl Eskf {
     }
 
     /// PX4 EKF2 GNSS quality checks (`EKF2_GPS_CHECK`): 3-D fix, satellites, DOP,
-    /// reported horizontal, vertical and speed accuracy.
-    pub(super) fn gnss_quality_ok(&self, fix: &GnssFix) -> bool {
+    /// reported horizontal, vertical and speed accuracy. A check whose input the
+    /// receiver did not report is skipped (no satellite count: `num_sv` 0 with a 3-D
+    /// fix, which no receiver computes; no DOP; no accuracy — a default per fix type is
+    /// assumed instead, [`default_accuracy`]). `Err` names the first failed check.
+    pub(super) fn gnss_quality(&self, fix: &GnssFix) -> Result<(), Refusal> {
         let p = &self.params;
         let dop = fix.pdop.or(fix.hdop);
-        fix.fix.is_3d()
-            && f64::from(fix.num_sv) >= p.gnss_min_sats
-            && dop.is_none_or(|d| d <= p.gnss_max_dop)
-            && fix.hacc_m.is_some_and(|h| h <= p.gnss_max_hacc)
-            && fix.vacc_m.is_none_or(|v| v <= p.gnss_max_vacc)
-            && fix.sacc_mps.is_none_or(|s| s <= p.gnss_max_sacc)
+        if !fix.fix.is_3d() {
+            return Err(Refusal::No3dFix);
+        }
+        if fix.num_sv != 0 && f64::from(fix.num_sv) < p.gnss_min_sats {
+            return Err(Refusal::FewSatellites);
+        }
+        if dop.is_some_and(|d| d > p.gnss_max_dop) {
+            return Err(Refusal::Dop);
+        }
+        if fix.hacc_m.is_some_and(|h| h > p.gnss_max_hacc) {
+            return Err(Refusal::Hacc);
+        }
+        if fix.vacc_m.is_some_and(|v| v > p.gnss_max_vacc) {
+            return Err(Refusal::Vacc);
+        }
+        if fix.sacc_mps.is_some_and(|s| s > p.gnss_max_sacc) {
+            return Err(Refusal::Sacc);
+        }
+        Ok(())
+    }
+
+    /// Count a refused fix under its reason.
+    pub(super) fn refuse(&mut self, why: Refusal) {
+        let r = &mut self.gnss_report.refused;
+        let c = match why {
+            Refusal::Invalid => &mut r.invalid,
+            Refusal::No3dFix => &mut r.no_3d_fix,
+            Refusal::FewSatellites => &mut r.few_satellites,
+            Refusal::Dop => &mut r.dop,
+            Refusal::Hacc => &mut r.hacc,
+            Refusal::Vacc => &mut r.vacc,
+            Refusal::Sacc => &mut r.sacc,
+            Refusal::Settling => &mut r.settling,
+            Refusal::BeforeAlignment => &mut r.before_alignment,
+            Refusal::Frozen => &mut r.frozen,
+            Refusal::TooLate => &mut r.too_late,
+            Refusal::PosGate => &mut r.pos_gate,
+            Refusal::VelGate => &mut r.vel_gate,
+        };
+        *c = c.saturating_add(1);
+    }
+
+    /// One fix updated the state.
+    fn count_used(&mut self, t_us: u64) {
+        self.gnss_report.used = self.gnss_report.used.saturating_add(1);
+        if self.gnss_report.first_use_after_s.is_none() {
+            if let Some(t0) = self.first_good_gnss_t {
+                self.gnss_report.first_use_after_s = Some(t_us.saturating_sub(t0) as f64 * 1e-6);
+            }
+        }
     }
 
     pub(super) fn accept_gnss(&mut self, fix: &GnssFix) -> Result<(), InputError> {
@@ -39,13 +173,16 @@ impl Eskf {
         let t = fix
             .t_us
             .saturating_sub((self.params.gnss_delay_s * 1e6) as u64);
+        self.gnss_report.fed = self.gnss_report.fed.saturating_add(1);
         if let Some(last) = self.last_gnss_t {
             if t == last {
+                self.refuse(Refusal::Invalid);
                 self.counters.gnss_invalid += 1;
                 self.mark_bad_input();
                 return Err(InputError::Duplicate(t));
             }
             if t < last {
+                self.refuse(Refusal::Invalid);
                 self.counters.gnss_invalid += 1;
                 self.mark_bad_input();
                 return Err(InputError::TimeBackwards {
@@ -55,9 +192,10 @@ impl Eskf {
             }
         }
         self.last_gnss_t = Some(t);
-        let ok = self.gnss_quality_ok(fix);
-        if ok {
+        let quality = self.gnss_quality(fix);
+        if quality.is_ok() {
             self.gnss_good_since.get_or_insert(t);
+            self.first_good_gnss_t.get_or_insert(t);
         } else {
             self.gnss_good_since = None;
             self.counters.gnss_quality += 1;
@@ -65,18 +203,38 @@ impl Eskf {
         let settled = self
             .gnss_good_since
             .is_some_and(|t0| (t - t0) as f64 * 1e-6 >= self.params.gnss_check_time_s);
+        if fix.num_sv == 0 {
+            self.gnss_report.nsv_unknown += 1;
+        }
+        if fix.hacc_m.is_none() {
+            self.gnss_report.hacc_unknown += 1;
+        }
+        if fix.vel_d_mps.is_none() {
+            self.gnss_report.vd_unknown += 1;
+        }
+        if let Err(why) = quality {
+            self.refuse(why);
+            return Ok(());
+        }
+        if !settled {
+            self.refuse(Refusal::Settling);
+            return Ok(());
+        }
         if !self.aligned {
+            self.refuse(Refusal::BeforeAlignment);
             return Ok(());
         }
         if t + 1_000_000 < self.t_filter_us {
             // Older than anything the horizon can still use.
             self.counters.gnss_late += 1;
+            self.refuse(Refusal::TooLate);
             return Ok(());
         }
         if t < self.t_filter_us {
             self.counters.gnss_late += 1;
         }
-        let p = &self.params;
+        let (dh, dv, ds) = default_accuracy(fix.fix);
+        let a = &self.acc_adapt;
         let m = GnssMeas {
             t_us: t,
             lat_deg: fix.lat_deg,
@@ -89,14 +247,19 @@ impl Eskf {
             vel_d: fix.vel_d_mps,
             hacc: fix
                 .hacc_m
-                .unwrap_or(p.gnss_max_hacc)
-                .max(p.gnss_pos_noise_min),
+                .unwrap_or_else(|| a.hacc(dh, &self.params))
+                .max(self.params.gnss_pos_noise_min),
             vacc: fix
                 .vacc_m
-                .unwrap_or(2.0 * fix.hacc_m.unwrap_or(p.gnss_max_hacc))
-                .max(p.gnss_hgt_noise_min),
-            sacc: fix.sacc_mps.unwrap_or(0.5).max(p.gnss_vel_noise_min),
-            usable: ok && settled,
+                .unwrap_or_else(|| a.vacc(dv, &self.params))
+                .max(self.params.gnss_hgt_noise_min),
+            sacc: fix
+                .sacc_mps
+                .unwrap_or_else(|| a.sacc(ds))
+                .max(self.params.gnss_vel_noise_min),
+            hacc_known: fix.hacc_m.is_some(),
+            vacc_known: fix.vacc_m.is_some(),
+            sacc_known: fix.sacc_mps.is_some(),
         };
         if self.gnss_buf.push(m) {
             self.counters.buffer_overflow += 1;
@@ -145,7 +308,9 @@ impl Eskf {
 
     /// Reset position (and velocity if given) to a GNSS fix; the barometer offset is
     /// shifted so that the barometer stays consistent with the new height.
-    fn reset_to_gnss(&mut self, m: &GnssMeas, vel: Option<Vector3<f64>>) {
+    /// `counted`: a reset of the state (counted in [`common::msg::ResetCounters`]), not
+    /// the position hold while the heading is unknown.
+    fn reset_to_gnss(&mut self, m: &GnssMeas, vel: Option<Vector3<f64>>, counted: bool) {
         let z = Vector3::from(self.origin.to_ned(m.lat_deg, m.lon_deg, m.h_m));
         let rl = self.x.q * self.lever_arm();
         let old_h = self.origin.h0_m() - self.x.p.z;
@@ -154,17 +319,18 @@ impl Eskf {
         self.x.bh += old_h - new_h;
         self.x.eg = Vector3::zeros();
         self.reset_pos_cov(m);
-        self.resets.pos_ne = self.resets.pos_ne.wrapping_add(1);
-        self.resets.pos_d = self.resets.pos_d.wrapping_add(1);
+        let k = u16::from(counted);
+        self.resets.pos_ne = self.resets.pos_ne.wrapping_add(k);
+        self.resets.pos_d = self.resets.pos_d.wrapping_add(k);
         if let Some(v) = vel {
             self.x.v.x = v.x;
             self.x.v.y = v.y;
             fuse::reset_block(&mut self.p, VEL, 2, m.sacc * m.sacc);
-            self.resets.vel_ne = self.resets.vel_ne.wrapping_add(1);
+            self.resets.vel_ne = self.resets.vel_ne.wrapping_add(k);
             if m.vel_d.is_some() {
                 self.x.v.z = v.z;
                 fuse::reset_block(&mut self.p, VEL + 2, 1, m.sacc * m.sacc);
-                self.resets.vel_d = self.resets.vel_d.wrapping_add(1);
+                self.resets.vel_d = self.resets.vel_d.wrapping_add(k);
             }
             self.t_gnss_vel_fused = Some(m.t_us);
         }
@@ -175,11 +341,47 @@ impl Eskf {
         self.dirty = true;
     }
 
+    /// Heading from the GNSS velocity while the heading is unknown (no magnetometer):
+    /// the yaw estimator bank once its spread is small (`EQUATIONS.md` §14), else — after
+    /// `gnss_yaw_course_s` of steady motion above `gnss_yaw_min_speed` without a
+    /// converged bank (a straight run gives it nothing to see) — the course over
+    /// ground, with a σ that covers a fixed-wing's crab angle.
+    fn gnss_yaw_alignment(&mut self, m: &GnssMeas, v: &Vector3<f64>) -> bool {
+        let speed = v.xy().norm();
+        if speed >= self.params.gnss_yaw_min_speed {
+            self.moving_since.get_or_insert(m.t_us);
+        } else {
+            self.moving_since = None;
+        }
+        if let Some((yaw, var)) = self.gsf.yaw() {
+            if var.sqrt() < self.params.gsf_yaw_max_sd_deg.to_radians() {
+                if !self.static_aligned {
+                    // Levelled in motion (a turn tilts the mean specific force): the
+                    // bank's references have levelled with the centripetal part removed
+                    // since; take their tilt with a σ that covers their residual.
+                    if let Some((roll, pitch)) = self.gsf.tilt() {
+                        self.reset_tilt(roll, pitch, 3f64.to_radians());
+                    }
+                }
+                self.reset_yaw(yaw, var.sqrt().max(2f64.to_radians()));
+                self.yaw_source = YawSource::Gnss;
+                self.gsf_resets = self.gsf_resets.saturating_add(1);
+                return true;
+            }
+        }
+        let steady = self
+            .moving_since
+            .is_some_and(|t0| (m.t_us - t0) as f64 * 1e-6 >= self.params.gnss_yaw_course_s);
+        if steady {
+            self.reset_yaw(v.y.atan2(v.x), 20f64.to_radians());
+            self.yaw_source = YawSource::Gnss;
+            return true;
+        }
+        false
+    }
+
     /// Fuse one GNSS fix at its time of validity (the filter is at that time).
     pub(super) fn fuse_gnss(&mut self, m: &GnssMeas) {
-        if !m.usable {
-            return;
-        }
         // Frozen receiver output: the same position and velocity again while moving
         // (or for ten fixes in a row).
         let frozen = self.gnss_prev.is_some_and(|p| {
@@ -194,12 +396,19 @@ impl Eskf {
         let moving = self.x.v.xy().norm() > 1.0;
         if self.frozen_run > 0 && (moving || self.frozen_run >= 10) {
             self.counters.gnss_frozen += 1;
+            self.refuse(Refusal::Frozen);
             self.t_gnss_rejected = Some(m.t_us);
             return;
         }
+        // Unknown vertical velocity: horizontal only (the vertical state is kept).
         let vel = m
             .vel_ne
             .map(|ne| Vector3::new(ne[0], ne[1], m.vel_d.unwrap_or(self.x.v.z)));
+        if let Some(v) = vel {
+            if self.gsf.is_running() {
+                self.gsf.fuse_velocity(m.t_us, &v, m.sacc);
+            }
+        }
         if !self.origin_set {
             let h_old = self.origin.h0_m() - self.x.p.z;
             self.origin = Origin::new(m.lat_deg, m.lon_deg, m.h_m);
@@ -209,20 +418,19 @@ impl Eskf {
             self.update_env();
         }
         if self.yaw_source == YawSource::None {
-            // In-flight heading alignment from the GNSS velocity direction (course).
-            if let Some(v) = vel {
-                if v.xy().norm() >= self.params.gnss_yaw_min_speed {
-                    self.reset_yaw(v.y.atan2(v.x), 15f64.to_radians());
-                    self.yaw_source = YawSource::Gnss;
-                    self.reset_to_gnss(m, Some(v));
-                    self.need_gnss_reset = false;
-                }
-            }
+            let aligned = vel.is_some_and(|v| self.gnss_yaw_alignment(m, &v));
+            // Heading aligned now: position and velocity reset to the fix (counted);
+            // still unknown: position and velocity held at the fix (the state follows
+            // the receiver with its σ, the attitude is left alone).
+            self.reset_to_gnss(m, vel, aligned);
+            self.need_gnss_reset = false;
+            self.count_used(m.t_us);
             return;
         }
         if self.need_gnss_reset {
-            self.reset_to_gnss(m, vel);
+            self.reset_to_gnss(m, vel, true);
             self.need_gnss_reset = false;
+            self.count_used(m.t_us);
             return;
         }
 
@@ -255,8 +463,17 @@ impl Eskf {
         let mut rat_p = [0.0; 3];
         for (i, rp) in rat_p.iter_mut().enumerate() {
             let h = row(POS, i, &h_th_p);
+            let hph = h.quad(&self.p);
             let s = fuse::innovation_variance(&self.p, &h, r_p[i]);
             *rp = fuse::test_ratio(nu_p[i], s, self.params.gnss_pos_gate);
+            // Innovation statistics for unknown accuracies (clipped at the gate, so
+            // one outlier cannot swamp the mean).
+            let known = if i < 2 { m.hacc_known } else { m.vacc_known };
+            if !known {
+                let g = self.params.gnss_pos_gate;
+                let nu = nu_p[i].clamp(-g * s.sqrt(), g * s.sqrt());
+                self.acc_adapt.update(usize::from(i == 2), nu, hph);
+            }
         }
         let ratio_h = rat_p[0].max(rat_p[1]);
         let ratio_d = rat_p[2];
@@ -276,8 +493,14 @@ impl Eskf {
             nu_v = v - (self.x.v + vl);
             for i in 0..n_vel {
                 let h = row(VEL, i, &h_th_v);
+                let hph = h.quad(&self.p);
                 let s = fuse::innovation_variance(&self.p, &h, vel_var);
                 ratio_v = ratio_v.max(fuse::test_ratio(nu_v[i], s, self.params.gnss_vel_gate));
+                if !m.sacc_known {
+                    let g = self.params.gnss_vel_gate;
+                    let nu = nu_v[i].clamp(-g * s.sqrt(), g * s.sqrt());
+                    self.acc_adapt.update(2, nu, hph);
+                }
             }
             self.set_ratio(Ratio::GnssVel, ratio_v, m.t_us);
         }
@@ -291,28 +514,63 @@ impl Eskf {
         let timeout = self.params.gnss_reset_timeout_s;
         if !pos_ok {
             self.counters.gnss_pos_gate += 1;
+            self.refuse(Refusal::PosGate);
             self.t_gnss_rejected = Some(m.t_us);
             let since = *self.pos_reject_since.get_or_insert(m.t_us);
             if (m.t_us - since) as f64 * 1e-6 > timeout {
-                // Persistently inconsistent: trust GNSS again (PX4 EKF2 reset on timeout).
-                self.reset_to_gnss(m, if vel_ok { None } else { vel });
+                // Persistently inconsistent: trust GNSS again (PX4 EKF2 reset on
+                // timeout, `EKF2_GPS_RESET`-like, EQUATIONS.md §11).
+                self.gnss_report.timeout_resets += 1;
+                self.reset_to_gnss(m, if vel_ok { None } else { vel }, true);
+                self.count_used(m.t_us);
                 return;
             }
         } else {
             self.pos_reject_since = None;
         }
+        // Height without a barometer: persistently rejected GNSS height is reset too.
+        let baro_recent = self
+            .t_baro_fused
+            .is_some_and(|t| m.t_us.saturating_sub(t) < 2_000_000);
+        if !hgt_ok && !baro_recent {
+            let since = *self.hgt_reject_since.get_or_insert(m.t_us);
+            if (m.t_us - since) as f64 * 1e-6 > timeout {
+                self.gnss_report.timeout_resets += 1;
+                self.reset_to_gnss(m, None, true);
+                self.hgt_reject_since = None;
+                self.count_used(m.t_us);
+                return;
+            }
+        } else {
+            self.hgt_reject_since = None;
+        }
         if n_vel > 0 && !vel_ok {
             self.counters.gnss_vel_gate += 1;
+            if pos_ok {
+                self.refuse(Refusal::VelGate);
+            }
             self.t_gnss_rejected = Some(m.t_us);
             let since = *self.vel_reject_since.get_or_insert(m.t_us);
             if (m.t_us - since) as f64 * 1e-6 > timeout {
                 if let Some(v) = vel {
-                    self.x.v = v;
-                    fuse::reset_block(&mut self.p, VEL, 3, vel_var);
-                    self.resets.vel_ne = self.resets.vel_ne.wrapping_add(1);
-                    self.resets.vel_d = self.resets.vel_d.wrapping_add(1);
-                    self.vel_reject_since = None;
-                    self.dirty = true;
+                    // A wrong heading is the usual cause of persistently rejected
+                    // velocity without a magnetometer: take the yaw estimator's when it
+                    // is confident and differs (PX4 EKF2 emergency yaw reset).
+                    if self.yaw_source != YawSource::Mag {
+                        if let Some((yaw, var)) = self.gsf.yaw() {
+                            let (_, _, y0) = super::euler_from_dcm(&r);
+                            let sd = var.sqrt();
+                            if sd < self.params.gsf_yaw_max_sd_deg.to_radians()
+                                && super::wrap_pi(yaw - y0).abs() > 3.0 * sd
+                            {
+                                self.reset_yaw(yaw, sd.max(2f64.to_radians()));
+                                self.gsf_resets = self.gsf_resets.saturating_add(1);
+                            }
+                        }
+                    }
+                    self.gnss_report.timeout_resets += 1;
+                    self.reset_to_gnss(m, Some(v), true);
+                    self.count_used(m.t_us);
                 }
                 return;
             }
@@ -340,6 +598,7 @@ impl Eskf {
         }
         if vel_ok || pos_ok || hgt_ok {
             self.ever_gnss_aided = true;
+            self.count_used(m.t_us);
             self.inject(&dx);
         }
     }

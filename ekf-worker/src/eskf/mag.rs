@@ -56,6 +56,20 @@ impl Eskf {
         self.dirty = true;
     }
 
+    /// Reset roll and pitch (keeping yaw), tilt variance `sd²` on both NED horizontal
+    /// axes, cross-covariances of the attitude cleared.
+    pub(super) fn reset_tilt(&mut self, roll: f64, pitch: f64, sd: f64) {
+        let r = self.x.q.to_rotation_matrix().into_inner();
+        let (_, _, yaw) = euler_from_dcm(&r);
+        let q_new = UnitQuaternion::from_euler_angles(roll, pitch, yaw);
+        let dq = q_new * self.x.q.inverse();
+        self.x.q = q_new;
+        self.x.mn = dq * self.x.mn;
+        fuse::reset_block(&mut self.p, TH, 2, sd * sd);
+        self.resets.attitude = self.resets.attitude.wrapping_add(1);
+        self.dirty = true;
+    }
+
     /// Heading alignment from the magnetometer; sets the Earth field from the sample.
     fn mag_align(&mut self, m: &MagMeas) {
         let mc = m.m - self.x.bm;

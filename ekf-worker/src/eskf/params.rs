@@ -74,8 +74,22 @@ pub struct EskfParams {
     pub gnss_check_time_s: f64,
     /// Continuous GNSS position rejection after which position is reset to GNSS, s.
     pub gnss_reset_timeout_s: f64,
-    /// Minimum ground speed for in-flight yaw alignment from GNSS velocity, m/s.
+    /// Minimum ground speed for the course-over-ground yaw alignment, m/s.
     pub gnss_yaw_min_speed: f64,
+    /// Time at that speed without a converged yaw estimator bank after which the
+    /// heading is aligned to the course over ground (σ 20°), s.
+    pub gnss_yaw_course_s: f64,
+    /// Yaw estimator bank (EQUATIONS.md §14): the composite 1σ below which the heading
+    /// is taken from it, degrees (PX4 `EKF2_GSF_TAS`-era `EKFGSF_yaw_err_max` 15°).
+    pub gsf_yaw_max_sd_deg: f64,
+    /// Initial 1σ of the gyro bias when the alignment is not at rest, rad/s (raw MEMS
+    /// gyros: up to 5 °/s).
+    pub gyro_bias_init_sd: f64,
+    /// Initial 1σ of the accelerometer bias, m/s² (raw MEMS: up to 0.5 m/s²).
+    pub accel_bias_init_sd: f64,
+    /// Attitude is flagged valid only while GNSS velocity or position was fused within
+    /// this time (or the vehicle is at rest), s.
+    pub max_unaided_att_s: f64,
     /// GNSS antenna position in body FRD, x, m.
     pub antenna_x: f64,
     /// GNSS antenna position in body FRD, y, m.
@@ -160,8 +174,14 @@ impl Default for EskfParams {
             gnss_max_vacc: 10.0,
             gnss_max_sacc: 1.0,
             gnss_check_time_s: 2.0,
-            gnss_reset_timeout_s: 10.0,
+            // PX4 EKF2 `reset_timeout_max` (7 s).
+            gnss_reset_timeout_s: 7.0,
             gnss_yaw_min_speed: 5.0,
+            gnss_yaw_course_s: 15.0,
+            gsf_yaw_max_sd_deg: 15.0,
+            gyro_bias_init_sd: 3f64.to_radians(),
+            accel_bias_init_sd: 0.3,
+            max_unaided_att_s: 10.0,
             antenna_x: 0.0,
             antenna_y: 0.0,
             antenna_z: 0.0,
@@ -255,6 +275,11 @@ param_table! {
     gnss_check_time_s: 0.0, 60.0;
     gnss_reset_timeout_s: 1.0, 600.0;
     gnss_yaw_min_speed: 0.5, 100.0;
+    gnss_yaw_course_s: 0.0, 600.0;
+    gsf_yaw_max_sd_deg: 1.0, 90.0;
+    gyro_bias_init_sd: 1e-4, 0.2;
+    accel_bias_init_sd: 1e-3, 2.0;
+    max_unaided_att_s: 0.5, 3600.0;
     antenna_x: -50.0, 50.0;
     antenna_y: -50.0, 50.0;
     antenna_z: -50.0, 50.0;
@@ -304,6 +329,6 @@ mod tests {
         assert!(l
             .iter()
             .any(|(n, v)| n == "use_mag" && *v == ParamValue::Bool(false)));
-        assert_eq!(l.len(), 51);
+        assert_eq!(l.len(), 56);
     }
 }

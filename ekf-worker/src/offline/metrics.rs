@@ -96,6 +96,13 @@ pub struct Summary {
     pub outages: Vec<OutageResult>,
     /// Status of the last solution (0 invalid … 3 valid).
     pub final_status: Option<u8>,
+    /// How the estimator used the GNSS input: fused, refused by reason, accuracies
+    /// assumed.
+    pub gnss: Option<crate::estimator::GnssReport>,
+    /// GNSS latency (time stamp minus time of validity) that best fits the file:
+    /// the shift of the GNSS velocity increments against the estimator's IMU velocity
+    /// increments with the smallest misfit, s (`None`: not enough acceleration).
+    pub gnss_latency_fit_s: Option<f64>,
 }
 
 #[derive(Debug, Clone, Copy, Default)]
@@ -318,6 +325,8 @@ impl Accumulator {
                 })
                 .collect(),
             final_status: last.map(|s| s.status as u8),
+            gnss: None,
+            gnss_latency_fit_s: None,
         }
     }
 }
@@ -395,6 +404,49 @@ impl Summary {
             let _ = writeln!(s, "heading aligned at {t:.1} s");
         } else {
             let _ = writeln!(s, "heading never aligned");
+        }
+        if let Some(g) = &self.gnss {
+            let _ = write!(s, "GNSS: {} fixes fed, {} used", g.fed, g.used);
+            if let Some(t) = g.first_use_after_s {
+                let _ = write!(s, " (first {t:.1} s after the first good fix)");
+            }
+            let _ = writeln!(s, ", {} timeout resets", g.timeout_resets);
+            let refused: Vec<String> = g
+                .refused
+                .list()
+                .iter()
+                .filter(|(_, n)| *n > 0)
+                .map(|(k, n)| format!("{k} {n}"))
+                .collect();
+            if refused.is_empty() {
+                let _ = writeln!(s, "GNSS refused: none");
+            } else {
+                let _ = writeln!(s, "GNSS refused: {}", refused.join(", "));
+            }
+            let unknown: Vec<String> = [
+                ("accuracy", g.hacc_unknown),
+                ("vd", g.vd_unknown),
+                ("nsv", g.nsv_unknown),
+            ]
+            .iter()
+            .filter(|(_, n)| *n > 0)
+            .map(|(k, n)| format!("{k} {n}"))
+            .collect();
+            if !unknown.is_empty() {
+                let _ = write!(s, "GNSS fields unknown: {}", unknown.join(", "));
+                if let (Some(h), Some(v)) = (g.hacc_assumed_m, g.sacc_assumed_mps) {
+                    let _ = write!(s, " (assumed 1σ {h:.2} m, {v:.2} m/s from the innovations)");
+                }
+                let _ = writeln!(s);
+            }
+        }
+        match self.gnss_latency_fit_s {
+            Some(l) => {
+                let _ = writeln!(s, "GNSS latency fitting the IMU best: {:.0} ms", l * 1e3);
+            }
+            None => {
+                let _ = writeln!(s, "GNSS latency: not observable (too little acceleration)");
+            }
         }
         s
     }

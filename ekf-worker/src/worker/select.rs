@@ -151,6 +151,7 @@ pub async fn run_selector(bus: &Bus, cfg: SelectorConfig) -> Result<SelectorHand
         pending_manual: cfg.prefer.clone(),
         out,
         keys: keys.clone(),
+        name: cfg.name.clone(),
         counters: counters.clone(),
         over: over.clone(),
         rejected: Default::default(),
@@ -254,6 +255,8 @@ struct Core {
     pending_manual: Option<String>,
     out: TypedPublisher<SelectedNav>,
     keys: Keys,
+    /// Node name (the concrete `cmd/<name>/<verb>` keys replies go on).
+    name: String,
     counters: Arc<NodeCounters>,
     over: Arc<AtomicU64>,
     rejected: [Arc<bus::RejectStats>; 2],
@@ -376,7 +379,8 @@ impl Core {
                     rejected: self.rejected.iter().map(|r| r.rejected()).sum::<u64>()
                         + self.over.load(Ordering::Relaxed),
                 };
-                bus::reply_json(q, &s).map_err(|e| e.to_string())?;
+                bus::reply_json(q, &self.keys.cmd(&self.name, "status"), &s)
+                    .map_err(|e| e.to_string())?;
                 Ok(None)
             }
             "select" => {
@@ -398,7 +402,8 @@ impl Core {
                     .map_err(|e| e.to_string())?;
                 tracing::info!(manual = ?id, "selection override changed");
                 let reply = serde_json::json!({"ok": true, "selected": self.sel.selected(), "manual": self.sel.manual()});
-                bus::reply_json(q, &reply).map_err(|e| e.to_string())?;
+                bus::reply_json(q, &self.keys.cmd(&self.name, "select"), &reply)
+                    .map_err(|e| e.to_string())?;
                 Ok(o)
             }
             other => Err(format!("unknown command `{other}` (status, select)")),

@@ -50,6 +50,10 @@ pub struct Args {
     /// Simulator IMU rate, Hz (`mavlink:`: the IMU rate requested from the board).
     #[arg(long, value_name = "HZ")]
     imu_rate: Option<f64>,
+    /// UTC at the start of a `sim:` run: `now` (the current UTC, whole second) or
+    /// `YYYY-MM-DDTHH:MM:SS` (UTC).
+    #[arg(long, value_name = "UTC", default_value = "now")]
+    utc_start: String,
     /// Node name (`status/<NODE>`, `health/<NODE>`, `alive/<NODE>`).
     #[arg(long, default_value = "sensors")]
     node: String,
@@ -140,10 +144,15 @@ fn describe(c: Option<&ActiveCalibration>) -> serde_json::Value {
 }
 
 /// Answer one `cmd/<node>/calibration` query.
-fn answer_calibration(q: &zenoh::query::Query, shared: &SharedCalibration, loads: &AtomicU64) {
+fn answer_calibration(
+    q: &zenoh::query::Query,
+    key: &str,
+    shared: &SharedCalibration,
+    loads: &AtomicU64,
+) {
     let r = match common::bus::query_body(q) {
         Err(e) => reply_error(q, &e),
-        Ok(None) => reply_json(q, &describe(current(shared).as_deref())),
+        Ok(None) => reply_json(q, key, &describe(current(shared).as_deref())),
         Ok(Some(body)) => match body.get("load").and_then(|p| p.as_str()) {
             None => reply_error(q, "expected no body or {\"load\": \"PATH\"}"),
             Some(path) => match ActiveCalibration::load(Path::new(path)) {
@@ -152,7 +161,7 @@ fn answer_calibration(q: &zenoh::query::Query, shared: &SharedCalibration, loads
                     *shared.lock().unwrap_or_else(|e| e.into_inner()) = Some(Arc::new(a));
                     loads.fetch_add(1, Ordering::Relaxed);
                     tracing::info!(file, "calibration loaded");
-                    reply_json(q, &serde_json::json!({ "ok": true, "file": file }))
+                    reply_json(q, key, &serde_json::json!({ "ok": true, "file": file }))
                 }
                 Err(e) => {
                     tracing::warn!("calibration {path} refused: {e:#}");
@@ -181,6 +190,48 @@ struct Status<'a> {
 }
 
 use common::bus::shutdown_signal as shutdown;
+
+/// `now` or `YYYY-MM-DDTHH:MM:SS[Z]` as `[year, month, day, hour, minute, second]`.
+fn parse_utc_start(s: &str) -> anyhow::Result<[u16; 6]> {
+    if s == "now" {
+        let unix_s = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .context("the system clock is before 1970")?
+            .as_secs();
+        let u = common::msg::UtcTime::from_unix_us(unix_s as i64 * 1_000_000);
+        return Ok([
+            u.year,
+            u.month.into(),
+            u.day.into(),
+            u.hour.into(),
+            u.minute.into(),
+            u.second.into(),
+        ]);
+    }
+    let bad = || anyhow::anyhow!("--utc-start `{s}`: expected `now` or YYYY-MM-DDTHH:MM:SS");
+    let t = s.strip_suffix('Z').unwrap_or(s);
+    let (d, h) = t.split_once('T').ok_or_else(bad)?;
+    let f: Vec<u16> = d
+        .split('-')
+        .chain(h.split(':'))
+        .map(|x| x.parse::<u16>().map_err(|_| bad()))
+        .collect::<Result<_, _>>()?;
+    let [y, mo, da, hh, mi, ss] = <[u16; 6]>::try_from(f).map_err(|_| bad())?;
+    let u = common::msg::UtcTime {
+        year: y,
+        month: mo.try_into().map_err(|_| bad())?,
+        day: da.try_into().map_err(|_| bad())?,
+        hour: hh.try_into().map_err(|_| bad())?,
+        minute: mi.try_into().map_err(|_| bad())?,
+        second: ss.try_into().map_err(|_| bad())?,
+        nanos: 0,
+    };
+    anyhow::ensure!(
+        u.is_valid() && u.second < 60,
+        "--utc-start `{s}`: not a valid UTC time"
+    );
+    Ok([y, mo, da, hh, mi, ss])
+}
 
 pub fn main(a: Args) -> anyhow::Result<()> {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
@@ -211,6 +262,7 @@ pub fn main(a: Args) -> anyhow::Result<()> {
             seed: a.seed,
             duration_s: a.duration,
             imu_hz: a.imu_rate,
+            utc_start: Some(parse_utc_start(&a.utc_start)?),
         },
     )?;
     let rt = tokio::runtime::Builder::new_multi_thread()
@@ -231,6 +283,7 @@ pub fn main(a: Args) -> anyhow::Result<()> {
         let truth = bus
             .session()
             .declare_publisher(k.sim_truth())
+            .encoding(zenoh::bytes::Encoding::APPLICATION_JSON)
             .await
             .map_err(|e| anyhow::anyhow!("{e}"))?;
         let reference = bus
@@ -241,10 +294,11 @@ pub fn main(a: Args) -> anyhow::Result<()> {
         let status_key = k.status(&a.node);
         let loads = Arc::new(AtomicU64::new(0));
         let (qc, ql) = (calibration.clone(), loads.clone());
+        let cal_key = k.cmd(&a.node, "calibration");
         let _cal_q = bus
             .session()
-            .declare_queryable(k.cmd(&a.node, "calibration"))
-            .callback(move |q| answer_calibration(&q, &qc, &ql))
+            .declare_queryable(cal_key.clone())
+            .callback(move |q| answer_calibration(&q, &cal_key, &qc, &ql))
             .await
             .map_err(|e| anyhow::anyhow!("{e}"))?;
         let _token = bus.declare_alive(&a.node).await?;

@@ -232,7 +232,10 @@ pub struct GnssConfig {
     pub num_sv: u8,
     /// Geoid undulation (ellipsoid − MSL), m.
     pub geoid_undulation_m: f64,
-    /// UTC at t = 0 (`[year, month, day, hour, minute, second]`).
+    /// UTC at t = 0 (`[year, month, day, hour, minute, second]`). The default is a fixed
+    /// date after 2017 (consumers such as gpsd take a GPS date before 2017 for a week
+    /// rollover and move it 1024 weeks on); the live `sim:` source starts at the current
+    /// UTC instead (`sensor-publisher --utc-start`).
     pub utc_start: [u16; 6],
 }
 
@@ -249,7 +252,7 @@ impl Default for GnssConfig {
             latency_s: 0.1,
             num_sv: 11,
             geoid_undulation_m: 45.0,
-            utc_start: [2016, 6, 15, 9, 0, 0],
+            utc_start: [2026, 6, 15, 9, 0, 0],
         }
     }
 }

@@ -270,6 +270,9 @@ pub struct SimOptions {
     /// IMU rate, Hz (scenario default if `None`); for `mavlink:` the IMU rate requested
     /// from the board (100 Hz if `None`).
     pub imu_hz: Option<f64>,
+    /// UTC at simulation time 0, `[year, month, day, hour, minute, second]` (scenario
+    /// default if `None`).
+    pub utc_start: Option<[u16; 6]>,
 }
 
 /// Open the source a spec names.

@@ -19,6 +19,9 @@ impl SimSource {
         if let Some(r) = opts.imu_hz {
             cfg = cfg.with_imu_rate(r);
         }
+        if let Some(u) = opts.utc_start {
+            cfg.sensors.gnss.utc_start = u;
+        }
         Ok(Self {
             sim: Simulation::new(cfg)?,
             name: name.into(),
