@@ -130,12 +130,15 @@ pub fn null_nav(imu: &ImuSample, id: &common::msg::Name, variant: &common::msg::
 /// Answer `cmd/<node>/allocs` (and reply an error to any other verb, as the real nodes
 /// do for unknown commands).
 async fn serve_allocs(bus: &Bus, node: &str) -> anyhow::Result<Box<dyn Send>> {
+    let allocs_key = bus.keys().cmd(node, "allocs");
+    let allocs_ke = zenoh::key_expr::KeyExpr::try_from(allocs_key.clone())
+        .map_err(|e| anyhow::anyhow!("key {allocs_key}: {e}"))?;
     let q = bus
         .session()
         .declare_queryable(bus.keys().cmd_all(node))
-        .callback(|q| {
-            if q.key_expr().as_str().ends_with("/allocs") {
-                let _ = common::bus::reply_json(&q, &allocations());
+        .callback(move |q| {
+            if q.key_expr().intersects(&allocs_ke) {
+                let _ = common::bus::reply_json(&q, &allocs_key, &allocations());
             } else {
                 let _ = common::bus::reply_error(&q, "null stage: only `allocs`");
             }
