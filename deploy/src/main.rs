@@ -334,3 +334,14 @@ fn main() -> anyhow::Result<()> {
         Cmd::CheckConfig { files } => check_config(files),
     }
 }
+
+#[cfg(test)]
+mod cli_tests {
+    /// clap's own consistency checks (unique argument names, valid defaults) over every
+    /// subcommand, which otherwise panic only when that subcommand is parsed.
+    #[test]
+    fn command_line_is_consistent() {
+        use clap::CommandFactory;
+        super::Cli::command().debug_assert();
+    }
+}

@@ -92,8 +92,8 @@ enum Cmd {
     /// `ws://HOST:8765`.
     #[cfg(feature = "zenoh")]
     Foxglove {
-        /// Address to serve the WebSocket on.
-        #[arg(long, default_value = "127.0.0.1:8765")]
+        /// Address to serve the WebSocket on (`--listen` is the bus's own endpoint).
+        #[arg(long = "ws", value_name = "ADDR", default_value = "127.0.0.1:8765")]
         listen: String,
         /// Key expression to serve (default: every key of the vehicle, `uavnav/<vehicle>/**`).
         #[arg(long)]
@@ -687,5 +687,17 @@ fn main() -> anyhow::Result<()> {
             out,
             reference_key,
         } => cmd_mcap_to_replay(input, out, reference_key),
+    }
+}
+
+#[cfg(test)]
+mod cli_tests {
+    /// clap's own consistency checks (unique names, valid defaults) over every
+    /// subcommand: a clash such as the bus's `--listen` inside a subcommand that had its
+    /// own `--listen` panics only when that subcommand is parsed.
+    #[test]
+    fn command_line_is_consistent() {
+        use clap::CommandFactory;
+        super::Cli::command().debug_assert();
     }
 }

@@ -314,7 +314,14 @@ impl<W: Write + Seek> Recorder<W> {
             Err(_) => {
                 // Kept as received, never misread: another schema version, a corrupt body.
                 self.seen.refused += 1;
-                let seq = wire::read_header(data).map_or(0, |h| h.seq);
+                // The envelope's sequence number sits at the same place in every schema
+                // version, so a foreign envelope keeps it (read_header refuses them).
+                let seq = match data.get(..wire::HEADER_LEN) {
+                    Some(h) if h[0..2] == wire::MAGIC => {
+                        u32::from_le_bytes([h[8], h[9], h[10], h[11]])
+                    }
+                    _ => 0,
+                };
                 let ch = self.channel(topic, "", RAW_ENCODING, false)?;
                 self.w.write_to_known_channel(
                     &mcap::records::MessageHeader {

@@ -271,10 +271,14 @@ fn command_keys_are_within_the_deployed_access_control() {
         let k = zenoh::key_expr::KeyExpr::new(k).unwrap();
         assert!(allowed.iter().any(|a| a.includes(&k)), "{k} not allowed");
     }
-    // No rule of the ground's policy allows it to put anything on the aircraft.
-    for id in ["ground-subscribe-and-query", "ground-commands"] {
+    // No ingress rule of the ground's policy allows it to put anything on the aircraft
+    // (the only put rule, `ground-receives`, is egress: what the ground may receive).
+    for id in ["ground-subscribe", "ground-commands", "ground-sees-liveliness-and-queryables"] {
         let s = text.find(&format!("id: \"{id}\"")).unwrap();
         let r = &text[s..s + text[s..].find('}').unwrap()];
         assert!(!r.contains("\"put\""), "{id} allows put: {r}");
     }
+    let s = text.find("id: \"ground-receives\"").unwrap();
+    let r = &text[s..s + text[s..].find('}').unwrap()];
+    assert!(r.contains("flows: [\"egress\"]"), "ground-receives: {r}");
 }

@@ -141,7 +141,7 @@ fn python_zenoh_foxglove_and_mcap_clients_read_the_live_pipeline() {
     procs.spawn("recorder", &ground, &args, dir.path());
     let ws_port = free_port().to_string();
     let ws_listen = format!("127.0.0.1:{ws_port}");
-    let mut args = vec!["foxglove", "--listen", &ws_listen];
+    let mut args = vec!["foxglove", "--ws", &ws_listen];
     args.extend(client);
     procs.spawn("foxglove", &ground, &args, dir.path());
     let t0 = Instant::now();

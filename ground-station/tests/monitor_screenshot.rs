@@ -44,21 +44,53 @@ fn headless(chromium: &str, profile: &Path) -> Command {
         "--disable-background-networking",
         "--disable-component-update",
         "--disable-sync",
-        "--virtual-time-budget=3000",
+        // Not `--virtual-time-budget`: virtual time waits for pending network, and the
+        // page's event stream never ends, so Chromium would wait forever. `--timeout`
+        // stops loading after 3 s of real time and then takes the DOM or screenshot.
+        "--timeout=3000",
         "--hide-scrollbars",
     ])
     .arg(format!("--user-data-dir={}", profile.display()));
     c
 }
 
+/// Run Chromium with a wall-clock bound (60 s): a hung browser fails the test with its
+/// stderr instead of hanging the run.
+fn run_bounded(mut cmd: Command) -> std::process::Output {
+    use std::process::Stdio;
+    let child = cmd
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("run chromium");
+    let pid = child.id().to_string();
+    let (done, wait) = std::sync::mpsc::channel::<()>();
+    let watchdog = std::thread::spawn(move || {
+        if wait.recv_timeout(std::time::Duration::from_secs(60)).is_err() {
+            let _ = Command::new("kill").args(["-9", &pid]).status();
+            true
+        } else {
+            false
+        }
+    });
+    let out = child.wait_with_output().expect("chromium output");
+    let _ = done.send(());
+    let killed = watchdog.join().unwrap_or(true);
+    assert!(
+        !killed,
+        "chromium still running after 60 s, killed; stderr: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
 /// A 1280×800 screenshot of `url` into `png`.
 fn screenshot(chromium: &str, url: &str, png: &Path, dir: &Path) {
-    let out = headless(chromium, &dir.join("profile"))
-        .arg("--window-size=1280,800")
+    let mut cmd = headless(chromium, &dir.join("profile"));
+    cmd.arg("--window-size=1280,800")
         .arg(format!("--screenshot={}", png.display()))
-        .arg(url)
-        .output()
-        .expect("run chromium");
+        .arg(url);
+    let out = run_bounded(cmd);
     assert!(
         png.exists(),
         "no screenshot; chromium stderr: {}",
@@ -68,12 +100,9 @@ fn screenshot(chromium: &str, url: &str, png: &Path, dir: &Path) {
 
 /// The DOM of `url` after its scripts ran, without the script itself.
 fn dom(chromium: &str, url: &str, dir: &Path) -> String {
-    let out = headless(chromium, &dir.join("profile"))
-        .arg("--window-size=1280,1400")
-        .arg("--dump-dom")
-        .arg(url)
-        .output()
-        .expect("run chromium");
+    let mut cmd = headless(chromium, &dir.join("profile"));
+    cmd.arg("--window-size=1280,1400").arg("--dump-dom").arg(url);
+    let out = run_bounded(cmd);
     let d = String::from_utf8_lossy(&out.stdout).into_owned();
     assert!(
         d.contains("uavnav monitor"),

@@ -295,3 +295,14 @@ fn main() -> Result<()> {
     }
     Ok(())
 }
+
+#[cfg(test)]
+mod cli_tests {
+    /// clap's own consistency checks (unique argument names, valid defaults) over every
+    /// subcommand, which otherwise panic only when that subcommand is parsed.
+    #[test]
+    fn command_line_is_consistent() {
+        use clap::CommandFactory;
+        super::Args::command().debug_assert();
+    }
+}

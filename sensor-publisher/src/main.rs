@@ -49,3 +49,14 @@ fn main() -> anyhow::Result<()> {
         None => anyhow::bail!("built without the `zenoh` feature: only `simulate`, `transform` and `calibrate` are available"),
     }
 }
+
+#[cfg(test)]
+mod cli_tests {
+    /// clap's own consistency checks (unique argument names, valid defaults) over every
+    /// subcommand, which otherwise panic only when that subcommand is parsed.
+    #[test]
+    fn command_line_is_consistent() {
+        use clap::CommandFactory;
+        super::Cli::command().debug_assert();
+    }
+}

@@ -408,6 +408,12 @@ impl Eskf {
             if self.gsf.is_running() {
                 self.gsf.fuse_velocity(m.t_us, &v, m.sacc);
             }
+            // Straight and level unaccelerated flight looks like rest to the IMU alone:
+            // a receiver reporting motion ends the static assumption (no zero-velocity
+            // updates against a 50 m/s fix, tilt re-levelled from the yaw bank).
+            if self.static_aligned && v.xy().norm() > 2.0 + 3.0 * m.sacc {
+                self.static_aligned = false;
+            }
         }
         if !self.origin_set {
             let h_old = self.origin.h0_m() - self.x.p.z;

@@ -41,10 +41,13 @@ pub(crate) fn sideslip(
 
 impl Eskf {
     /// Zero-sideslip pseudo-measurement at 10 Hz in flight (GNSS-aided, forward
-    /// air-relative speed ≥ `wind_min_speed`), gated at `sideslip_gate` σ.
+    /// air-relative speed ≥ `wind_min_speed`, heading known), gated at `sideslip_gate` σ.
+    /// While the heading is unknown the velocity is only held at the fixes, and the
+    /// body-frame velocity of a yaw tens of degrees wrong is no sideslip: fusing it would
+    /// tear the tilt (in-flight start without a magnetometer).
     pub(super) fn fuse_sideslip(&mut self) {
         let pr = self.params;
-        if !pr.wind || !self.ever_gnss_aided {
+        if !pr.wind || !self.ever_gnss_aided || self.yaw_source == super::YawSource::None {
             return;
         }
         if self.t_filter_us.saturating_sub(self.last_sideslip_us) < SIDESLIP_US {

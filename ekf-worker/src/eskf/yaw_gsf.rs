@@ -76,8 +76,8 @@ pub(crate) struct YawGsf {
     ahrs_init: bool,
     /// Velocity EKFs started (first GNSS velocity).
     vel_started: bool,
-    /// Vertical velocity used for the centripetal correction, m/s.
-    vd: f64,
+    /// Horizontal ground speed used for the centripetal correction, m/s.
+    speed_h: f64,
     last_vel_t_us: u64,
     /// GNSS velocity updates since the start.
     updates: u32,
@@ -119,8 +119,11 @@ impl YawGsf {
         for m in &mut self.m {
             let r = m.q.to_rotation_matrix().into_inner();
             let w = dtheta / dt - m.bg;
-            // Centripetal correction with the model's own body-frame velocity.
-            let v_b = r.transpose() * Vector3::new(m.x.x, m.x.y, self.vd);
+            // Centripetal correction with the GNSS ground speed taken along body x (as
+            // EKF2 takes the airspeed): a velocity resolved with the model's own yaw
+            // would tilt each wrong hypothesis just enough to cancel its own velocity
+            // error, and the bank would never tell them apart.
+            let v_b = Vector3::new(self.speed_h, 0.0, 0.0);
             let comp = self.vel_started && v_b.norm() > 1.0;
             let accel = if comp {
                 self.accel_lp - w.cross(&v_b)
@@ -173,7 +176,7 @@ impl YawGsf {
         if !self.ahrs_init {
             return;
         }
-        self.vd = v.z;
+        self.speed_h = v.xy().norm();
         if self.vel_started && t_us.saturating_sub(self.last_vel_t_us) as f64 * 1e-6 > GAP_RESTART_S
         {
             self.vel_started = false;
@@ -284,7 +287,7 @@ mod tests {
 
     /// A vehicle at 10 m/s turning at 0.1 rad/s, level, IMU at `rate_hz`: the bank finds
     /// the heading from the velocity alone within a minute, from every start, to within
-    /// 5° (a seed for the main filter, which takes it below 15° σ).
+    /// 1° (measured: < 0.3° at every rate and start).
     fn turning(rate_hz: f64, yaw0: f64) -> f64 {
         let mut g = YawGsf::default();
         let dt = 1.0 / rate_hz;
@@ -316,7 +319,35 @@ mod tests {
         for yaw0 in [0.3, 2.0, -2.5] {
             for rate in [10.0, 100.0, 1000.0] {
                 let e = turning(rate, yaw0);
-                assert!(e < 5f64.to_radians(), "{rate} Hz, yaw0 {yaw0}: {e} rad");
+                assert!(e < 1f64.to_radians(), "{rate} Hz, yaw0 {yaw0}: {e} rad");
+            }
+        }
+    }
+
+    /// A car pulling away in a straight line (1.5 m/s² to 15 m/s, then cruising): the
+    /// along-track acceleration alone makes the heading observable.
+    #[test]
+    fn finds_heading_from_a_straight_line_acceleration() {
+        for yaw0 in [0.3f64, 2.0, -2.5] {
+            for rate in [10.0, 100.0] {
+                let mut g = YawGsf::default();
+                g.init_ahrs(&UnitQuaternion::identity());
+                let dt = 1.0 / rate;
+                let (mut t, mut speed, mut next_gnss) = (0.0, 0.0, 0.0);
+                while t < 20.0 {
+                    let a = if speed < 15.0 { 1.5 } else { 0.0 };
+                    g.predict(&Vector3::zeros(), &(Vector3::new(a, 0.0, -G0) * dt), dt);
+                    speed += a * dt;
+                    t += dt;
+                    if t >= next_gnss {
+                        let v = Vector3::new(speed * yaw0.cos(), speed * yaw0.sin(), 0.0);
+                        g.fuse_velocity((t * 1e6) as u64, &v, 0.3);
+                        next_gnss += 0.1;
+                    }
+                }
+                let (y, _) = g.yaw().expect("converged");
+                let e = wrap_pi(y - yaw0).abs();
+                assert!(e < 3f64.to_radians(), "{rate} Hz, yaw0 {yaw0}: {e} rad");
             }
         }
     }
