@@ -93,8 +93,8 @@ enum Cmd {
     #[cfg(feature = "zenoh")]
     Foxglove {
         /// Address to serve the WebSocket on (`--listen` is the bus's own endpoint).
-        #[arg(long = "ws", value_name = "ADDR", default_value = "127.0.0.1:8765")]
-        listen: String,
+        #[arg(long, value_name = "ADDR", default_value = "127.0.0.1:8765")]
+        ws: String,
         /// Key expression to serve (default: every key of the vehicle, `uavnav/<vehicle>/**`).
         #[arg(long)]
         keys: Option<String>,
@@ -676,7 +676,7 @@ fn main() -> anyhow::Result<()> {
         Cmd::Tui { commands, bus } => cmd_tui(commands, bus),
         #[cfg(feature = "zenoh")]
         Cmd::Foxglove {
-            listen,
+            ws: listen,
             keys,
             max_clients,
             bus,

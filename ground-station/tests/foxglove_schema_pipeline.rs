@@ -387,10 +387,16 @@ fn python_zenoh_foxglove_and_mcap_clients_read_the_live_pipeline() {
     );
     let fixes = &r["fixes"]["uavnav/ul-01/nav/selected/fix"];
     assert!(fixes["n"].as_u64().unwrap() > 100, "{fixes}");
-    // The circuit flies ~hundreds of metres: the positions move.
-    let dlat = fixes["lat"][1].as_f64().unwrap() - fixes["lat"][0].as_f64().unwrap();
-    let dlon = fixes["lon"][1].as_f64().unwrap() - fixes["lon"][0].as_f64().unwrap();
-    assert!(dlat > 1e-4 || dlon > 1e-4, "{fixes}");
+    // The solution's LocationFix positions are where the receiver's are (within
+    // 0.001°, ~100 m; the 14 s run is mostly the stationary start), not 0,0 or garbage.
+    let raw = &r["fixes"]["uavnav/ul-01/raw/gnss/fix"];
+    for i in 0..2 {
+        for c in ["lat", "lon"] {
+            let a = fixes[c][i].as_f64().unwrap();
+            let b = raw[c][i].as_f64().unwrap();
+            assert!((a - b).abs() < 1e-3, "{c}: solution {a}, receiver {b}: {fixes} {raw}");
+        }
+    }
     assert!(fixes["var_e_max"].as_f64().unwrap() > 0.0, "{fixes}");
     assert!(
         r["fixes"]["uavnav/ul-01/raw/gnss/fix"]["n"]

@@ -46,8 +46,8 @@ fn headless(chromium: &str, profile: &Path) -> Command {
         "--disable-sync",
         // Not `--virtual-time-budget`: virtual time waits for pending network, and the
         // page's event stream never ends, so Chromium would wait forever. `--timeout`
-        // stops loading after 3 s of real time and then takes the DOM or screenshot.
-        "--timeout=3000",
+        // stops loading after 6 s of real time and then takes the DOM or screenshot.
+        "--timeout=6000",
         "--hide-scrollbars",
     ])
     .arg(format!("--user-data-dir={}", profile.display()));
@@ -98,7 +98,7 @@ fn screenshot(chromium: &str, url: &str, png: &Path, dir: &Path) {
     );
 }
 
-/// The DOM of `url` after its scripts ran, without the script itself.
+/// The DOM of `url` after its scripts ran, without the script and the style sheet.
 fn dom(chromium: &str, url: &str, dir: &Path) -> String {
     let mut cmd = headless(chromium, &dir.join("profile"));
     cmd.arg("--window-size=1280,1400").arg("--dump-dom").arg(url);
@@ -109,10 +109,17 @@ fn dom(chromium: &str, url: &str, dir: &Path) -> String {
         "no DOM; chromium stderr: {}",
         String::from_utf8_lossy(&out.stderr)
     );
-    match (d.find("<script"), d.rfind("</script>")) {
-        (Some(a), Some(b)) if b > a => format!("{}{}", &d[..a], &d[b..]),
-        _ => d,
+    // Without the script and the style sheet (whose class names, such as `.STALE`, are
+    // not what the page shows).
+    let mut d = d;
+    for (open, close) in [("<script", "</script>"), ("<style", "</style>")] {
+        if let (Some(a), Some(b)) = (d.find(open), d.rfind(close)) {
+            if b > a {
+                d = format!("{}{}", &d[..a], &d[b..]);
+            }
+        }
     }
+    d
 }
 
 fn nav(id: &str, variant: &str, i: u32) -> NavState {
@@ -504,7 +511,11 @@ fn monitor_live_rates_then_stale_after_kill() {
         live.contains(">Valid<"),
         "live page shows no Valid solution"
     );
-    assert!(!live.contains("STALE"), "STALE on the live page");
+    if let Some(i) = live.find("STALE") {
+        let a = live[..i].char_indices().rev().nth(300).map_or(0, |(j, _)| j);
+        let b = (i + 200).min(live.len());
+        panic!("STALE on the live page: …{}…", &live[a..live.ceil_char_boundary(b)]);
+    }
     assert!(
         live.contains("disagree on yaw: 359.5° vs 56.8°"),
         "no yaw alarm"

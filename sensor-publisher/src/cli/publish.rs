@@ -289,6 +289,7 @@ pub fn main(a: Args) -> anyhow::Result<()> {
         let reference = bus
             .session()
             .declare_publisher(k.reference(&a.node))
+            .encoding(zenoh::bytes::Encoding::APPLICATION_JSON)
             .await
             .map_err(|e| anyhow::anyhow!("{e}"))?;
         let status_key = k.status(&a.node);
@@ -422,7 +423,10 @@ pub fn main(a: Args) -> anyhow::Result<()> {
                         finished,
                     };
                     if let Ok(body) = serde_json::to_vec(&s) {
-                        let _ = session.put(status_key.clone(), body).wait();
+                        let _ = session
+                            .put(status_key.clone(), body)
+                            .encoding(zenoh::bytes::Encoding::APPLICATION_JSON)
+                            .wait();
                     }
                 }
                 if finished {
