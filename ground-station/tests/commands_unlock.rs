@@ -273,7 +273,11 @@ fn command_keys_are_within_the_deployed_access_control() {
     }
     // No ingress rule of the ground's policy allows it to put anything on the aircraft
     // (the only put rule, `ground-receives`, is egress: what the ground may receive).
-    for id in ["ground-subscribe", "ground-commands", "ground-sees-liveliness-and-queryables"] {
+    for id in [
+        "ground-subscribe",
+        "ground-commands",
+        "ground-sees-liveliness-and-queryables",
+    ] {
         let s = text.find(&format!("id: \"{id}\"")).unwrap();
         let r = &text[s..s + text[s..].find('}').unwrap()];
         assert!(!r.contains("\"put\""), "{id} allows put: {r}");

@@ -394,7 +394,10 @@ fn python_zenoh_foxglove_and_mcap_clients_read_the_live_pipeline() {
         for c in ["lat", "lon"] {
             let a = fixes[c][i].as_f64().unwrap();
             let b = raw[c][i].as_f64().unwrap();
-            assert!((a - b).abs() < 1e-3, "{c}: solution {a}, receiver {b}: {fixes} {raw}");
+            assert!(
+                (a - b).abs() < 1e-3,
+                "{c}: solution {a}, receiver {b}: {fixes} {raw}"
+            );
         }
     }
     assert!(fixes["var_e_max"].as_f64().unwrap() > 0.0, "{fixes}");

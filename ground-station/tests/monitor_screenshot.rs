@@ -66,7 +66,10 @@ fn run_bounded(mut cmd: Command) -> std::process::Output {
     let pid = child.id().to_string();
     let (done, wait) = std::sync::mpsc::channel::<()>();
     let watchdog = std::thread::spawn(move || {
-        if wait.recv_timeout(std::time::Duration::from_secs(60)).is_err() {
+        if wait
+            .recv_timeout(std::time::Duration::from_secs(60))
+            .is_err()
+        {
             let _ = Command::new("kill").args(["-9", &pid]).status();
             true
         } else {
@@ -101,7 +104,9 @@ fn screenshot(chromium: &str, url: &str, png: &Path, dir: &Path) {
 /// The DOM of `url` after its scripts ran, without the script and the style sheet.
 fn dom(chromium: &str, url: &str, dir: &Path) -> String {
     let mut cmd = headless(chromium, &dir.join("profile"));
-    cmd.arg("--window-size=1280,1400").arg("--dump-dom").arg(url);
+    cmd.arg("--window-size=1280,1400")
+        .arg("--dump-dom")
+        .arg(url);
     let out = run_bounded(cmd);
     let d = String::from_utf8_lossy(&out.stdout).into_owned();
     assert!(
@@ -512,9 +517,16 @@ fn monitor_live_rates_then_stale_after_kill() {
         "live page shows no Valid solution"
     );
     if let Some(i) = live.find("STALE") {
-        let a = live[..i].char_indices().rev().nth(300).map_or(0, |(j, _)| j);
+        let a = live[..i]
+            .char_indices()
+            .rev()
+            .nth(300)
+            .map_or(0, |(j, _)| j);
         let b = (i + 200).min(live.len());
-        panic!("STALE on the live page: …{}…", &live[a..live.ceil_char_boundary(b)]);
+        panic!(
+            "STALE on the live page: …{}…",
+            &live[a..live.ceil_char_boundary(b)]
+        );
     }
     assert!(
         live.contains("disagree on yaw: 359.5° vs 56.8°"),
