@@ -8,7 +8,7 @@ use crate::params::Source;
 use common::canaerospace::CanFrame;
 use common::msg::{BaroSample, GnssFix, HealthState, LinkStats, NavState};
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc::{Receiver, RecvTimeoutError, TryRecvError};
+use std::sync::mpsc::{Receiver, TryRecvError};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -25,8 +25,10 @@ pub enum Input {
     Baro(BaroSample),
 }
 
-/// Longest sleep between back-end polls (node-service answers are due within 100 ms).
-pub const MAX_IDLE: Duration = Duration::from_millis(2);
+/// Longest sleep between back-end polls (node-service answers are due within 100 ms;
+/// a poll every 10 ms answers within ~10 ms, and the minor frames wake the thread every
+/// 12.5 ms anyway). It was 2 ms: 500 wake-ups a second for nothing.
+pub const MAX_IDLE: Duration = Duration::from_millis(10);
 
 /// One back end in a [`HealthReport`].
 #[derive(Debug, Clone, PartialEq, Eq, serde::Serialize)]
@@ -320,11 +322,13 @@ impl Runner {
             if !open {
                 break;
             }
+            // Sleep to the next due slot (or back-end poll) instead of waking on every
+            // input: inputs wait in the channel with their arrival time and the next step
+            // takes them first, so every frame still carries the newest sample, and the
+            // thread wakes ~80 times a second instead of once per solution.
             let wait = self.idle(Instant::now());
-            match rx.recv_timeout(wait) {
-                Ok((i, at)) => self.input(i, at),
-                Err(RecvTimeoutError::Timeout) => {}
-                Err(RecvTimeoutError::Disconnected) => open = false,
+            if !wait.is_zero() {
+                std::thread::sleep(wait);
             }
             if last_stats.elapsed() > Duration::from_secs(10) {
                 last_stats = Instant::now();

@@ -104,7 +104,6 @@ const PENDING: &[(&str, &str, &str, &str)] = &[
     ("sim fixed-wing", "thesis", "gnss+0.2s", "horiz"),
     ("sim fixed-wing", "thesis", "gnss-1hz", "horiz"),
     ("sim fixed-wing", "thesis", "gyro+3dps", "att"),
-    ("sitl-groundtruth", "eskf", "*", "gnss"),
     ("sitl-groundtruth", "thesis", "gyro+3dps", "att"),
     ("sitl-mission", "eskf", "gnss-1hz", "horiz"),
     ("sitl-mission", "eskf", "no-mag", "att"),

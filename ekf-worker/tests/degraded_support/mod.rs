@@ -177,6 +177,9 @@ pub struct Cell {
     pub has_gnss: bool,
     /// Seconds from the first usable 3-D fix to the first `GNSS_FUSED` epoch.
     pub gnss_s: Option<f64>,
+    /// Seconds of IMU data after the first usable 3-D fix (a recording that ends less
+    /// than 5 s after it cannot fail the 5 s deadline).
+    pub gnss_span_s: Option<f64>,
     /// Seconds from the first usable 3-D fix to the first `POSITION_VALID` epoch.
     pub pos_valid_s: Option<f64>,
     /// Horizontal RMS over `POSITION_VALID` epochs, m.
@@ -318,11 +321,13 @@ pub fn run(variant: &str, recs: &[ReplayRecord]) -> Cell {
     let mut ins: [Inside; 5] = Default::default();
     let (mut avail_n, mut avail_ok) = (0u64, 0u64);
     let mut imu_seen = false;
+    let mut last_imu_t = 0u64;
     let mut st: Option<NavState> = None;
     for r in recs {
         let fed = match r {
             ReplayRecord::Imu(s) => {
                 imu_seen = true;
+                last_imu_t = s.t_us;
                 let _ = est.feed_imu(s);
                 true
             }
@@ -430,6 +435,7 @@ pub fn run(variant: &str, recs: &[ReplayRecord]) -> Cell {
             }
         }
     }
+    cell.gnss_span_s = first_fix.map(|ff| last_imu_t.saturating_sub(ff) as f64 * 1e-6);
     cell.h_rms_m = h.get();
     cell.roll_rms_deg = roll.get();
     cell.pitch_rms_deg = pitch.get();
@@ -494,6 +500,8 @@ pub fn check(c: Check, cell: &Cell, intact: &Cell, transform: &Transform) -> Res
             match cell.gnss_s {
                 Some(s) if s <= 5.0 => Ok(()),
                 Some(s) => Err(format!("first GNSS fusion {s:.1} s after the first fix")),
+                // The recording ended before the deadline: nothing to judge.
+                None if cell.gnss_span_s.is_some_and(|d| d < 5.0) => Ok(()),
                 None => Err("no GNSS fix fused".into()),
             }
         }
