@@ -46,6 +46,9 @@ pub struct DemoOptions {
     pub speed: f64,
     /// Calibration file the sensor publisher applies (see [`prepare_calibration`]).
     pub calibration: Option<PathBuf>,
+    /// Magnetic declination (degrees east) given to the `eskf` workers
+    /// (`mag_declination_deg`; see [`site_declination_deg`]).
+    pub mag_declination_deg: Option<f64>,
 }
 
 impl Default for DemoOptions {
@@ -63,6 +66,7 @@ impl Default for DemoOptions {
             ],
             speed: 1.0,
             calibration: None,
+            mag_declination_deg: None,
         }
     }
 }
@@ -119,6 +123,22 @@ pub fn prepare_calibration(o: &DemoOptions, log_dir: &Path) -> DemoCalibration {
         Ok(()) => DemoCalibration::Shipped(p),
         Err(e) => DemoCalibration::NotApplied(format!("cannot write {}: {e}", p.display())),
     }
+}
+
+/// The declination of the simulated Earth field at the scenario's site when the demo's
+/// sensors are the simulator (directly or through the emulated board), as a user sets
+/// the declination of the site; `None` for a replay or an external board, or an unknown
+/// scenario (the estimators then start with their default).
+pub fn site_declination_deg(o: &DemoOptions) -> Option<f64> {
+    if o.replay.is_some() || o.firmware.as_deref().is_some_and(|f| f != QEMU_BOARD) {
+        return None;
+    }
+    let kind = sensor_publisher::sim::ScenarioKind::from_name(&o.scenario)?;
+    let sim =
+        sensor_publisher::sim::Simulation::new(sensor_publisher::sim::ScenarioConfig::new(kind, 1))
+            .ok()?;
+    let d = sim.mag_declination_deg();
+    d.is_finite().then_some(d)
 }
 
 /// `firmware` value that makes the demo start the emulated board itself.
@@ -284,10 +304,18 @@ pub fn demo_launch(
     let mut procs = Vec::new();
     let qemu = o.firmware.as_deref() == Some(QEMU_BOARD);
     let gnss_delay = format!("gnss_delay_s={SIM_GNSS_LATENCY_S}");
+    let declination = o
+        .mag_declination_deg
+        .map(|d| format!("mag_declination_deg={d:.2}"));
     for (variant, id) in &o.workers {
         let mut args = vec!["run", "--variant", variant, "--id", id];
         if qemu && variant == "eskf" {
             args.extend(["--param", &gnss_delay]);
+        }
+        if variant == "eskf" {
+            if let Some(d) = &declination {
+                args.extend(["--param", d]);
+            }
         }
         procs.push(proc(
             &format!("worker-{id}"),

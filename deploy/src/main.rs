@@ -73,11 +73,10 @@ struct DemoArgs {
     /// Directory for logs and the candump file (default: a new directory under /tmp).
     #[arg(long)]
     log_dir: Option<PathBuf>,
-    /// Apply the simulated unit's shipped calibration (deploy/calibration/sim-unit.toml).
-    /// Off by default for now: with it the demo's heading is worse, not better (40 s:
-    /// 9.9° RMS against 6.2° without), and the cause is not found yet.
+    /// Feed the simulated unit's sensors as they come, without its shipped calibration
+    /// (deploy/calibration/sim-unit.toml), to see what calibrating is worth.
     #[arg(long)]
-    sim_calibration: bool,
+    no_calibration: bool,
 }
 
 fn logging() {
@@ -169,18 +168,21 @@ fn demo(a: DemoArgs) -> anyhow::Result<()> {
         ..Default::default()
     };
     uavnav_deploy::demo::preflight(&opts).map_err(anyhow::Error::msg)?;
-    let calibration = if !a.sim_calibration {
-        uavnav_deploy::demo::DemoCalibration::NotApplied(
-            "the simulated unit's sensors as they come (--sim-calibration applies the shipped \
-             calibration; it makes the heading worse, 9.9° against 6.2° RMS in 40 s, cause open)"
-                .into(),
-        )
+    let calibration = if a.no_calibration {
+        uavnav_deploy::demo::DemoCalibration::NotApplied("--no-calibration".into())
     } else {
         uavnav_deploy::demo::prepare_calibration(&opts, &log_dir)
     };
     let mut opts = opts;
     if let uavnav_deploy::demo::DemoCalibration::Shipped(p) = &calibration {
         opts.calibration = Some(p.clone());
+    }
+    opts.mag_declination_deg = uavnav_deploy::demo::site_declination_deg(&opts);
+    if let Some(d) = opts.mag_declination_deg {
+        println!(
+            "uavnav demo: magnetic declination {d:.2}° (the simulated field at the site) given \
+             to the eskf workers"
+        );
     }
     let hub = format!("tcp/127.0.0.1:{}", free_port()?);
     let bus_args = BusArgs {

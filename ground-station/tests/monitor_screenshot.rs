@@ -474,7 +474,15 @@ fn monitor_live_rates_then_stale_after_kill() {
         std::thread::sleep(Duration::from_millis(200));
     }
     let url = format!("http://{http}/");
-    let live = dom(&chromium, &url, dir.path());
+    // On a loaded machine Chromium may take the DOM before the first pushed state was
+    // drawn: take it again (at most three times) until the streams table is there.
+    let mut live = dom(&chromium, &url, dir.path());
+    for _ in 0..2 {
+        if live.contains("data-key=\"raw/imu\"") {
+            break;
+        }
+        live = dom(&chromium, &url, dir.path());
+    }
     let snap = get_state(&http).unwrap();
     screenshot(&chromium, &url, &shots.join("monitor-live.png"), dir.path());
     // The publisher kept its schedule (else the "true" rate is not the nominal one).

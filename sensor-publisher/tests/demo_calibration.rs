@@ -56,3 +56,29 @@ fn shipped_demo_calibration_matches_the_simulated_unit() {
         }
     }
 }
+
+/// The declination the demo gives the eskf is the simulated field's, east positive: a
+/// fixed field's own declination comes back, and the circuit's dipole field at the site
+/// points where its NED components say.
+#[test]
+fn simulated_site_declination_is_the_fields() {
+    let mut cfg = sim::ScenarioConfig::new(ScenarioKind::Circuit, 1);
+    cfg.sensors.mag.field = sim::earth::MagFieldModel::Fixed {
+        declination_deg: 7.5,
+        inclination_deg: 65.0,
+        intensity_ut: 48.0,
+    };
+    let d = Simulation::new(cfg).unwrap().mag_declination_deg();
+    assert!((d - 7.5).abs() < 1e-9, "{d}");
+    let sim = Simulation::new(sim::ScenarioConfig::new(ScenarioKind::Circuit, 1)).unwrap();
+    let [lat, lon, h] = sim.origin();
+    let b = sim::earth::MagFieldModel::Dipole.field_ned_ut(lat.to_radians(), lon.to_radians(), h);
+    let d = sim.mag_declination_deg();
+    assert!(
+        (d.to_radians().tan() - b[1] / b[0]).abs() < 1e-9 && b[0] > 0.0,
+        "{d}"
+    );
+    // The IGRF dipole's declination at the circuit's site is west (measured: the
+    // calibrated unit's heading at rest was 12.4° east of the truth without it).
+    assert!((-16.0..-9.0).contains(&d), "{d}");
+}

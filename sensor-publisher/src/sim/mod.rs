@@ -788,6 +788,20 @@ impl Simulation {
     pub fn origin(&self) -> [f64; 3] {
         [self.cfg.site.lat_deg, self.cfg.site.lon_deg, self.h0_ell]
     }
+    /// Magnetic declination of the simulated Earth field at the start position, degrees
+    /// east of true north: what a user sets as the site's declination
+    /// (`mag_declination_deg` of the `eskf`). The simulator's field is the IGRF dipole,
+    /// whose declination differs from the real one by several degrees at most sites.
+    pub fn mag_declination_deg(&self) -> f64 {
+        let [lat, lon, h] = self.origin();
+        let b = self
+            .cfg
+            .sensors
+            .mag
+            .field
+            .field_ned_ut(lat.to_radians(), lon.to_radians(), h);
+        b[1].atan2(b[0]).to_degrees()
+    }
     /// Kinematic truth at any time `t_s` (independent of the event stream; integrates
     /// from the start, so use [`Simulation::trajectory`] for many queries).
     pub fn kinematics_at(&self, t_s: f64) -> Kinematics {
