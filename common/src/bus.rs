@@ -1029,10 +1029,9 @@ mod tests {
             .port()
     }
 
-    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-    async fn pubsub_liveliness_heartbeat_and_rejections() {
-        let port = free_port();
-        let ep = format!("tcp/127.0.0.1:{port}");
+    /// Two sessions on loopback: `a` listens, `b` connects to it.
+    async fn connected_pair() -> (Bus, Bus) {
+        let ep = format!("tcp/127.0.0.1:{}", free_port());
         let a = Bus::open(&BusArgs {
             listen: vec![ep.clone()],
             ..Default::default()
@@ -1045,6 +1044,12 @@ mod tests {
         })
         .await
         .unwrap();
+        (a, b)
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn pubsub_liveliness_heartbeat_and_rejections() {
+        let (a, b) = connected_pair().await;
         let (tx, rx) = std::sync::mpsc::channel();
         let (_sub, stats) = b
             .subscribe::<ImuSample, _>(&b.keys().raw_all(), move |r| {
@@ -1126,19 +1131,7 @@ mod tests {
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
     async fn wildcard_query_gathers_every_node_and_samples_carry_encoding_and_time() {
-        let ep = format!("tcp/127.0.0.1:{}", free_port());
-        let a = Bus::open(&BusArgs {
-            listen: vec![ep.clone()],
-            ..Default::default()
-        })
-        .await
-        .unwrap();
-        let b = Bus::open(&BusArgs {
-            connect: vec![ep],
-            ..Default::default()
-        })
-        .await
-        .unwrap();
+        let (a, b) = connected_pair().await;
         // Two nodes answering `cmd/<node>/status`, like two workers.
         let mut qs = Vec::new();
         for node in ["n1", "n2"] {

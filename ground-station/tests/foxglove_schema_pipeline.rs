@@ -31,23 +31,7 @@ use common::bus::{Bus, BusArgs, Mode};
 use common::msg::SelectedNav;
 use ground_station::mcap_io;
 use serde_json::Value;
-use testkit::{free_port, zenoh_bin, Procs, Signal};
-
-fn log_of(dir: &Path, name: &str) -> String {
-    std::fs::read_to_string(dir.join(format!("{name}.log"))).unwrap_or_default()
-}
-
-fn wait_log(dir: &Path, name: &str, needle: &str, timeout: Duration) {
-    let t0 = Instant::now();
-    while !log_of(dir, name).contains(needle) {
-        assert!(
-            t0.elapsed() < timeout,
-            "{name} did not log `{needle}`:\n{}",
-            log_of(dir, name)
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
-}
+use testkit::{free_port, log_of, wait_log, zenoh_bin, Procs, Signal};
 
 fn python_ready() -> bool {
     Command::new("python3")

@@ -31,7 +31,7 @@
 #![cfg(feature = "zenoh")]
 
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -40,24 +40,7 @@ use common::msg::{BaroSample, GnssFix, ImuSample, MagSample, NavState};
 use common::replay::ReplayRecord;
 use common::wire::{self, HEADER_LEN};
 use ground_station::mcap_io::{self, Recorded};
-use testkit::{free_port, zenoh_bin, Procs, Signal};
-
-fn log_of(dir: &Path, name: &str) -> String {
-    std::fs::read_to_string(dir.join(format!("{name}.log"))).unwrap_or_default()
-}
-
-/// Wait until `name`'s log contains `needle`.
-fn wait_log(dir: &Path, name: &str, needle: &str, timeout: Duration) {
-    let t0 = Instant::now();
-    while !log_of(dir, name).contains(needle) {
-        assert!(
-            t0.elapsed() < timeout,
-            "{name} did not log `{needle}`:\n{}",
-            log_of(dir, name)
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
-}
+use testkit::{free_port, log_of, wait_log, zenoh_bin, Procs, Signal};
 
 /// Feed `inputs` in order to a fresh `variant` estimator with id `id`; the postcard
 /// body of its state after every accepted IMU sample (as the worker publishes it), by

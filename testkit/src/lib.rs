@@ -175,6 +175,25 @@ impl Drop for Procs {
     }
 }
 
+/// The log of process `name` started by [`Procs::spawn`] with `log_dir` `dir` (empty
+/// while it does not exist).
+pub fn log_of(dir: &Path, name: &str) -> String {
+    std::fs::read_to_string(dir.join(format!("{name}.log"))).unwrap_or_default()
+}
+
+/// Wait until `name`'s log contains `needle`; after `timeout`, panic with that log.
+pub fn wait_log(dir: &Path, name: &str, needle: &str, timeout: Duration) {
+    let t0 = Instant::now();
+    while !log_of(dir, name).contains(needle) {
+        assert!(
+            t0.elapsed() < timeout,
+            "{name} did not log `{needle}`:\n{}",
+            log_of(dir, name)
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
 /// Print the last 20 lines of every file in `dir` to stderr (the processes' logs).
 pub fn dump_logs(dir: &Path) {
     let Ok(rd) = std::fs::read_dir(dir) else {
