@@ -56,6 +56,9 @@ use ring::Ring;
 
 /// Standard gravity, m/s² (used only for alignment plausibility checks).
 const G0: f64 = 9.806_65;
+/// Time constant of the low-passed body rate of the unmodelled attitude σ, s.
+const RATE_LP_S: f64 = 10.0;
+
 /// Capacity of the delayed-horizon IMU buffer (≥ 0.5 s at the 5 ms minimum period).
 const IMU_BUF: usize = 128;
 /// Window of the "in the last second" flags, µs.
@@ -456,6 +459,8 @@ pub struct EskfCounters {
     pub gnss_vel_gate: u32,
     /// GNSS fixes fused later than their time of validity (older than the horizon).
     pub gnss_late: u32,
+    /// Changes of the GNSS latency in use by the on-line fit (`gnss_delay_auto`).
+    pub gnss_delay_changes: u32,
     /// Barometer samples rejected (invalid or by the gate).
     pub baro_rejected: u32,
     /// Magnetometer samples rejected (invalid, disturbed, or by the gate).
@@ -511,10 +516,17 @@ pub struct Eskf {
     out: Nominal,
     out_t_us: u64,
     out_rate: Vector3<f64>,
+    /// Body rate magnitude low-passed over `RATE_LP_S`, rad/s (unmodelled σ term).
+    rate_lp: f64,
     out_accel: Vector3<f64>,
     // --- aiding bookkeeping
     gnss_good_since: Option<u64>,
     last_gnss_t: Option<u64>,
+    /// Time stamp (as received) of the last fix.
+    last_gnss_stamp: Option<u64>,
+    /// On-line GNSS latency fit and the latency it set (`gnss_delay_auto`), s.
+    latency: crate::latency::LatencyFit,
+    gnss_delay_fit_s: Option<f64>,
     gnss_prev: Option<GnssMeas>,
     frozen_run: u32,
     pos_reject_since: Option<u64>,
@@ -609,9 +621,13 @@ impl Eskf {
             out: Nominal::default(),
             out_t_us: 0,
             out_rate: Vector3::zeros(),
+            rate_lp: 0.0,
             out_accel: Vector3::zeros(),
             gnss_good_since: None,
             last_gnss_t: None,
+            last_gnss_stamp: None,
+            latency: crate::latency::LatencyFit::new(-0.1, 0.5, 0.005),
+            gnss_delay_fit_s: None,
             gnss_prev: None,
             frozen_run: 0,
             pos_reject_since: None,
@@ -670,6 +686,15 @@ impl Eskf {
     /// unless estimated).
     pub fn error_sigmas(&self) -> [f64; N] {
         core::array::from_fn(|i| self.p[(i, i)].max(0.0).sqrt())
+    }
+
+    /// The GNSS latency in use, s: the on-line fit once it has set one
+    /// (`gnss_delay_auto`), else `gnss_delay_s`.
+    pub fn gnss_delay(&self) -> f64 {
+        match (self.params.gnss_delay_auto, self.gnss_delay_fit_s) {
+            (true, Some(l)) => l,
+            _ => self.params.gnss_delay_s,
+        }
     }
 
     fn now(&self) -> u64 {
@@ -1051,7 +1076,7 @@ impl Eskf {
         // The horizon stays behind the GNSS latency, so a fix stamped at arrival is
         // still fused at its time of validity.
         let pr = &self.params;
-        let delay_s = pr.fusion_delay_s.max(pr.gnss_delay_s + pr.filter_dt_s);
+        let delay_s = pr.fusion_delay_s.max(self.gnss_delay() + pr.filter_dt_s);
         let delay_us = (delay_s * 1e6) as u64;
         let horizon = now_us.saturating_sub(delay_us);
         while let Some(s) = self.imu_buf.front().copied() {
@@ -1227,9 +1252,15 @@ impl Eskf {
         self.acc.rate = rate;
         // Output predictor, raw rate.
         let (bg, ba) = (self.x.bg, self.x.ba);
-        self.acc.dvn += Self::strapdown(&mut self.out, &self.env, &bg, &ba, dt, &dtheta, &dvel);
+        let dvn = Self::strapdown(&mut self.out, &self.env, &bg, &ba, dt, &dtheta, &dvel);
+        self.acc.dvn += dvn;
+        self.latency.imu(t_us, [dvn.x, dvn.y]);
         self.out_t_us = t_us;
         self.out_rate = rate - bg;
+        let w = self.out_rate.norm();
+        if w.is_finite() {
+            self.rate_lp += (w - self.rate_lp) * (dt / RATE_LP_S).min(1.0);
+        }
         self.out_accel = dvel / dt - ba;
         if self.acc.dt + 0.5 * self.nominal_dt.min(self.acc.dt) >= self.params.filter_dt_s {
             let d = DelayedImu {
@@ -1280,10 +1311,15 @@ impl Eskf {
         let ph = rz.transpose() * pth * rz;
         let hy = mag::yaw_jacobian(&r);
         let var_yaw = (hy.transpose() * pth * hy)[(0, 0)];
+        // Unmodelled errors (EQUATIONS.md §17): an alignment floor and the gyro
+        // scale-factor error a turn leaves, `imu_scale_sd · |ω̄| · RATE_LP_S`.
+        let pr = &self.params;
+        let extra = pr.att_floor_deg.to_radians().powi(2)
+            + (pr.imu_scale_sd * self.rate_lp * RATE_LP_S).powi(2);
         [
-            ph[(0, 0)].max(0.0).sqrt(),
-            ph[(1, 1)].max(0.0).sqrt(),
-            var_yaw.max(0.0).sqrt(),
+            (ph[(0, 0)].max(0.0) + extra).sqrt(),
+            (ph[(1, 1)].max(0.0) + extra).sqrt(),
+            (var_yaw.max(0.0) + extra).sqrt(),
         ]
     }
 
@@ -1605,6 +1641,8 @@ impl Estimator for Eskf {
 
     fn gnss_report(&self) -> GnssReport {
         let mut r = self.gnss_report;
+        r.latency_s = Some(self.gnss_delay());
+        r.latency_fit_s = self.latency.best();
         if r.hacc_unknown > 0 {
             let (dh, _, ds) = gnss::default_accuracy(common::msg::FixType::Fix3D);
             r.hacc_assumed_m = Some(self.acc_adapt.hacc(dh, &self.params));
@@ -1631,7 +1669,12 @@ impl Estimator for Eskf {
     }
 
     fn set_param(&mut self, name: &str, value: ParamValue) -> Result<(), ParamError> {
-        self.params.set(name, value)
+        self.params.set(name, value)?;
+        if name == "gnss_delay_s" || name == "gnss_delay_auto" {
+            // The user's latency replaces the fitted one (which may refine it again).
+            self.gnss_delay_fit_s = None;
+        }
+        Ok(())
     }
 }
 

@@ -110,6 +110,12 @@ pub struct GnssReport {
     /// Time of the first fused fix after the first fix that passed the quality checks,
     /// s (`None` before).
     pub first_use_after_s: Option<f64>,
+    /// Latency subtracted from the fix time stamps at the end of the run, s (`None`
+    /// where the variant does not report it).
+    pub latency_s: Option<f64>,
+    /// Latency that fits the fixes best so far (`crate::latency`), s; `None` while it
+    /// is not observable.
+    pub latency_fit_s: Option<f64>,
 }
 
 /// Named, typed parameter value (for `param get|set`).

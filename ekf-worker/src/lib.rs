@@ -6,6 +6,7 @@
 
 pub mod eskf;
 pub mod estimator;
+pub mod latency;
 pub mod offline;
 #[cfg(feature = "px4")]
 pub mod px4;

@@ -407,7 +407,7 @@ pub fn run<R: BufRead>(
                 } else {
                     counts.gnss_fed += 1;
                     if let (Some(n), Some(e)) = (g.vel_n_mps, g.vel_e_mps) {
-                        latency.gnss.push((g.t_us, [n, e]));
+                        latency.gnss(g.t_us, [n, e]);
                     }
                     est.feed_gnss(g)
                 }
@@ -468,23 +468,23 @@ pub fn run<R: BufRead>(
     })
 }
 
-/// The GNSS latency that fits a recording best (`Summary::gnss_latency_fit_s`): the
-/// receiver's velocity increments between consecutive fixes, `v_k − v_{k−1}`, against
-/// the horizontal NED velocity increments of the estimator's own specific force,
-/// `∫ (R f̂)_{NE} dt` over `[T_{k−1} − L, T_k − L]`; the latency `L` on a 5 ms grid over
-/// −0.2…1.0 s with the smallest sum of squared differences. Gravity has no horizontal
-/// part, so the estimator's tilt errors enter only at second order. Observable only
-/// with horizontal accelerations that change over the fix interval; reported when the
-/// misfit a tenth of a second either side is at least 20 % larger.
-#[derive(Debug, Default)]
+/// The GNSS latency that fits a recording best (`Summary::gnss_latency_fit_s`):
+/// [`crate::latency::LatencyFit`] fed with the estimator's own attitude and
+/// bias-corrected specific force, on a 5 ms grid over −0.2…1.0 s (a negative figure
+/// means the fixes are stamped before their time of validity).
+#[derive(Debug)]
 struct LatencyFit {
-    /// `(t_us, segment, cumulative NE velocity increment)`.
-    imu: Vec<(u64, u32, [f64; 2])>,
-    cum: [f64; 2],
-    seg: u32,
+    fit: Box<crate::latency::LatencyFit>,
     last: Option<u64>,
-    /// `(t_us, NE velocity)` of the fed fixes.
-    gnss: Vec<(u64, [f64; 2])>,
+}
+
+impl Default for LatencyFit {
+    fn default() -> Self {
+        Self {
+            fit: Box::new(crate::latency::LatencyFit::new(-0.2, 1.0, 0.005)),
+            last: None,
+        }
+    }
 }
 
 impl LatencyFit {
@@ -493,17 +493,13 @@ impl LatencyFit {
             || !st.flags.has(common::msg::NavFlags::ALIGNED)
         {
             self.last = None;
+            self.fit.restart();
             return;
         }
-        let Some(t0) = self.last.replace(st.t_us) else {
-            self.seg += 1;
-            self.imu.push((st.t_us, self.seg, self.cum));
-            return;
-        };
-        let dt = st.t_us.saturating_sub(t0) as f64 * 1e-6;
-        if dt <= 0.0 || dt > 0.5 {
-            self.seg += 1;
-        }
+        let dt = self
+            .last
+            .replace(st.t_us)
+            .map_or(0.0, |t0| st.t_us.saturating_sub(t0) as f64 * 1e-6);
         let [w, x, y, z] = st.quat_nb;
         let f = st.accel_body_mps2;
         // First two rows of the rotation matrix of q = [w, x, y, z] (body → NED).
@@ -518,76 +514,16 @@ impl LatencyFit {
             2.0 * (y * z - w * x),
         ];
         let dot = |r: [f64; 3]| r[0] * f[0] + r[1] * f[1] + r[2] * f[2];
-        if dt <= 0.5 {
-            self.cum[0] += dot(r0) * dt;
-            self.cum[1] += dot(r1) * dt;
-        }
-        self.imu.push((st.t_us, self.seg, self.cum));
+        self.fit.imu(st.t_us, [dot(r0) * dt, dot(r1) * dt]);
     }
 
-    fn at(&self, t_us: f64) -> Option<(u32, [f64; 2])> {
-        let i = self.imu.partition_point(|e| (e.0 as f64) < t_us);
-        if i == 0 || i >= self.imu.len() {
-            return None;
-        }
-        let (ta, sa, va) = self.imu[i - 1];
-        let (tb, sb, vb) = self.imu[i];
-        if sa != sb {
-            return None;
-        }
-        let k = (t_us - ta as f64) / ((tb - ta) as f64).max(1.0);
-        Some((
-            sa,
-            [va[0] + (vb[0] - va[0]) * k, va[1] + (vb[1] - va[1]) * k],
-        ))
+    fn gnss(&mut self, t_us: u64, vel_ne: [f64; 2]) {
+        self.fit.gnss(t_us, vel_ne);
     }
 
-    fn misfit(&self, lat_s: f64) -> (f64, u32) {
-        let mut sse = 0.0;
-        let mut n = 0;
-        for w in self.gnss.windows(2) {
-            let ((t1, v1), (t2, v2)) = (w[0], w[1]);
-            if t2 <= t1 || t2 - t1 > 1_500_000 {
-                continue;
-            }
-            let sh = lat_s * 1e6;
-            let (Some((s1, a)), Some((s2, b))) = (self.at(t1 as f64 - sh), self.at(t2 as f64 - sh))
-            else {
-                continue;
-            };
-            if s1 != s2 {
-                continue;
-            }
-            for i in 0..2 {
-                let d = (v2[i] - v1[i]) - (b[i] - a[i]);
-                sse += d * d;
-            }
-            n += 1;
-        }
-        (sse, n)
-    }
-
-    fn best(&self) -> Option<f64> {
-        let grid: Vec<f64> = (-40..=200).map(|k| f64::from(k) * 0.005).collect();
-        let fits: Vec<(f64, u32)> = grid.iter().map(|l| self.misfit(*l)).collect();
-        // Compare like with like: only pair counts close to the largest.
-        let nmax = fits.iter().map(|f| f.1).max()?;
-        if nmax < 20 {
-            return None;
-        }
-        let mean = |i: usize| {
-            let (s, n) = fits[i];
-            (n * 10 >= nmax * 9).then(|| s / f64::from(n))
-        };
-        let (ib, sb) = (0..grid.len())
-            .filter_map(|i| mean(i).map(|m| (i, m)))
-            .min_by(|a, b| a.1.total_cmp(&b.1))?;
-        let (lo, hi) = (ib.checked_sub(20)?, ib + 20);
-        if hi >= grid.len() {
-            return None;
-        }
-        let (a, b) = (mean(lo)?, mean(hi)?);
-        (a.min(b) >= 1.2 * sb).then_some(grid[ib])
+    fn best(&mut self) -> Option<f64> {
+        self.fit.finish();
+        self.fit.best()
     }
 }
 

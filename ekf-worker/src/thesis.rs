@@ -78,6 +78,10 @@ pub struct ThesisParams {
     /// fix's time of validity (`p − v Δt`, `v − a Δt`) instead of comparing them with
     /// the current state (off: the thesis had no time stamps, interpretation I-10).
     pub gnss_delay_comp: bool,
+    /// Estimate the GNSS latency on line (`crate::latency`) and predict each fix
+    /// forward by it, as `gnss_delay_comp` does, once it is observable and at least
+    /// 20 ms (clamped to 0.4 s; an extension of the thesis, which had no time stamps).
+    pub gnss_delay_auto: bool,
     /// Gate size in standard deviations; also normalises the reported test ratios.
     pub gate_sigma: f64,
     /// Initial σ of roll and pitch, rad.
@@ -121,6 +125,7 @@ impl Default for ThesisParams {
             use_heading: true,
             gating: false,
             gnss_delay_comp: false,
+            gnss_delay_auto: true,
             gate_sigma: 5.0,
             init_sigma_att: 3f64.to_radians(),
             init_sigma_yaw: 5f64.to_radians(),
@@ -154,6 +159,7 @@ const PARAM_NAMES: &[&str] = &[
     "use_heading",
     "gating",
     "gnss_delay_comp",
+    "gnss_delay_auto",
     "gate_sigma",
     "init_sigma_att_deg",
     "init_sigma_yaw_deg",
@@ -265,6 +271,8 @@ pub struct ThesisEkf {
     t_us: u64,
     level: Level,
     last_gnss_us: Option<u64>,
+    /// On-line GNSS latency fit (`gnss_delay_auto`).
+    latency: crate::latency::LatencyFit,
     last_baro_us: Option<u64>,
     last_baro_pa: Option<f64>,
     t_gnss_fused: Option<u64>,
@@ -327,6 +335,7 @@ impl ThesisEkf {
             t_us: 0,
             level: Level::default(),
             last_gnss_us: None,
+            latency: crate::latency::LatencyFit::new(-0.1, 0.5, 0.005),
             last_baro_us: None,
             last_baro_pa: None,
             t_gnss_fused: None,
@@ -393,6 +402,7 @@ impl ThesisEkf {
         let was = self.running || self.last_imu_us.is_some();
         self.running = false;
         self.heading_aligned = false;
+        self.latency.restart();
         self.p0_valid = false;
         self.ned = None;
         self.last_imu_us = None;
@@ -834,6 +844,17 @@ impl ThesisEkf {
         self.resets.attitude = self.resets.attitude.saturating_add(1);
     }
 
+    /// The fitted GNSS latency applied to the fixes, s (`gnss_delay_auto`): the
+    /// on-line fit once observable and at least 20 ms, else 0.
+    fn fitted_latency(&self) -> f64 {
+        if !self.prm.gnss_delay_auto {
+            return 0.0;
+        }
+        self.latency
+            .estimate()
+            .map_or(0.0, |l| if l >= 0.02 { l.min(0.4) } else { 0.0 })
+    }
+
     fn fuse_gnss(&mut self, fix: &GnssFix) {
         // The data step needs P⁻ at the state's time (I-19).
         self.flush_cov();
@@ -843,12 +864,14 @@ impl ThesisEkf {
         let mut rejected = false;
         // Position: h = [p_N, p_E, p_D] (26), H = [I 0 …] (33).
         let z = ned.to_ned(fix.lat_deg, fix.lon_deg, fix.height_ellipsoid_m);
-        // Optional latency compensation: Δt from the time of validity to now.
-        let dt = if self.prm.gnss_delay_comp {
+        // Optional latency compensation: Δt from the time of validity to now — from the
+        // stamp (`gnss_delay_comp`) plus the fitted latency (`gnss_delay_auto`).
+        let since_stamp = if self.prm.gnss_delay_comp {
             (self.t_us.saturating_sub(fix.t_us) as f64 * 1e-6).min(1.0)
         } else {
             0.0
         };
+        let dt = since_stamp + self.fitted_latency();
         // Predicted position p − v Δt and its Jacobian [I, −Δt ∂(C_bⁿ v_b)/∂x]; without the
         // compensation (Δt = 0) p and [I 0 …].
         let mut pred = Vector3::new(self.x[I_POS], self.x[I_POS + 1], self.x[I_POS + 2]);
@@ -1056,6 +1079,7 @@ impl ThesisEkf {
             "use_heading" => ParamValue::Bool(p.use_heading),
             "gating" => ParamValue::Bool(p.gating),
             "gnss_delay_comp" => ParamValue::Bool(p.gnss_delay_comp),
+            "gnss_delay_auto" => ParamValue::Bool(p.gnss_delay_auto),
             "gate_sigma" => f(p.gate_sigma),
             "init_sigma_att_deg" => f(p.init_sigma_att.to_degrees()),
             "init_sigma_yaw_deg" => f(p.init_sigma_yaw.to_degrees()),
@@ -1291,6 +1315,9 @@ impl Estimator for ThesisEkf {
                 self.advance_clock(t);
                 self.reinitialise();
             } else if let (true, Some((f0, w0))) = (self.running, self.last_u) {
+                // The latency fit takes this interval's specific force in NED.
+                let dv = dcm_bn(self.x[I_ATT], self.x[I_ATT + 1], self.x[I_YAW]) * f0 * dt;
+                self.latency.imu(t, [dv.x, dv.y]);
                 cov_changed = self.step(dt, &f0, &w0);
             }
         }
@@ -1331,6 +1358,9 @@ impl Estimator for ThesisEkf {
             }
         }
         self.last_gnss_us = Some(fix.t_us);
+        if let (Some(vn), Some(ve)) = (fix.vel_n_mps, fix.vel_e_mps) {
+            self.latency.gnss(fix.t_us, [vn, ve]);
+        }
         self.advance_clock(fix.t_us);
         if !fix.fix.is_3d() {
             self.gnss_report.refused.no_3d_fix += 1;
@@ -1380,7 +1410,10 @@ impl Estimator for ThesisEkf {
     }
 
     fn gnss_report(&self) -> GnssReport {
-        self.gnss_report
+        let mut r = self.gnss_report;
+        r.latency_s = Some(self.fitted_latency());
+        r.latency_fit_s = self.latency.best();
+        r
     }
 
     fn state(&self) -> NavState {
@@ -1493,6 +1526,7 @@ impl Estimator for ThesisEkf {
                     "use_heading" => p.use_heading = b,
                     "gating" => p.gating = b,
                     "gnss_delay_comp" => p.gnss_delay_comp = b,
+                    "gnss_delay_auto" => p.gnss_delay_auto = b,
                     _ => return Err(ParamError::Unknown(name.to_string())),
                 }
                 Ok(())

@@ -326,3 +326,45 @@ fn fixes_stamped_at_arrival_with_the_latency_as_a_parameter() {
     );
     check("stamped at arrival, gnss_delay_s = 0.1", &intact, &r);
 }
+
+#[test]
+fn gnss_latency_is_learned_on_line_from_a_car_stamping_fixes_at_arrival() {
+    // The simulated receiver's latency is 0.1 s; nothing tells the filter.
+    let car = || {
+        sim::scenario("car", 5)
+            .unwrap()
+            .with_duration(120.0)
+            .with_truth_rate(10.0)
+    };
+    let p = EskfParams::default();
+    let intact = run(car(), Degrade::default(), p);
+    let d = Degrade {
+        stamp_at_arrival: true,
+        ..Default::default()
+    };
+    let fixed = run(
+        car(),
+        d,
+        EskfParams {
+            gnss_delay_auto: false,
+            ..p
+        },
+    );
+    let auto = run(car(), d, p);
+    eprintln!("intact {intact:?}\nauto off {fixed:?}\nauto {auto:?}");
+    let l = auto.report.latency_s.unwrap_or(f64::NAN);
+    assert!((l - 0.1).abs() <= 0.02, "latency used {l} s, not 0.1 s");
+    assert_eq!(fixed.report.latency_s, Some(0.0));
+    assert!(
+        auto.h_rms <= 1.5 * intact.h_rms,
+        "horizontal {} m against {} m intact",
+        auto.h_rms,
+        intact.h_rms
+    );
+    assert!(
+        auto.h_rms < fixed.h_rms,
+        "the fitted latency does not help: {} m, {} m without",
+        auto.h_rms,
+        fixed.h_rms
+    );
+}

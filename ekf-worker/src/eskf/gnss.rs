@@ -10,6 +10,9 @@ use super::{skew, Eskf, GnssMeas, Ratio, YawSource};
 use crate::estimator::InputError;
 use common::geo::CurvilinearNed as Origin;
 
+/// Largest latency the on-line fit may set, s (`gnss_delay_auto`).
+const MAX_AUTO_DELAY_S: f64 = 0.4;
+
 /// Why a fix was not used (counted in [`crate::estimator::GnssRefusals`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(super) enum Refusal {
@@ -166,31 +169,53 @@ impl Eskf {
         }
     }
 
+    /// Feed the on-line latency fit (`crate::latency`) and adopt its estimate when it
+    /// differs from the latency in use by 20 ms or more (`gnss_delay_auto`).
+    fn update_latency(&mut self, fix: &GnssFix) {
+        let (Some(vn), Some(ve)) = (fix.vel_n_mps, fix.vel_e_mps) else {
+            return;
+        };
+        self.latency.gnss(fix.t_us, [vn, ve]);
+        if !self.params.gnss_delay_auto {
+            return;
+        }
+        if let Some(l) = self.latency.estimate() {
+            let l = l.clamp(0.0, MAX_AUTO_DELAY_S);
+            if (l - self.gnss_delay()).abs() >= 0.02 {
+                self.gnss_delay_fit_s = Some(l);
+                self.counters.gnss_delay_changes += 1;
+            }
+        }
+    }
+
     pub(super) fn accept_gnss(&mut self, fix: &GnssFix) -> Result<(), InputError> {
         if !self.params.use_gnss {
             return Ok(());
         }
-        let t = fix
-            .t_us
-            .saturating_sub((self.params.gnss_delay_s * 1e6) as u64);
         self.gnss_report.fed = self.gnss_report.fed.saturating_add(1);
-        if let Some(last) = self.last_gnss_t {
-            if t == last {
+        if let Some(last) = self.last_gnss_stamp {
+            if fix.t_us == last {
                 self.refuse(Refusal::Invalid);
                 self.counters.gnss_invalid += 1;
                 self.mark_bad_input();
-                return Err(InputError::Duplicate(t));
+                return Err(InputError::Duplicate(fix.t_us));
             }
-            if t < last {
+            if fix.t_us < last {
                 self.refuse(Refusal::Invalid);
                 self.counters.gnss_invalid += 1;
                 self.mark_bad_input();
                 return Err(InputError::TimeBackwards {
-                    t_us: t,
+                    t_us: fix.t_us,
                     last_us: last,
                 });
             }
         }
+        self.last_gnss_stamp = Some(fix.t_us);
+        self.update_latency(fix);
+        // Time of validity; a latency that grew since the last fix must not put this
+        // one before it.
+        let t = fix.t_us.saturating_sub((self.gnss_delay() * 1e6) as u64);
+        let t = self.last_gnss_t.map_or(t, |last| t.max(last + 1));
         self.last_gnss_t = Some(t);
         let quality = self.gnss_quality(fix);
         if quality.is_ok() {

@@ -18,7 +18,8 @@ pub struct EskfParams {
     /// Fusion horizon delay behind the newest IMU sample, s: measurements whose time of
     /// validity is up to this old when they arrive are still fused at their own time.
     pub fusion_delay_s: f64,
-    /// Latency subtracted from a GNSS fix time stamp to get its time of validity, s.
+    /// Latency subtracted from a GNSS fix time stamp to get its time of validity, s
+    /// (the starting value when `gnss_delay_auto` is set).
     pub gnss_delay_s: f64,
     /// Gyro white noise (angle random walk), rad/s/√Hz. ADXRS453: 0.9 °/√h.
     pub gyro_noise: f64,
@@ -90,6 +91,16 @@ pub struct EskfParams {
     /// Attitude is flagged valid only while GNSS velocity or position was fused within
     /// this time (or the vehicle is at rest), s.
     pub max_unaided_att_s: f64,
+    /// Unmodelled attitude error floor, 1σ, deg: IMU-to-body alignment and the
+    /// accelerometer cross-axis errors no state absorbs (a tilt offset the filter cannot
+    /// observe). Added to the reported roll/pitch/yaw σ, not to the filter's
+    /// covariance (EQUATIONS.md §17).
+    pub att_floor_deg: f64,
+    /// Unmodelled gyro scale-factor and misalignment error, 1σ, fraction: adds
+    /// `imu_scale_sd · |ω̄| · 10 s` to the reported attitude σ, `|ω̄|` the body rate
+    /// low-passed over 10 s (the error a turn leaves before GNSS aiding removes it;
+    /// EQUATIONS.md §17). 0.01 fits an uncalibrated MEMS unit.
+    pub imu_scale_sd: f64,
     /// GNSS antenna position in body FRD, x, m.
     pub antenna_x: f64,
     /// GNSS antenna position in body FRD, y, m.
@@ -133,6 +144,10 @@ pub struct EskfParams {
     /// `wind_rw`, observed by a zero-sideslip pseudo-measurement in flight (PX4 EKF2
     /// `fuseSideslip`). Off by default.
     pub wind: bool,
+    /// Estimate the GNSS latency on line (`crate::latency`, EQUATIONS.md §16) and use the
+    /// estimate instead of `gnss_delay_s` once it is observable and differs from the
+    /// latency in use by 20 ms or more (clamped to 0…0.4 s).
+    pub gnss_delay_auto: bool,
     /// Wind random walk, m/s/√s (PX4 `EKF2_WIND_NSD`).
     pub wind_rw: f64,
     /// Sideslip pseudo-measurement noise 1σ, rad (PX4 `EKF2_BETA_NOISE`).
@@ -182,6 +197,8 @@ impl Default for EskfParams {
             gyro_bias_init_sd: 3f64.to_radians(),
             accel_bias_init_sd: 0.3,
             max_unaided_att_s: 10.0,
+            att_floor_deg: 0.2,
+            imu_scale_sd: 0.01,
             antenna_x: 0.0,
             antenna_y: 0.0,
             antenna_z: 0.0,
@@ -202,6 +219,7 @@ impl Default for EskfParams {
             use_mag: true,
             earth_rate: true,
             wind: false,
+            gnss_delay_auto: true,
             wind_rw: 0.05,
             sideslip_noise: 0.3,
             sideslip_gate: 5.0,
@@ -280,6 +298,8 @@ param_table! {
     gyro_bias_init_sd: 1e-4, 0.2;
     accel_bias_init_sd: 1e-3, 2.0;
     max_unaided_att_s: 0.5, 3600.0;
+    att_floor_deg: 0.0, 10.0;
+    imu_scale_sd: 0.0, 0.2;
     antenna_x: -50.0, 50.0;
     antenna_y: -50.0, 50.0;
     antenna_z: -50.0, 50.0;
@@ -299,7 +319,7 @@ param_table! {
     sideslip_noise: 0.001, 1.0;
     sideslip_gate: 1.0, 100.0;
     wind_min_speed: 1.0, 100.0;
-    | use_gnss; use_baro; use_mag; earth_rate; wind;
+    | use_gnss; use_baro; use_mag; earth_rate; wind; gnss_delay_auto;
 }
 
 #[cfg(test)]
@@ -329,6 +349,6 @@ mod tests {
         assert!(l
             .iter()
             .any(|(n, v)| n == "use_mag" && *v == ParamValue::Bool(false)));
-        assert_eq!(l.len(), 56);
+        assert_eq!(l.len(), 59);
     }
 }

@@ -448,6 +448,13 @@ impl Summary {
                 let _ = writeln!(s, "GNSS latency: not observable (too little acceleration)");
             }
         }
+        if let Some(l) = self.gnss.as_ref().and_then(|g| g.latency_s) {
+            let _ = writeln!(
+                s,
+                "GNSS latency the estimator used at the end: {:.0} ms",
+                l * 1e3
+            );
+        }
         s
     }
 }

@@ -196,6 +196,10 @@ pub struct Cell {
     pub honesty: Option<(f64, &'static str)>,
     /// Horizontal RMS of the receiver's fixes against the reference, m.
     pub receiver_h_rms_m: Option<f64>,
+    /// GNSS latency the estimator used at the end, and the one its fit found, s.
+    pub latency_s: Option<f64>,
+    /// See `latency_s`.
+    pub latency_fit_s: Option<f64>,
 }
 
 #[derive(Default)]
@@ -435,6 +439,8 @@ pub fn run(variant: &str, recs: &[ReplayRecord]) -> Cell {
             }
         }
     }
+    cell.latency_s = est.gnss_report().latency_s;
+    cell.latency_fit_s = est.gnss_report().latency_fit_s;
     cell.gnss_span_s = first_fix.map(|ff| last_imu_t.saturating_sub(ff) as f64 * 1e-6);
     cell.h_rms_m = h.get();
     cell.roll_rms_deg = roll.get();
@@ -550,8 +556,10 @@ fn opt(v: Option<f64>, prec: usize) -> String {
 pub fn row(rec: &str, variant: &str, tname: &str, c: &Cell, fails: &[Check]) -> String {
     let f: Vec<&str> = fails.iter().map(|c| c.name()).collect();
     format!(
-        "| {rec} | {variant} | {tname} | {} | {} | {} | {} | {}/{} | {} | {} | {} |",
+        "| {rec} | {variant} | {tname} | {} | {}/{} | {} | {} | {} | {}/{} | {} | {} | {} |",
         opt(c.gnss_s, 1),
+        opt(c.latency_s.map(|l| l * 1e3), 0),
+        opt(c.latency_fit_s.map(|l| l * 1e3), 0),
         opt(c.h_rms_m, 2),
         opt(c.receiver_h_rms_m, 2),
         opt(c.availability.map(|x| 100.0 * x), 0),
@@ -569,4 +577,4 @@ pub fn row(rec: &str, variant: &str, tname: &str, c: &Cell, fails: &[Check]) -> 
 }
 
 /// The table header.
-pub const HEADER: &str = "| recording | variant | transform | GNSS fused s | horiz RMS m | receiver m | avail % | roll/pitch RMS ° | heading RMS ° (20 s in motion) | min 3σ honesty | checks |\n|---|---|---|---|---|---|---|---|---|---|---|";
+pub const HEADER: &str = "| recording | variant | transform | GNSS fused s | GNSS latency used/fit ms | horiz RMS m | receiver m | avail % | roll/pitch RMS ° | heading RMS ° (20 s in motion) | min 3σ honesty | checks |\n|---|---|---|---|---|---|---|---|---|---|---|---|";

@@ -1,0 +1,445 @@
+//! The GNSS latency that fits the inertial data best, estimated on line.
+//!
+//! A receiver (or the logger behind it) often stamps a fix when it *arrives*, some
+//! 0.05–0.3 s after its time of validity. Fusing such a fix at its stamp puts every
+//! position `v·L` behind the vehicle — 6 m at 30 m/s and 0.2 s — and no gate or
+//! accuracy refinement can tell. The latency is observable from the data alone: the
+//! receiver's velocities `v_k` must follow the horizontal NED velocity of the strapdown
+//! specific force, `c(t) = ∫ (R f̂)_{NE} dt`, shifted by the right `L`:
+//! `v_k = v₀ + c(T_k − L)` over a window of fixes (gravity has no horizontal part, so
+//! tilt errors enter only at second order, and the fit does not depend on how the
+//! filter fused the fixes). [`LatencyFit`] keeps `c` for the last seconds and, for every
+//! window of fixes (up to [`WINDOW_S`] long), the squared misfit of
+//! `v_k − c(T_k − L)` about its window mean on a grid of `L`: a wrong `L` leaves
+//! `(L − L₀)(a(T_k) − ā)`, so any change of the horizontal acceleration within a window
+//! (a turn, braking) makes it observable — much more than the change between two
+//! consecutive fixes would. The best `L` is reported once every latency a tenth of a
+//! second or more away fits worse by 25 residual variances (a significance test: with
+//! constant acceleration every `L` fits alike, and a second minimum means too little
+//! motion to tell) and it is not at an end of the grid;
+//! [`LatencyFit::estimate`] also wants the last five windows to agree within 10 ms.
+//! An IMU slower than 50 Hz is not fitted. Fixed-size buffers: no allocation per sample.
+//!
+//! Used on line by the `eskf` (`gnss_delay_auto`) and the `thesis` filter, and by
+//! `replay` for the whole file's figure (`Summary::gnss_latency_fit_s`).
+
+/// Specific-force history entries (at ≥ [`MIN_SPACING_US`] → ≥ 4 s of history).
+const HIST: usize = 1024;
+/// Minimum spacing of the stored history, µs (finer IMU rates are interpolated).
+const MIN_SPACING_US: u64 = 4_000;
+/// Largest grid.
+const MAX_CANDIDATES: usize = 256;
+/// Windows waiting for the IMU history to pass their latest shifted time.
+const PENDING: usize = 4;
+/// Fixes per window at most.
+const WINDOW_FIXES: usize = 32;
+/// Longest window, s.
+pub const WINDOW_S: f64 = 2.0;
+/// A longer interval between fixes closes the window, µs.
+const MAX_PAIR_GAP_US: u64 = 1_500_000;
+/// An IMU gap longer than this restarts the history, µs.
+const MAX_IMU_GAP_US: u64 = 500_000;
+/// Longest mean IMU interval in the history for a window to be fitted, µs.
+const MAX_IMU_PERIOD_US: f64 = 20_000.0;
+/// Degrees of freedom (fixes beyond the first of each window) needed before a
+/// latency is reported.
+const MIN_PAIRS: u32 = 60;
+/// Consecutive windows whose best latency agrees for [`LatencyFit::estimate`].
+const STABLE_WINDOWS: u32 = 5;
+/// Half-width of the curvature test, s.
+const SIDE_S: f64 = 0.1;
+/// Largest residual (1σ per component) at the best latency for a fit to count, m/s.
+const MAX_RESIDUAL_MPS: f64 = 0.3;
+/// Misfit increase, in residual variances, of the significance test.
+const SIGNIFICANCE: f64 = 25.0;
+
+type Fix = (u64, [f64; 2]);
+
+/// A window of consecutive fixes.
+#[derive(Debug, Clone, Copy)]
+struct Window {
+    fixes: [Fix; WINDOW_FIXES],
+    len: usize,
+}
+
+impl Window {
+    const EMPTY: Window = Window {
+        fixes: [(0, [0.0; 2]); WINDOW_FIXES],
+        len: 0,
+    };
+    fn first(&self) -> u64 {
+        self.fixes[0].0
+    }
+    fn last(&self) -> u64 {
+        self.fixes[self.len.saturating_sub(1)].0
+    }
+}
+
+/// Online least-squares fit of the GNSS latency (module docs).
+#[derive(Debug, Clone)]
+pub struct LatencyFit {
+    min_s: f64,
+    step_s: f64,
+    n: usize,
+    /// Ring of `(t_us, cumulative NE velocity increment)`, oldest at `head`.
+    hist: [(u64, [f64; 2]); HIST],
+    head: usize,
+    len: usize,
+    cum: [f64; 2],
+    last_imu_us: Option<u64>,
+    open: Window,
+    pending: [Window; PENDING],
+    pend_head: usize,
+    pend_len: usize,
+    sse: [f64; MAX_CANDIDATES],
+    pairs: u32,
+    last_best: Option<f64>,
+    streak: u32,
+}
+
+impl LatencyFit {
+    /// A fit over the latencies `min_s..=max_s` in steps of `step_s` (at most 256
+    /// candidates; the range is cut at the 256th).
+    pub fn new(min_s: f64, max_s: f64, step_s: f64) -> Self {
+        let step_s = step_s.max(1e-3);
+        let n = (((max_s - min_s) / step_s).round().max(0.0) as usize + 1).min(MAX_CANDIDATES);
+        Self {
+            min_s,
+            step_s,
+            n,
+            hist: [(0, [0.0; 2]); HIST],
+            head: 0,
+            len: 0,
+            cum: [0.0; 2],
+            last_imu_us: None,
+            open: Window::EMPTY,
+            pending: [Window::EMPTY; PENDING],
+            pend_head: 0,
+            pend_len: 0,
+            sse: [0.0; MAX_CANDIDATES],
+            pairs: 0,
+            last_best: None,
+            streak: 0,
+        }
+    }
+
+    /// The latency on grid point `k`, s.
+    fn latency(&self, k: usize) -> f64 {
+        self.min_s + k as f64 * self.step_s
+    }
+
+    /// Forget the history (IMU gap, reset); the accumulated misfits are kept.
+    pub fn restart(&mut self) {
+        self.len = 0;
+        self.head = 0;
+        self.pend_len = 0;
+        self.open.len = 0;
+        self.last_imu_us = None;
+    }
+
+    /// One IMU interval ending at `t_us`: the horizontal NED velocity increment of the
+    /// specific force over it, `(R f̂ Δt)_{N,E}`, m/s.
+    pub fn imu(&mut self, t_us: u64, dv_ne: [f64; 2]) {
+        if !(dv_ne[0].is_finite() && dv_ne[1].is_finite()) {
+            self.restart();
+            return;
+        }
+        match self.last_imu_us {
+            Some(t0) if t_us <= t0 => return,
+            Some(t0) if t_us - t0 > MAX_IMU_GAP_US => {
+                self.restart();
+            }
+            Some(_) => {
+                self.cum[0] += dv_ne[0];
+                self.cum[1] += dv_ne[1];
+            }
+            None => {}
+        }
+        self.last_imu_us = Some(t_us);
+        let newest = self.newest_t();
+        if newest.is_none_or(|t| t_us - t >= MIN_SPACING_US) {
+            let i = (self.head + self.len) % HIST;
+            self.hist[i] = (t_us, self.cum);
+            if self.len == HIST {
+                self.head = (self.head + 1) % HIST;
+            } else {
+                self.len += 1;
+            }
+        }
+        self.evaluate_pending();
+    }
+
+    /// One fix: its time stamp (as received) and horizontal NED velocity, m/s.
+    pub fn gnss(&mut self, t_us: u64, vel_ne: [f64; 2]) {
+        if !(vel_ne[0].is_finite() && vel_ne[1].is_finite()) {
+            return;
+        }
+        let w = &self.open;
+        let close = w.len > 0
+            && (t_us <= w.last()
+                || t_us - w.last() > MAX_PAIR_GAP_US
+                || (t_us - w.first()) as f64 * 1e-6 > WINDOW_S
+                || w.len == WINDOW_FIXES);
+        if close {
+            self.close_window();
+        }
+        if self.open.len > 0 && t_us <= self.open.last() {
+            return;
+        }
+        let w = &mut self.open;
+        w.fixes[w.len] = (t_us, vel_ne);
+        w.len += 1;
+        self.evaluate_pending();
+    }
+
+    /// Queue the open window for evaluation (if it has two fixes or more).
+    fn close_window(&mut self) {
+        if self.open.len >= 2 {
+            if self.pend_len == PENDING {
+                self.pend_head = (self.pend_head + 1) % PENDING;
+                self.pend_len -= 1;
+            }
+            let i = (self.pend_head + self.pend_len) % PENDING;
+            self.pending[i] = self.open;
+            self.pend_len += 1;
+        }
+        self.open.len = 0;
+    }
+
+    fn newest_t(&self) -> Option<u64> {
+        (self.len > 0).then(|| self.hist[(self.head + self.len - 1) % HIST].0)
+    }
+
+    fn entry(&self, i: usize) -> (u64, [f64; 2]) {
+        self.hist[(self.head + i) % HIST]
+    }
+
+    /// Cumulative increment at `t_us`, interpolated; `None` outside the history.
+    fn at(&self, t_us: f64) -> Option<[f64; 2]> {
+        if self.len < 2 {
+            return None;
+        }
+        let (mut lo, mut hi) = (0, self.len);
+        while lo < hi {
+            let mid = (lo + hi) / 2;
+            if (self.entry(mid).0 as f64) < t_us {
+                lo = mid + 1;
+            } else {
+                hi = mid;
+            }
+        }
+        if lo == 0 {
+            return (self.entry(0).0 as f64 == t_us).then(|| self.entry(0).1);
+        }
+        if lo >= self.len {
+            return None;
+        }
+        let (ta, va) = self.entry(lo - 1);
+        let (tb, vb) = self.entry(lo);
+        let k = (t_us - ta as f64) / ((tb - ta) as f64).max(1.0);
+        Some([va[0] + (vb[0] - va[0]) * k, va[1] + (vb[1] - va[1]) * k])
+    }
+
+    fn evaluate_pending(&mut self) {
+        let max_s = self.latency(self.n - 1);
+        while self.pend_len > 0 {
+            let w = self.pending[self.pend_head];
+            let (Some(newest), true) = (self.newest_t(), self.len >= 2) else {
+                return;
+            };
+            // Not before the history has passed the latest shifted time.
+            if (w.last() as f64 - self.min_s * 1e6) > newest as f64 {
+                return;
+            }
+            self.pend_head = (self.pend_head + 1) % PENDING;
+            self.pend_len -= 1;
+            let oldest = self.entry(0).0 as f64;
+            if (w.first() as f64 - max_s * 1e6) < oldest {
+                continue;
+            }
+            // Point samples slower than 50 Hz cannot be integrated to the precision
+            // a latency on a 5 ms grid needs: no fit on such data.
+            if (newest as f64 - oldest) / (self.len - 1) as f64 > MAX_IMU_PERIOD_US {
+                continue;
+            }
+            let mut ok = true;
+            let mut d = [0.0; MAX_CANDIDATES];
+            let m = w.len as f64;
+            'grid: for (k, dk) in d.iter_mut().enumerate().take(self.n) {
+                let sh = self.latency(k) * 1e6;
+                let mut r = [[0.0; 2]; WINDOW_FIXES];
+                let mut mean = [0.0; 2];
+                for (j, (t, v)) in w.fixes[..w.len].iter().enumerate() {
+                    let Some(c) = self.at(*t as f64 - sh) else {
+                        ok = false;
+                        break 'grid;
+                    };
+                    r[j] = [v[0] - c[0], v[1] - c[1]];
+                    mean[0] += r[j][0] / m;
+                    mean[1] += r[j][1] / m;
+                }
+                *dk = r[..w.len]
+                    .iter()
+                    .map(|e| (e[0] - mean[0]).powi(2) + (e[1] - mean[1]).powi(2))
+                    .sum();
+            }
+            if ok {
+                for (s, dk) in self.sse.iter_mut().zip(&d).take(self.n) {
+                    *s += dk;
+                }
+                self.pairs = self.pairs.saturating_add(w.len as u32 - 1);
+                let b = self.best();
+                match (b, self.last_best) {
+                    (Some(x), Some(y)) if (x - y).abs() <= 0.0101 => {
+                        self.streak = self.streak.saturating_add(1)
+                    }
+                    _ => self.streak = 0,
+                }
+                self.last_best = b;
+            }
+        }
+    }
+
+    /// The best-fitting latency once the last [`STABLE_WINDOWS`] windows agreed on it
+    /// within 10 ms — the figure to act on, on line.
+    pub fn estimate(&self) -> Option<f64> {
+        (self.streak + 1 >= STABLE_WINDOWS).then_some(self.last_best?)
+    }
+
+    /// Close the open window and evaluate what the history allows (end of a file).
+    pub fn finish(&mut self) {
+        self.close_window();
+        self.evaluate_pending();
+    }
+
+    /// The accumulated misfit on the grid: `(latency s, sum of squares)` (diagnostics).
+    pub fn misfits(&self) -> impl Iterator<Item = (f64, f64)> + '_ {
+        (0..self.n).map(|k| (self.latency(k), self.sse[k]))
+    }
+
+    /// Degrees of freedom in the fit (fixes beyond the first of each window).
+    pub fn pairs(&self) -> u32 {
+        self.pairs
+    }
+
+    /// The best-fitting latency, s, once it is observable (module docs); `None` before.
+    pub fn best(&self) -> Option<f64> {
+        if self.pairs < MIN_PAIRS || self.n < 3 {
+            return None;
+        }
+        let (kb, sb) = (0..self.n)
+            .map(|k| (k, self.sse[k]))
+            .min_by(|a, b| a.1.total_cmp(&b.1))?;
+        // A minimum at an end of the grid lies outside it.
+        if kb == 0 || kb + 1 == self.n {
+            return None;
+        }
+        // Significance: every latency at least a tenth of a second away fits worse by
+        // `SIGNIFICANCE` times the residual variance per component, `s² = SSE_min /
+        // (2 · dof)` (an F test of one parameter, strict: windows are correlated). A
+        // second minimum elsewhere (too little motion to tell) fails it.
+        let var = sb / (2.0 * f64::from(self.pairs));
+        // A misfit above any receiver's velocity noise means the model does not hold
+        // (IMU too slow to integrate, wrong specific force): nothing to report.
+        if var <= 0.0 || !var.is_finite() || var > MAX_RESIDUAL_MPS * MAX_RESIDUAL_MPS {
+            return None;
+        }
+        let side = ((SIDE_S / self.step_s).round() as usize).max(1);
+        let curved = (0..self.n)
+            .filter(|k| k.abs_diff(kb) >= side)
+            .all(|k| (self.sse[k] - sb) >= SIGNIFICANCE * var);
+        curved.then(|| self.latency(kb))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A vehicle accelerating sinusoidally in N and E; fixes at `hz`, stamped `lat_s`
+    /// after their time of validity.
+    fn run(fit: &mut LatencyFit, imu_hz: f64, gnss_hz: f64, lat_s: f64, amp: f64, secs: f64) {
+        let a = |t: f64| [amp * (0.7 * t).sin(), amp * (0.45 * t + 1.0).cos()];
+        let v = |t: f64| {
+            [
+                -amp / 0.7 * (0.7 * t).cos(),
+                amp / 0.45 * (0.45 * t + 1.0).sin(),
+            ]
+        };
+        let dt = 1.0 / imu_hz;
+        let gdt = 1.0 / gnss_hz;
+        let mut next_fix = gdt;
+        let mut pending: Vec<(f64, [f64; 2])> = Vec::new();
+        // Receiver velocity noise, ±0.1 m/s uniform (a fixed LCG).
+        let mut seed = 12345u64;
+        let mut noise = move || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5) * 0.2
+        };
+        let n = (secs * imu_hz) as usize;
+        for i in 1..=n {
+            let t = i as f64 * dt;
+            let am = a(t - 0.5 * dt);
+            fit.imu((t * 1e6) as u64, [am[0] * dt, am[1] * dt]);
+            while next_fix <= t {
+                let vf = v(next_fix);
+                pending.push((next_fix + lat_s, [vf[0] + noise(), vf[1] + noise()]));
+                next_fix += gdt;
+            }
+            while pending.first().is_some_and(|p| p.0 <= t) {
+                let (ts, vel) = pending.remove(0);
+                fit.gnss((ts * 1e6) as u64, vel);
+            }
+        }
+    }
+
+    #[test]
+    fn finds_the_latency_at_any_rate() {
+        // (IMU rate, GNSS rate, latency, tolerance, s): 1 Hz fixes carry less information.
+        for (imu_hz, gnss_hz, lat, tol, secs) in [
+            (100.0, 10.0, 0.2, 0.011, 60.0),
+            (1000.0, 5.0, 0.12, 0.011, 60.0),
+            (50.0, 5.0, 0.3, 0.011, 60.0),
+            (200.0, 1.0, 0.0, 0.021, 200.0),
+        ] {
+            let mut f = LatencyFit::new(-0.1, 0.5, 0.005);
+            run(&mut f, imu_hz, gnss_hz, lat, 2.0, secs);
+            let l = f.best().unwrap_or(f64::NAN);
+            assert_eq!(f.estimate().map(|e| (e - l).abs() <= 0.0101), Some(true));
+            assert!(
+                (l - lat).abs() <= tol,
+                "imu {imu_hz} Hz gnss {gnss_hz} Hz: {l} s for {lat} s"
+            );
+        }
+    }
+
+    #[test]
+    fn nothing_to_report_from_a_telemetry_rate_imu() {
+        let mut f = LatencyFit::new(-0.1, 0.5, 0.005);
+        run(&mut f, 10.0, 5.0, 0.2, 2.0, 60.0);
+        assert_eq!((f.pairs(), f.best()), (0, None));
+    }
+
+    #[test]
+    fn nothing_to_report_without_acceleration() {
+        let mut f = LatencyFit::new(-0.1, 0.5, 0.005);
+        run(&mut f, 100.0, 10.0, 0.2, 0.0, 60.0);
+        assert!(f.pairs() > 100);
+        assert_eq!(f.best(), None);
+    }
+
+    #[test]
+    fn gaps_and_bad_values_restart_the_history() {
+        let mut f = LatencyFit::new(-0.1, 0.5, 0.005);
+        f.imu(1_000, [0.0, 0.0]);
+        f.imu(2_000_000, [f64::NAN, 0.0]);
+        f.gnss(2_000_000, [f64::INFINITY, 0.0]);
+        assert_eq!(f.pairs(), 0);
+        assert_eq!(f.best(), None);
+        // Time going backwards is ignored.
+        f.imu(1_000, [1.0, 1.0]);
+        assert_eq!(f.cum, [0.0, 0.0]);
+    }
+}
