@@ -41,3 +41,5 @@ pub mod select;
 pub mod slcan;
 pub mod ubx;
 pub mod wire;
+#[cfg(feature = "std")]
+pub mod wmm;

@@ -461,6 +461,10 @@ pub struct EskfCounters {
     pub gnss_late: u32,
     /// Changes of the GNSS latency in use by the on-line fit (`gnss_delay_auto`).
     pub gnss_delay_changes: u32,
+    /// Heading turned to the model's declination at the first fix.
+    pub declination_resets: u32,
+    /// Field strength off the model's by more than `mag_strength_frac` at the first fix.
+    pub mag_strength_fails: u32,
     /// Barometer samples rejected (invalid or by the gate).
     pub baro_rejected: u32,
     /// Magnetometer samples rejected (invalid, disturbed, or by the gate).
@@ -527,6 +531,14 @@ pub struct Eskf {
     /// On-line GNSS latency fit and the latency it set (`gnss_delay_auto`), s.
     latency: crate::latency::LatencyFit,
     gnss_delay_fit_s: Option<f64>,
+    /// The declination was given (`mag_declination_deg`), not taken from the model.
+    decl_user: bool,
+    /// The model's declination at the first fix (`mag_declination_auto`).
+    decl_model: Option<common::wmm::Declination>,
+    /// UTC of the last fix that carried one.
+    last_utc: Option<common::msg::UtcTime>,
+    /// Deviation of the measured field strength from the model's, fraction.
+    mag_strength_dev: Option<f64>,
     gnss_prev: Option<GnssMeas>,
     frozen_run: u32,
     pos_reject_since: Option<u64>,
@@ -628,6 +640,10 @@ impl Eskf {
             last_gnss_stamp: None,
             latency: crate::latency::LatencyFit::new(-0.1, 0.5, 0.005),
             gnss_delay_fit_s: None,
+            decl_user: params.mag_declination_deg != 0.0,
+            decl_model: None,
+            last_utc: None,
+            mag_strength_dev: None,
             gnss_prev: None,
             frozen_run: 0,
             pos_reject_since: None,
@@ -686,6 +702,23 @@ impl Eskf {
     /// unless estimated).
     pub fn error_sigmas(&self) -> [f64; N] {
         core::array::from_fn(|i| self.p[(i, i)].max(0.0).sqrt())
+    }
+
+    /// The declination in use, rad: the given one, or the model's (`mag_declination_auto`).
+    pub fn declination_rad(&self) -> f64 {
+        match (
+            self.params.mag_declination_auto && !self.decl_user,
+            self.decl_model,
+        ) {
+            (true, Some(d)) => d.deg.to_radians(),
+            _ => self.params.mag_declination_deg.to_radians(),
+        }
+    }
+
+    /// The model's declination, if it is the one in use.
+    pub fn model_declination(&self) -> Option<common::wmm::Declination> {
+        self.decl_model
+            .filter(|_| self.params.mag_declination_auto && !self.decl_user)
     }
 
     /// The GNSS latency in use, s: the on-line fit once it has set one
@@ -815,8 +848,7 @@ impl Eskf {
             if let Some(m) = self.last_mag {
                 let mc = m.m - self.x.bm;
                 if t_us.saturating_sub(m.t_us) < 1_000_000 && (5.0..300.0).contains(&mc.norm()) {
-                    yaw = mag::mag_heading(roll, pitch, &mc)
-                        + self.params.mag_declination_deg.to_radians();
+                    yaw = mag::mag_heading(roll, pitch, &mc) + self.declination_rad();
                     yaw_ok = true;
                     mag_used = Some(mc);
                 }
@@ -1670,6 +1702,9 @@ impl Estimator for Eskf {
 
     fn set_param(&mut self, name: &str, value: ParamValue) -> Result<(), ParamError> {
         self.params.set(name, value)?;
+        if name == "mag_declination_deg" {
+            self.decl_user = true;
+        }
         if name == "gnss_delay_s" || name == "gnss_delay_auto" {
             // The user's latency replaces the fitted one (which may refine it again).
             self.gnss_delay_fit_s = None;

@@ -41,10 +41,10 @@
 //! EKF2 takes the Earth magnetic field from its world magnetic model (WMM) whenever it
 //! (re)aligns its magnetometer states (`Ekf::resetMagStates`); `mag_declination_deg`
 //! with `mag_decl_wmm` off only sets the declination used before that. On a field that
-//! is not the WMM's — the simulator's dipole has −14.6° declination at its Příbram site,
-//! the WMM about +5° — EKF2's 3-axis magnetometer fusion then fights its GNSS-derived
-//! heading and tilts the attitude (≈ 0.8° roll bias on the simulated circuit);
-//! `use_mag=false` (heading from GNSS velocity through EKF2's yaw estimator) avoids it.
+//! is not the WMM's — the simulator's optional dipole field has −14.6° declination at its
+//! Příbram site, the WMM about +5° — EKF2's 3-axis magnetometer fusion then fights its
+//! GNSS-derived heading and tilts the attitude (≈ 0.8° roll bias on the simulated circuit);
+//! the simulator's default field is the WMM itself (`common::wmm`), on which they agree.
 //!
 //! Times are shifted so that EKF2's clock starts at 10 s at the first IMU sample (EKF2
 //! subtracts sensor delays in signed 64-bit arithmetic and treats time 0 as "never").

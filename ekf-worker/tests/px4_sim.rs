@@ -6,8 +6,7 @@
 //! them), and the magnetic declination is the one of the simulator's field at the site
 //! (as a world-model lookup would give), passed to EKF2 instead of its own WMM. (After
 //! its in-flight magnetometer alignment EKF2 takes the Earth field from the WMM anyway,
-//! which differs from the simulator's dipole; over these 200 s that costs little, over
-//! the whole circuit it biases roll by ≈ 0.8° — see `src/px4.rs`.)
+//! which is also the simulator's default field — see `src/px4.rs`.)
 #![cfg(feature = "px4")]
 
 mod eskf_support;

@@ -101,6 +101,8 @@ fn gpsd_reads_the_console() {
     };
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
+    let calibration = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../deploy/calibration/sim-unit.toml");
     let wall0 = SystemTime::now()
         .duration_since(UNIX_EPOCH)
         .unwrap()
@@ -241,6 +243,11 @@ fn gpsd_reads_the_console() {
             "--no-truth",
             "--seed",
             "3",
+            // The simulated unit's shipped calibration, as the demo and a fielded board
+            // apply theirs: uncalibrated, the eskf rightly does not vouch for a heading
+            // at rest (field strength off the World Magnetic Model's by 29 %).
+            "--calibration",
+            calibration.to_str().unwrap(),
         ])),
         d,
     );

@@ -58,8 +58,9 @@ fn shipped_demo_calibration_matches_the_simulated_unit() {
 }
 
 /// The declination the demo gives the eskf is the simulated field's, east positive: a
-/// fixed field's own declination comes back, and the circuit's dipole field at the site
-/// points where its NED components say.
+/// fixed field's own declination comes back, and the circuit's default field (the World
+/// Magnetic Model on the run's start date) has the model's declination at the site —
+/// the one the eskf takes from the same model at its first fix.
 #[test]
 fn simulated_site_declination_is_the_fields() {
     let mut cfg = sim::ScenarioConfig::new(ScenarioKind::Circuit, 1);
@@ -70,15 +71,26 @@ fn simulated_site_declination_is_the_fields() {
     };
     let d = Simulation::new(cfg).unwrap().mag_declination_deg();
     assert!((d - 7.5).abs() < 1e-9, "{d}");
-    let sim = Simulation::new(sim::ScenarioConfig::new(ScenarioKind::Circuit, 1)).unwrap();
+    let cfg = sim::ScenarioConfig::new(ScenarioKind::Circuit, 1);
+    let u = cfg.sensors.gnss.utc_start;
+    let sim = Simulation::new(cfg).unwrap();
     let [lat, lon, h] = sim.origin();
-    let b = sim::earth::MagFieldModel::Dipole.field_ned_ut(lat.to_radians(), lon.to_radians(), h);
     let d = sim.mag_declination_deg();
+    let utc = common::msg::UtcTime {
+        year: u[0],
+        month: u[1] as u8,
+        day: u[2] as u8,
+        hour: 0,
+        minute: 0,
+        second: 0,
+        nanos: 0,
+    };
+    let m = common::wmm::declination(lat, lon, h, Some(&utc)).unwrap();
     assert!(
-        (d.to_radians().tan() - b[1] / b[0]).abs() < 1e-9 && b[0] > 0.0,
-        "{d}"
+        (d - m.deg).abs() < 1e-6,
+        "{d} against the model's {}",
+        m.deg
     );
-    // The IGRF dipole's declination at the circuit's site is west (measured: the
-    // calibrated unit's heading at rest was 12.4° east of the truth without it).
-    assert!((-16.0..-9.0).contains(&d), "{d}");
+    // Central Europe, 2026: east, about 5°.
+    assert!((3.0..7.0).contains(&d), "{d}");
 }

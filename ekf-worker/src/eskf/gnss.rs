@@ -211,6 +211,9 @@ impl Eskf {
             }
         }
         self.last_gnss_stamp = Some(fix.t_us);
+        if fix.utc.is_some() {
+            self.last_utc = fix.utc;
+        }
         self.update_latency(fix);
         // Time of validity; a latency that grew since the last fix must not put this
         // one before it.
@@ -447,6 +450,10 @@ impl Eskf {
             // Height re-expressed about the new origin before the reset shifts it.
             self.x.p.z = self.origin.h0_m() - h_old;
             self.update_env();
+            self.apply_model_declination(m.lat_deg, m.lon_deg, m.h_m);
+            if self.params.use_mag {
+                self.check_mag_strength(m.lat_deg, m.lon_deg, m.h_m);
+            }
         }
         if self.yaw_source == YawSource::None {
             let aligned = vel.is_some_and(|v| self.gnss_yaw_alignment(m, &v));

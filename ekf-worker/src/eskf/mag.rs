@@ -70,6 +70,69 @@ impl Eskf {
         self.dirty = true;
     }
 
+    /// The first fix gives the place: take the declination from the World Magnetic
+    /// Model (`mag_declination_auto`, EQUATIONS.md §18). A heading aligned on the
+    /// magnetometer with the old declination turns by the difference, with the Earth
+    /// field (the magnetometer innovations are unchanged), and its variance grows by the
+    /// model's σ² (PX4 EKF2 likewise resets the magnetic heading once the declination is
+    /// known from the GNSS position).
+    pub(super) fn apply_model_declination(&mut self, lat_deg: f64, lon_deg: f64, h_m: f64) {
+        if !self.params.mag_declination_auto || self.decl_user || self.decl_model.is_some() {
+            return;
+        }
+        let old = self.declination_rad();
+        let Some(d) = common::wmm::declination(lat_deg, lon_deg, h_m, self.last_utc.as_ref())
+        else {
+            return;
+        };
+        self.decl_model = Some(d);
+        let delta = wrap_pi(self.declination_rad() - old);
+        if self.yaw_source == YawSource::Mag && delta != 0.0 {
+            let dq = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), delta);
+            self.x.q = dq * self.x.q;
+            self.x.mn = dq * self.x.mn;
+            self.out.q = dq * self.out.q;
+            self.out.v = dq * self.out.v;
+            self.x.v = dq * self.x.v;
+            let sd = d.sd_deg.to_radians();
+            self.p[(TH + 2, TH + 2)] += sd * sd;
+            self.resets.attitude = self.resets.attitude.wrapping_add(1);
+            self.counters.declination_resets += 1;
+            self.dirty = true;
+        }
+    }
+
+    /// Field-strength check against the World Magnetic Model at the first fix (as PX4
+    /// EKF2's `EKF2_MAG_CHECK` strength test): a calibrated magnetometer measures the
+    /// model's intensity `F` within a few per cent; a deviation `δ = | |m − b_m| − F |`
+    /// larger than `mag_strength_frac · F` means uncorrected hard or soft iron. The
+    /// magnetometer bias σ is raised to `δ` per axis and the heading variance by
+    /// `atan(δ / H)²` (`H` the model's horizontal intensity): the heading is not vouched
+    /// for until motion or the bias estimate confirm it (EQUATIONS.md §18).
+    pub(super) fn check_mag_strength(&mut self, lat_deg: f64, lon_deg: f64, h_m: f64) {
+        let Some(m) = self.last_mag else {
+            return;
+        };
+        let Some(b) = common::wmm::field_ned_ut(lat_deg, lon_deg, h_m, self.last_utc.as_ref())
+        else {
+            return;
+        };
+        let f = (b[0] * b[0] + b[1] * b[1] + b[2] * b[2]).sqrt();
+        let h = b[0].hypot(b[1]).max(1.0);
+        let dev = ((m.m - self.x.bm).norm() - f).abs();
+        self.mag_strength_dev = Some(dev / f.max(1.0));
+        if dev <= self.params.mag_strength_frac * f {
+            return;
+        }
+        self.counters.mag_strength_fails += 1;
+        for i in 0..3 {
+            let v = &mut self.p[(BM + i, BM + i)];
+            *v = v.max(dev * dev);
+        }
+        let yaw_sd = (dev / h).atan().min(1.5);
+        self.p[(TH + 2, TH + 2)] += yaw_sd * yaw_sd;
+    }
+
     /// Heading alignment from the magnetometer; sets the Earth field from the sample.
     fn mag_align(&mut self, m: &MagMeas) {
         let mc = m.m - self.x.bm;
@@ -78,7 +141,7 @@ impl Eskf {
         }
         let r = self.x.q.to_rotation_matrix().into_inner();
         let (roll, pitch, _) = euler_from_dcm(&r);
-        let yaw = mag_heading(roll, pitch, &mc) + self.params.mag_declination_deg.to_radians();
+        let yaw = mag_heading(roll, pitch, &mc) + self.declination_rad();
         self.reset_yaw(yaw, 8f64.to_radians());
         self.x.mn = self.x.q * mc;
         fuse::reset_block(&mut self.p, MN, 3, 9.0);

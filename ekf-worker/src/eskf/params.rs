@@ -120,7 +120,12 @@ pub struct EskfParams {
     pub heading_noise: f64,
     /// Heading gate, σ (PX4 `EKF2_HDG_GATE`).
     pub heading_gate: f64,
-    /// Magnetic declination, degrees (east positive).
+    /// Largest deviation of the measured field strength from the World Magnetic Model's
+    /// at the first fix before the magnetometer bias and heading σ are raised
+    /// (`common::wmm`, EQUATIONS.md §18), fraction.
+    pub mag_strength_frac: f64,
+    /// Magnetic declination, degrees (east positive). Setting it (or giving a value
+    /// other than 0 at construction) overrides the model of `mag_declination_auto`.
     pub mag_declination_deg: f64,
     /// Relative field-strength deviation above which only heading is fused.
     pub mag_disturb_frac: f64,
@@ -148,6 +153,11 @@ pub struct EskfParams {
     /// estimate instead of `gnss_delay_s` once it is observable and differs from the
     /// latency in use by 20 ms or more (clamped to 0…0.4 s).
     pub gnss_delay_auto: bool,
+    /// Take the declination from the World Magnetic Model at the first GNSS fix
+    /// (`common::wmm`, EQUATIONS.md §18) unless `mag_declination_deg` was given:
+    /// a heading aligned on the magnetometer before is turned by the difference; the
+    /// measured field strength is checked against the model's (`mag_strength_frac`).
+    pub mag_declination_auto: bool,
     /// Wind random walk, m/s/√s (PX4 `EKF2_WIND_NSD`).
     pub wind_rw: f64,
     /// Sideslip pseudo-measurement noise 1σ, rad (PX4 `EKF2_BETA_NOISE`).
@@ -220,6 +230,8 @@ impl Default for EskfParams {
             earth_rate: true,
             wind: false,
             gnss_delay_auto: true,
+            mag_declination_auto: true,
+            mag_strength_frac: 0.1,
             wind_rw: 0.05,
             sideslip_noise: 0.3,
             sideslip_gate: 5.0,
@@ -310,6 +322,7 @@ param_table! {
     heading_noise: 0.001, 1.0;
     heading_gate: 1.0, 100.0;
     mag_declination_deg: -180.0, 180.0;
+    mag_strength_frac: 0.01, 10.0;
     mag_disturb_frac: 0.01, 1.0;
     mag_reject_frac: 0.01, 10.0;
     align_time_s: 0.05, 30.0;
@@ -319,7 +332,7 @@ param_table! {
     sideslip_noise: 0.001, 1.0;
     sideslip_gate: 1.0, 100.0;
     wind_min_speed: 1.0, 100.0;
-    | use_gnss; use_baro; use_mag; earth_rate; wind; gnss_delay_auto;
+    | use_gnss; use_baro; use_mag; earth_rate; wind; gnss_delay_auto; mag_declination_auto;
 }
 
 #[cfg(test)]
@@ -349,6 +362,6 @@ mod tests {
         assert!(l
             .iter()
             .any(|(n, v)| n == "use_mag" && *v == ParamValue::Bool(false)));
-        assert_eq!(l.len(), 59);
+        assert_eq!(l.len(), 61);
     }
 }

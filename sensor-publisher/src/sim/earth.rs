@@ -6,10 +6,13 @@
 //! - Normal gravity: Somigliana's closed formula on the ellipsoid with the second-order
 //!   free-air height correction of TR8350.2 eq. 4-3 ([`common::geo::normal_gravity`]);
 //!   the deflection of the vertical is ignored (gravity along NED down).
-//! - Geomagnetic field: a centred tilted dipole with the IGRF-13 (epoch 2020.0)
-//!   first-degree Gauss coefficients g₁⁰ = −29 404.8 nT, g₁¹ = −1 450.9 nT,
-//!   h₁¹ = 4 652.5 nT, evaluated at the geocentric position; or a fixed field given by
-//!   declination, inclination and intensity for the site (see [`MagFieldModel`]).
+//! - Geomagnetic field: by default the World Magnetic Model (WMM2020/WMM2025, degree 12,
+//!   [`common::wmm`]) at the vehicle position and the run's UTC date — the field a real
+//!   magnetometer sees there, and the model the `eskf` takes its declination from; or a
+//!   centred tilted dipole with the IGRF-13 (epoch 2020.0) first-degree Gauss
+//!   coefficients g₁⁰ = −29 404.8 nT, g₁¹ = −1 450.9 nT, h₁¹ = 4 652.5 nT, evaluated at
+//!   the geocentric position; or a fixed field given by declination, inclination and
+//!   intensity for the site (see [`MagFieldModel`]).
 //! - Atmosphere: ISA troposphere, `p = p₀ (1 − L H / T₀)^(g₀ M / (R L))` with
 //!   p₀ = 101 325 Pa (or the current sea-level pressure), T₀ = 288.15 K,
 //!   L = 0.0065 K/m, exponent 5.255 88, H the geopotential height above MSL.
@@ -60,6 +63,12 @@ pub fn llh_to_ecef(lat: f64, lon: f64, h: f64) -> V3 {
 /// Geomagnetic field model.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum MagFieldModel {
+    /// The World Magnetic Model at the vehicle position on a UTC date
+    /// (`[year, month, day]`; the simulation sets it to its start date).
+    Wmm {
+        /// UTC date the model is evaluated at.
+        date: [u16; 3],
+    },
     /// IGRF-13 (2020.0) centred tilted dipole at the vehicle position.
     Dipole,
     /// A constant field for the site.
@@ -91,6 +100,20 @@ impl MagFieldModel {
                 ]
             }
             MagFieldModel::Dipole => dipole_ned_ut(lat, lon, h),
+            MagFieldModel::Wmm { date } => {
+                let utc = common::msg::UtcTime {
+                    year: date[0],
+                    month: date[1].clamp(1, 12) as u8,
+                    day: date[2].clamp(1, 31) as u8,
+                    hour: 0,
+                    minute: 0,
+                    second: 0,
+                    nanos: 0,
+                };
+                // Outside the model (invalid position): the dipole.
+                common::wmm::field_ned_ut(lat.to_degrees(), lon.to_degrees(), h, Some(&utc))
+                    .unwrap_or_else(|| dipole_ned_ut(lat, lon, h))
+            }
         }
     }
 }
@@ -175,6 +198,19 @@ mod tests {
         let incl = b[2].atan2(b[0].hypot(b[1])).to_degrees();
         assert!((40.0..55.0).contains(&f), "{f}");
         assert!((60.0..72.0).contains(&incl), "{incl}");
+    }
+
+    #[test]
+    fn wmm_field_is_the_model_at_the_date() {
+        let m = MagFieldModel::Wmm {
+            date: [2026, 6, 15],
+        };
+        let b = m.field_ned_ut(49.7f64.to_radians(), 14.0f64.to_radians(), 500.0);
+        let d = b[1].atan2(b[0]).to_degrees();
+        // Central Europe 2026: ≈ +5° declination (the dipole says ≈ −15°).
+        assert!((3.5..6.5).contains(&d), "{d}");
+        let f = (b[0] * b[0] + b[1] * b[1] + b[2] * b[2]).sqrt();
+        assert!((47.0..52.0).contains(&f), "{f}");
     }
 
     #[test]

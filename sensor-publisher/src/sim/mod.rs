@@ -735,8 +735,13 @@ fn rng(seed: u64, stream: u64) -> ChaCha8Rng {
 
 impl Simulation {
     /// Build a run (trajectory and sensor states) from its configuration.
-    pub fn new(cfg: ScenarioConfig) -> Result<Self, SimError> {
+    pub fn new(mut cfg: ScenarioConfig) -> Result<Self, SimError> {
         cfg.validate()?;
+        // The World Magnetic Model is evaluated on the run's start date.
+        if let earth::MagFieldModel::Wmm { date } = &mut cfg.sensors.mag.field {
+            let u = cfg.sensors.gnss.utc_start;
+            *date = [u[0], u[1], u[2]];
+        }
         let h0 = cfg.site.h_msl_m + cfg.sensors.gnss.geoid_undulation_m;
         let (built, len) = scenarios::build(cfg.kind, &cfg.site, cfg.duration_s, h0);
         let mut traj = built.traj;
@@ -790,8 +795,9 @@ impl Simulation {
     }
     /// Magnetic declination of the simulated Earth field at the start position, degrees
     /// east of true north: what a user sets as the site's declination
-    /// (`mag_declination_deg` of the `eskf`). The simulator's field is the IGRF dipole,
-    /// whose declination differs from the real one by several degrees at most sites.
+    /// (`mag_declination_deg` of the `eskf`). With the default field (the World Magnetic
+    /// Model) it is the real declination at the site, the one the `eskf` takes from the
+    /// same model at its first fix.
     pub fn mag_declination_deg(&self) -> f64 {
         let [lat, lon, h] = self.origin();
         let b = self

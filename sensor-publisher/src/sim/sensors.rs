@@ -158,7 +158,9 @@ pub struct MagConfig {
 impl Default for MagConfig {
     fn default() -> Self {
         Self {
-            field: MagFieldModel::Dipole,
+            field: MagFieldModel::Wmm {
+                date: [2026, 6, 15],
+            },
             noise_ut: 0.4,
             lsb_ut: 0.1,
             hard_iron_ut: [14.0, -9.0, 6.5],
