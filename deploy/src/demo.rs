@@ -5,7 +5,9 @@
 //! two `ekf-worker run` (thesis, eskf) → `ekf-worker select` → `can-gateway` to a
 //! candump log and `rs232-console` on a pseudo-terminal, the last two when their
 //! binaries are installed). Every process is a Zenoh peer connecting to the launcher's
-//! own session, which listens on `tcp/127.0.0.1:<port>`; no router is needed.
+//! own session, which listens on a Unix socket (`unixsock-stream/…`, the lighter
+//! transport of the latency bench) for them and on `tcp/127.0.0.1:<port>` for outside
+//! tools; no router is needed.
 //! [`Monitor`] follows `nav/selected` and the simulator's ground truth.
 //!
 //! With `firmware = "qemu"` the demo runs the sensor board itself: `qemu-system-arm -M

@@ -184,10 +184,16 @@ fn demo(a: DemoArgs) -> anyhow::Result<()> {
              to the eskf workers"
         );
     }
-    let hub = format!("tcp/127.0.0.1:{}", free_port()?);
+    // The demo's own processes reach the launcher's session over a Unix socket (the
+    // lighter transport of the latency bench's comparison, README "Benchmark"); tools
+    // from outside (monitor, Python, Foxglove bridge) over TCP loopback.
+    let tools = format!("tcp/127.0.0.1:{}", free_port()?);
+    let sock = std::env::temp_dir().join(format!("uavnav-demo-{}.sock", std::process::id()));
+    let _ = std::fs::remove_file(&sock);
+    let hub = format!("unixsock-stream/{}", sock.display());
     let bus_args = BusArgs {
         vehicle: opts.vehicle.clone(),
-        listen: vec![hub.clone()],
+        listen: vec![hub.clone(), tools.clone()],
         ..Default::default()
     };
     let bus = rt
@@ -245,7 +251,7 @@ fn demo(a: DemoArgs) -> anyhow::Result<()> {
     let file = demo_launch(&opts, &hub, tty_path.as_deref(), &log_dir);
     let mut sup = Supervisor::new(&file, &log_dir)?;
     println!(
-        "uavnav demo: {} processes on {hub}; logs in {}",
+        "uavnav demo: {} processes on {hub}; other tools connect to {tools}; logs in {}",
         file.processes.len(),
         log_dir.display()
     );
@@ -321,6 +327,7 @@ fn demo(a: DemoArgs) -> anyhow::Result<()> {
     rt.block_on(async {
         let _ = bus.session().close().await;
     });
+    let _ = std::fs::remove_file(&sock);
     Ok(())
 }
 
