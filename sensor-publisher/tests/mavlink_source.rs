@@ -3,8 +3,11 @@
 //! every raw sample published equals its replay row within MAVLink's quantisation, the
 //! board's own estimate goes to `ref/<node>` only, the link statistics count the corrupted
 //! frame, the lost sequence numbers and the silence, stale re-sent samples are dropped,
-//! the stream requests decode in pymavlink, and `mavlink-to-replay` turns the `.tlog` of
-//! the same stream into exactly the samples the live source published.
+//! the stream requests decode in pymavlink, `mavlink-to-replay` turns the `.tlog` of
+//! the same stream into exactly the samples the live source published, and the `eskf`
+//! fed the live samples computes the solution it computes from the simulator's rows fed
+//! as replay (the same rows: without the ones lost in the link gap, without what
+//! `GPS_RAW_INT` does not carry).
 //!
 //! The source is opened from its spec as the publisher does (`sources::open`), so the
 //! test needs no Zenoh; `publish.rs` only forwards its events to their keys.
@@ -22,6 +25,10 @@ use common::replay::{read_all, ReplayRecord};
 use sensor_publisher::sources::{self, Event, Next, SimOptions, SourceSpec};
 
 const BOOT_OFFSET_US: u64 = 1_000_000;
+
+/// Feeds an estimator, collecting `(IMU time, state)` after every IMU sample.
+type Feed<'a> = dyn FnMut(&mut dyn ekf_worker::estimator::Estimator, &mut Vec<(u64, common::msg::NavState)>)
+    + 'a;
 
 fn pymavlink_available() -> bool {
     let ok = Command::new("python3")
@@ -394,4 +401,132 @@ fn pymavlink_flight_controller_stream_is_published_as_raw_samples() {
         .filter(|r| matches!(r, ReplayRecord::Gnss(_)))
         .count();
     assert_eq!(conv_gnss, got_gnss.len());
+
+    // --- The solution: live samples → eskf equals the rows → eskf (replay), where the
+    // link carried the same data.
+    let lost: std::collections::HashSet<(String, u64)> = sum["gap_rows"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| (r[0].as_str().unwrap().to_string(), r[1].as_u64().unwrap()))
+        .collect();
+    let gone =
+        |k: &str, t: u64| lost.contains(&(k.to_string(), t)) || (k == "imu" && t == corrupted);
+    // What GPS_RAW_INT carries of a fix (no vertical velocity, UTC from SYSTEM_TIME on
+    // another date than the file's): compared without UTC and vertical velocity.
+    let as_sent = |g: &GnssFix| GnssFix {
+        utc: None,
+        vel_d_mps: None,
+        hdop: None,
+        vdop: None,
+        pdop: None,
+        height_msl_m: None,
+        ground_speed_mps: None,
+        course_deg: None,
+        ..*g
+    };
+    let solve = |feed: &mut Feed| {
+        let mut e = ekf_worker::registry::create("eskf", "x").unwrap();
+        let mut out = Vec::new();
+        feed(e.as_mut(), &mut out);
+        out
+    };
+    let live = solve(&mut |e, out| {
+        for ev in &events {
+            match ev {
+                Event::Imu(s) => {
+                    let s = ImuSample {
+                        t_us: s.t_us - BOOT_OFFSET_US,
+                        ..*s
+                    };
+                    let _ = e.feed_imu(&s);
+                    out.push((s.t_us, e.state()));
+                }
+                Event::Gnss(g) => {
+                    let _ = e.feed_gnss(&as_sent(&GnssFix {
+                        t_us: g.t_us - BOOT_OFFSET_US,
+                        ..*g
+                    }));
+                }
+                Event::Baro(b) => {
+                    let _ = e.feed_baro(&BaroSample {
+                        t_us: b.t_us - BOOT_OFFSET_US,
+                        ..*b
+                    });
+                }
+                Event::Mag(m) => {
+                    let _ = e.feed_mag(&MagSample {
+                        t_us: m.t_us - BOOT_OFFSET_US,
+                        ..*m
+                    });
+                }
+                _ => {}
+            }
+        }
+    });
+    let replay = solve(&mut |e, out| {
+        for r in &rows {
+            match r {
+                ReplayRecord::Imu(s) if !gone("imu", s.t_us) => {
+                    // HIGHRES_IMU carries rates: the row's increments over their interval.
+                    let (w, f) = s.rate_and_force();
+                    let s = ImuSample {
+                        data: common::msg::ImuData::Rate {
+                            gyro_rad_s: w,
+                            accel_mps2: f,
+                        },
+                        ..*s
+                    };
+                    let _ = e.feed_imu(&s);
+                    out.push((s.t_us, e.state()));
+                }
+                ReplayRecord::Gnss(g) if !gone("gnss", g.t_us) => {
+                    let _ = e.feed_gnss(&as_sent(g));
+                }
+                ReplayRecord::Baro(b) if !gone("baro", b.t_us) => {
+                    let _ = e.feed_baro(&BaroSample {
+                        t_us: b.t_us / 1000 * 1000,
+                        ..*b
+                    });
+                }
+                ReplayRecord::Mag(m) if !gone("mag", m.t_us) => {
+                    let _ = e.feed_mag(m);
+                }
+                _ => {}
+            }
+        }
+    });
+    assert_eq!(live.len(), replay.len());
+    let (mut att_max, mut att_s2, mut pos_max, mut n) = (0.0f64, 0.0f64, 0.0f64, 0);
+    for ((ta, a), (tb, b)) in live.iter().zip(&replay) {
+        assert_eq!(ta, tb);
+        assert_eq!(a.status, b.status, "status at {ta}");
+        if a.status == common::msg::SolutionStatus::Invalid {
+            continue;
+        }
+        let d: f64 = a.quat_nb.iter().zip(&b.quat_nb).map(|(x, y)| x * y).sum();
+        let da = (2.0 * d.abs().min(1.0).acos()).to_degrees();
+        att_max = att_max.max(da);
+        att_s2 += da * da;
+        let (dn, de) = (
+            (a.lat_deg - b.lat_deg) * 111_320.0,
+            (a.lon_deg - b.lon_deg) * 111_320.0 * a.lat_deg.to_radians().cos(),
+        );
+        pos_max = pos_max.max(dn.hypot(de));
+        n += 1;
+    }
+    let att_rms = (att_s2 / f64::from(n.max(1))).sqrt();
+    eprintln!(
+        "eskf, live MAVLink vs replay: {n} solutions, attitude max {att_max:.4}° rms \
+         {att_rms:.4}°, horizontal max {pos_max:.4} m"
+    );
+    assert!(n > 500, "{n} solutions compared");
+    // What the link rounds (GNSS velocity as speed and course in cm/s and 0.01°, position
+    // in 1e-7°, floats) moves the aligning filter by a few hundredths of a degree
+    // (measured: attitude max 0.145°, RMS 0.062°, horizontal 6 mm).
+    assert!(
+        att_max <= 0.25 && att_rms <= 0.1,
+        "attitude differs by {att_max}° (rms {att_rms}°)"
+    );
+    assert!(pos_max <= 0.05, "position differs by {pos_max} m");
 }
