@@ -758,6 +758,8 @@ pub enum NodeRole {
     Ground,
     /// Sensor-board firmware.
     Firmware,
+    /// MAVLink gateway (added last: older payloads keep their variant indices).
+    MavlinkGateway,
 }
 
 /// Health of a node.

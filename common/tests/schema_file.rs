@@ -312,6 +312,7 @@ fn a_decoder_that_reads_only_the_file_decodes_every_message() {
     for (role, state) in [
         (NodeRole::SensorPublisher, HealthState::Starting),
         (NodeRole::Firmware, HealthState::Failed),
+        (NodeRole::MavlinkGateway, HealthState::Ok),
     ] {
         for link in [
             None,

@@ -173,12 +173,10 @@ fn zenoh_input(
             .await?;
         let _alive = bus.declare_alive(&node).await?;
         let counters = Arc::new(NodeCounters::default());
-        // There is no MAVLink role in the heartbeat schema yet; the CAN gateway's is the
-        // closest (an output gateway of nav/selected).
         let _hb = bus
             .spawn_heartbeat(
                 &node,
-                NodeRole::CanGateway,
+                NodeRole::MavlinkGateway,
                 Duration::from_millis(50),
                 counters.clone(),
             )
