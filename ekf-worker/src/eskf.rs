@@ -715,6 +715,12 @@ impl Eskf {
         }
     }
 
+    /// Deviation of the measured field strength from the World Magnetic Model's at the
+    /// first fix, fraction (`mag_strength_frac` is the limit); `None` before.
+    pub fn mag_strength_deviation(&self) -> Option<f64> {
+        self.mag_strength_dev
+    }
+
     /// The model's declination, if it is the one in use.
     pub fn model_declination(&self) -> Option<common::wmm::Declination> {
         self.decl_model

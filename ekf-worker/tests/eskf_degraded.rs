@@ -368,3 +368,77 @@ fn gnss_latency_is_learned_on_line_from_a_car_stamping_fixes_at_arrival() {
         fixed.h_rms
     );
 }
+
+/// At the first fix the `eskf` takes the World Magnetic Model's declination (the
+/// simulator's field is the same model), and checks the field strength: an uncalibrated
+/// magnetometer (14 µT hard iron) is caught and its heading σ at rest raised to cover its
+/// error (without the check: −13.8° off at σ 4.5°); a clean one passes and its heading at
+/// rest is right.
+#[test]
+fn declination_and_field_strength_from_the_world_magnetic_model() {
+    use common::msg::NavFlags;
+    use common::replay::ReplayRecord;
+    let run = |clean: bool| {
+        let mut cfg = sim::scenario("circuit", 4)
+            .unwrap()
+            .with_duration(15.0)
+            .with_truth_rate(10.0);
+        if clean {
+            cfg.sensors.mag.hard_iron_ut = [0.0; 3];
+            cfg.sensors.mag.soft_iron = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+        }
+        let s = sim::Simulation::new(cfg).unwrap();
+        let decl = s.mag_declination_deg();
+        let mut e = ekf_worker::eskf::new("x");
+        let mut at_rest = None;
+        for ev in s {
+            match ev.to_replay() {
+                Some(ReplayRecord::Imu(x)) => {
+                    let _ = e.feed_imu(&x);
+                }
+                Some(ReplayRecord::Gnss(x)) => {
+                    let _ = e.feed_gnss(&x);
+                }
+                Some(ReplayRecord::Mag(x)) => {
+                    let _ = e.feed_mag(&x);
+                }
+                Some(ReplayRecord::Baro(x)) => {
+                    let _ = e.feed_baro(&x);
+                }
+                Some(ReplayRecord::Truth(t)) if t.t_us >= 10_000_000 && at_rest.is_none() => {
+                    let st = e.state();
+                    at_rest = Some((
+                        st.flags.has(NavFlags::HEADING_VALID),
+                        wrap_deg(st.yaw_deg - t.yaw_deg.unwrap()),
+                        st.sigma.att_rad[2].to_degrees(),
+                    ));
+                }
+                _ => {}
+            }
+        }
+        (decl, e, at_rest.unwrap())
+    };
+    let (decl, raw, (raw_valid, raw_err, raw_sd)) = run(false);
+    eprintln!("uncalibrated at rest: valid {raw_valid}, error {raw_err:.2}°, σ {raw_sd:.2}°");
+    let d = raw.model_declination().expect("declination from the model");
+    assert!(
+        (d.deg - decl).abs() < 0.01,
+        "{} vs the field's {decl}",
+        d.deg
+    );
+    assert!(raw.mag_strength_deviation().unwrap() > 0.1);
+    assert_eq!(raw.counters().mag_strength_fails, 1);
+    assert!(
+        !raw_valid || raw_err.abs() <= 3.0 * raw_sd,
+        "uncalibrated heading at rest {raw_err}° off, σ {raw_sd}°, vouched for"
+    );
+    let (_, clean, (clean_valid, err, sd)) = run(true);
+    eprintln!("clean at rest: valid {clean_valid}, error {err:.2}°, σ {sd:.2}°");
+    assert!(clean.mag_strength_deviation().unwrap() < 0.05);
+    assert!(raw_sd > sd + 2.0, "σ {raw_sd}° uncalibrated, {sd}° clean");
+    assert_eq!(clean.counters().mag_strength_fails, 0);
+    assert!(
+        clean_valid && err.abs() < 2.0,
+        "clean heading at rest: {err}°"
+    );
+}
