@@ -1677,6 +1677,25 @@ impl Estimator for Eskf {
         self.build_state()
     }
 
+    fn mag_report(&self) -> crate::estimator::MagReport {
+        use crate::estimator::{DeclinationSource, MagReport};
+        if !self.params.use_mag {
+            return MagReport::default();
+        }
+        let model = self.model_declination();
+        MagReport {
+            declination_deg: Some(self.declination_rad().to_degrees()),
+            declination_sd_deg: model.map(|d| d.sd_deg),
+            declination_source: Some(if model.is_some() {
+                DeclinationSource::Model
+            } else {
+                DeclinationSource::Parameter
+            }),
+            strength_deviation: self.mag_strength_dev,
+            strength_failed: self.counters.mag_strength_fails > 0,
+        }
+    }
+
     fn gnss_report(&self) -> GnssReport {
         let mut r = self.gnss_report;
         r.latency_s = Some(self.gnss_delay());

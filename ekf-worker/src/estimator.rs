@@ -118,6 +118,32 @@ pub struct GnssReport {
     pub latency_fit_s: Option<f64>,
 }
 
+/// Where the declination in use came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DeclinationSource {
+    /// The `mag_declination_deg` parameter (given, or its default before the first fix).
+    Parameter,
+    /// The World Magnetic Model at the first fix (`common::wmm`).
+    Model,
+}
+
+/// How an estimator used its magnetometer: the declination and where it came from, and
+/// the field-strength check against the World Magnetic Model.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct MagReport {
+    /// Declination in use, degrees east of true north (`None`: no magnetometer use).
+    pub declination_deg: Option<f64>,
+    /// Its 1σ when it came from the model, degrees.
+    pub declination_sd_deg: Option<f64>,
+    /// Where it came from.
+    pub declination_source: Option<DeclinationSource>,
+    /// Measured field strength off the model's intensity at the first fix, fraction.
+    pub strength_deviation: Option<f64>,
+    /// The strength check found uncorrected iron: magnetometer-bias and heading σ raised.
+    pub strength_failed: bool,
+}
+
 /// Named, typed parameter value (for `param get|set`).
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub enum ParamValue {
@@ -156,6 +182,11 @@ pub trait Estimator: Send {
     /// do not count it (`px4`: EKF2's gates are internal) report nothing (all zero).
     fn gnss_report(&self) -> GnssReport {
         GnssReport::default()
+    }
+    /// How the magnetometer was used (declination, field-strength check); variants
+    /// without that bookkeeping report nothing.
+    fn mag_report(&self) -> MagReport {
+        MagReport::default()
     }
     /// Reset to the uninitialised state (keeps parameters).
     fn reset(&mut self);

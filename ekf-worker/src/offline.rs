@@ -457,6 +457,7 @@ pub fn run<R: BufRead>(
         last_state.as_ref(),
     );
     summary.gnss = Some(est.gnss_report());
+    summary.mag = Some(est.mag_report());
     summary.gnss_latency_fit_s = latency.best();
     Ok(ReplayReport {
         meta,

@@ -130,6 +130,9 @@ pub struct WorkerStatus {
     /// How the estimator used the GNSS fixes: fused, refused by reason, unknown
     /// fields and the accuracies assumed for them.
     pub gnss_use: crate::estimator::GnssReport,
+    /// How the estimator used the magnetometer: declination and its source, the
+    /// field-strength check.
+    pub mag_use: crate::estimator::MagReport,
 }
 
 /// The headline values of a solution.
@@ -511,6 +514,7 @@ impl Core {
             mag: s[MAG],
             nav: self.latest.as_ref().map(NavSummary::from),
             gnss_use: self.est.gnss_report(),
+            mag_use: self.est.mag_report(),
         }
     }
 

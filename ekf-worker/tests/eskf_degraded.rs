@@ -428,6 +428,15 @@ fn declination_and_field_strength_from_the_world_magnetic_model() {
     );
     assert!(raw.mag_strength_deviation().unwrap() > 0.1);
     assert_eq!(raw.counters().mag_strength_fails, 1);
+    // The same in the report the worker's status (`mag_use`) and `replay` show.
+    let r = raw.mag_report();
+    assert_eq!(
+        r.declination_source,
+        Some(ekf_worker::estimator::DeclinationSource::Model)
+    );
+    assert!((r.declination_deg.unwrap() - decl).abs() < 0.01);
+    assert!(r.declination_sd_deg.is_some_and(|sd| sd > 0.1 && sd < 2.0));
+    assert!(r.strength_failed && r.strength_deviation == raw.mag_strength_deviation());
     assert!(
         !raw_valid || raw_err.abs() <= 3.0 * raw_sd,
         "uncalibrated heading at rest {raw_err}° off, σ {raw_sd}°, vouched for"
@@ -437,6 +446,7 @@ fn declination_and_field_strength_from_the_world_magnetic_model() {
     assert!(clean.mag_strength_deviation().unwrap() < 0.05);
     assert!(raw_sd > sd + 2.0, "σ {raw_sd}° uncalibrated, {sd}° clean");
     assert_eq!(clean.counters().mag_strength_fails, 0);
+    assert!(!clean.mag_report().strength_failed);
     assert!(
         clean_valid && err.abs() < 2.0,
         "clean heading at rest: {err}°"

@@ -224,3 +224,32 @@ fn command_line_replay() {
         .unwrap();
     assert!(!st.status.success());
 }
+
+/// The eskf on the 2015 octocopter log (West Lafayette, IN) takes its declination from the
+/// World Magnetic Model at the first fix and says so in the summary (text and JSON).
+#[test]
+fn eskf_replay_reports_the_declination_it_took_from_the_model() {
+    let data = std::fs::read(px4_file()).unwrap();
+    let opts = ReplayOptions {
+        variant: "eskf".into(),
+        ..Default::default()
+    };
+    let rep = offline::run(Cursor::new(data), &opts, &mut Vec::new(), &mut |_| {}).unwrap();
+    let m = rep.summary.mag.expect("magnetometer report");
+    assert_eq!(
+        m.declination_source,
+        Some(ekf_worker::estimator::DeclinationSource::Model)
+    );
+    // WMM2020 at 2020.0 for a 2015 flight (the model's span starts in 2020): ≈ −4.5°,
+    // with the extra σ of five years' drift.
+    let d = m.declination_deg.unwrap();
+    assert!((-5.5..-3.5).contains(&d), "{d}");
+    assert!(m.declination_sd_deg.unwrap() > 0.9);
+    assert!(m.strength_deviation.unwrap() < 0.1 && !m.strength_failed);
+    assert!(rep
+        .summary
+        .table()
+        .contains("magnetometer: declination -4."));
+    let json = serde_json::to_string(&rep.summary).unwrap();
+    assert!(json.contains("\"declination_source\":\"model\""), "{json}");
+}

@@ -103,6 +103,8 @@ pub struct Summary {
     /// the shift of the GNSS velocity increments against the estimator's IMU velocity
     /// increments with the smallest misfit, s (`None`: not enough acceleration).
     pub gnss_latency_fit_s: Option<f64>,
+    /// How the estimator used the magnetometer (declination, field-strength check).
+    pub mag: Option<crate::estimator::MagReport>,
 }
 
 #[derive(Debug, Clone, Copy, Default)]
@@ -327,6 +329,7 @@ impl Accumulator {
             final_status: last.map(|s| s.status as u8),
             gnss: None,
             gnss_latency_fit_s: None,
+            mag: None,
         }
     }
 }
@@ -454,6 +457,30 @@ impl Summary {
                 "GNSS latency the estimator used at the end: {:.0} ms",
                 l * 1e3
             );
+        }
+        if let Some(m) = &self.mag {
+            if let Some(d) = m.declination_deg {
+                let src = match (m.declination_source, m.declination_sd_deg) {
+                    (Some(crate::estimator::DeclinationSource::Model), Some(sd)) => {
+                        format!("World Magnetic Model, 1σ {sd:.2}°")
+                    }
+                    _ => "parameter mag_declination_deg".to_string(),
+                };
+                let _ = write!(s, "magnetometer: declination {d:.2}° ({src})");
+                if let Some(dev) = m.strength_deviation {
+                    let _ = write!(
+                        s,
+                        "; field strength {:.0} % off the model's{}",
+                        dev * 100.0,
+                        if m.strength_failed {
+                            " (uncorrected iron: heading σ raised)"
+                        } else {
+                            ""
+                        }
+                    );
+                }
+                let _ = writeln!(s);
+            }
         }
         s
     }
