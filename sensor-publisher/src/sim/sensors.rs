@@ -674,11 +674,39 @@ impl ImuModel {
 /// Per-run magnetometer state.
 pub(crate) struct MagModel {
     rng: ChaCha8Rng,
+    /// The last World Magnetic Model evaluation: `(lat rad, lon rad, h m, field NED µT)`.
+    wmm_at: Option<(f64, f64, f64, V3)>,
 }
+
+/// The World Magnetic Model is evaluated again once the vehicle has moved this far, m:
+/// its field changes by a few nT per km (under 0.05 nT here, against the 0.1 µT
+/// quantisation), and one evaluation costs ~20 µs — per sample, more than the rest of
+/// the simulation.
+const WMM_REEVAL_M: f64 = 10.0;
 
 impl MagModel {
     pub(crate) fn new(rng: ChaCha8Rng) -> Self {
-        Self { rng }
+        Self { rng, wmm_at: None }
+    }
+
+    /// The Earth field at the vehicle, NED µT (the World Magnetic Model's only
+    /// re-evaluated after [`WMM_REEVAL_M`] of motion).
+    fn earth_field(&mut self, field: &MagFieldModel, k: &Kinematics) -> V3 {
+        if !matches!(field, MagFieldModel::Wmm { .. }) {
+            return field.field_ned_ut(k.lat_rad, k.lon_rad, k.h_m);
+        }
+        if let Some((lat, lon, h, b)) = self.wmm_at {
+            let r = super::earth::WGS84_A;
+            let dn = (k.lat_rad - lat) * r;
+            let de = (k.lon_rad - lon) * r * lat.cos();
+            let dd = k.h_m - h;
+            if dn * dn + de * de + dd * dd < WMM_REEVAL_M * WMM_REEVAL_M {
+                return b;
+            }
+        }
+        let b = field.field_ned_ut(k.lat_rad, k.lon_rad, k.h_m);
+        self.wmm_at = Some((k.lat_rad, k.lon_rad, k.h_m, b));
+        b
     }
     /// (field µT, counts, Earth field NED µT).
     pub(crate) fn sample(
@@ -687,7 +715,7 @@ impl MagModel {
         k: &Kinematics,
     ) -> ([f64; 3], [i16; 3], V3) {
         let m = &cfg.mag;
-        let b_ned = m.field.field_ned_ut(k.lat_rad, k.lon_rad, k.h_m);
+        let b_ned = self.earth_field(&m.field, k);
         let mut b = mtv(&k.c_nb, b_ned);
         let p = (k.engine_rpm / cfg.vibration.max_rpm.max(1.0)).clamp(0.0, 1.5);
         b = add(b, scale(m.engine_interference_ut, p));
