@@ -638,7 +638,7 @@ impl Eskf {
             gnss_good_since: None,
             last_gnss_t: None,
             last_gnss_stamp: None,
-            latency: crate::latency::LatencyFit::new(-0.1, 0.5, 0.005),
+            latency: crate::latency::LatencyFit::online(),
             gnss_delay_fit_s: None,
             decl_user: params.mag_declination_deg != 0.0,
             decl_model: None,
@@ -706,13 +706,9 @@ impl Eskf {
 
     /// The declination in use, rad: the given one, or the model's (`mag_declination_auto`).
     pub fn declination_rad(&self) -> f64 {
-        match (
-            self.params.mag_declination_auto && !self.decl_user,
-            self.decl_model,
-        ) {
-            (true, Some(d)) => d.deg.to_radians(),
-            _ => self.params.mag_declination_deg.to_radians(),
-        }
+        self.model_declination()
+            .map_or(self.params.mag_declination_deg, |d| d.deg)
+            .to_radians()
     }
 
     /// Deviation of the measured field strength from the World Magnetic Model's at the

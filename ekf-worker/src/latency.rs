@@ -23,6 +23,9 @@
 //! Used on line by the `eskf` (`gnss_delay_auto`) and the `thesis` filter, and by
 //! `replay` for the whole file's figure (`Summary::gnss_latency_fit_s`).
 
+/// Largest fitted latency an estimator applies on line, s (`gnss_delay_auto`).
+pub const MAX_APPLIED_S: f64 = 0.4;
+
 /// Specific-force history entries (at ≥ [`MIN_SPACING_US`] → ≥ 4 s of history).
 const HIST: usize = 1024;
 /// Minimum spacing of the stored history, µs (finer IMU rates are interpolated).
@@ -36,14 +39,14 @@ const WINDOW_FIXES: usize = 32;
 /// Longest window, s.
 pub const WINDOW_S: f64 = 2.0;
 /// A longer interval between fixes closes the window, µs.
-const MAX_PAIR_GAP_US: u64 = 1_500_000;
+const MAX_FIX_GAP_US: u64 = 1_500_000;
 /// An IMU gap longer than this restarts the history, µs.
 const MAX_IMU_GAP_US: u64 = 500_000;
 /// Longest mean IMU interval in the history for a window to be fitted, µs.
 const MAX_IMU_PERIOD_US: f64 = 20_000.0;
 /// Degrees of freedom (fixes beyond the first of each window) needed before a
 /// latency is reported.
-const MIN_PAIRS: u32 = 60;
+const MIN_DOF: u32 = 60;
 /// Consecutive windows whose best latency agrees for [`LatencyFit::estimate`].
 const STABLE_WINDOWS: u32 = 5;
 /// Half-width of the curvature test, s.
@@ -92,7 +95,7 @@ pub struct LatencyFit {
     pend_head: usize,
     pend_len: usize,
     sse: [f64; MAX_CANDIDATES],
-    pairs: u32,
+    dof: u32,
     last_best: Option<f64>,
     streak: u32,
 }
@@ -117,10 +120,16 @@ impl LatencyFit {
             pend_head: 0,
             pend_len: 0,
             sse: [0.0; MAX_CANDIDATES],
-            pairs: 0,
+            dof: 0,
             last_best: None,
             streak: 0,
         }
+    }
+
+    /// The on-line grid of the estimators: −0.1…0.5 s in 5 ms steps (slightly negative
+    /// latencies keep the significance test two-sided around 0).
+    pub fn online() -> Self {
+        Self::new(-0.1, 0.5, 0.005)
     }
 
     /// The latency on grid point `k`, s.
@@ -177,14 +186,11 @@ impl LatencyFit {
         let w = &self.open;
         let close = w.len > 0
             && (t_us <= w.last()
-                || t_us - w.last() > MAX_PAIR_GAP_US
+                || t_us - w.last() > MAX_FIX_GAP_US
                 || (t_us - w.first()) as f64 * 1e-6 > WINDOW_S
                 || w.len == WINDOW_FIXES);
         if close {
             self.close_window();
-        }
-        if self.open.len > 0 && t_us <= self.open.last() {
-            return;
         }
         let w = &mut self.open;
         w.fixes[w.len] = (t_us, vel_ne);
@@ -287,7 +293,7 @@ impl LatencyFit {
                 for (s, dk) in self.sse.iter_mut().zip(&d).take(self.n) {
                     *s += dk;
                 }
-                self.pairs = self.pairs.saturating_add(w.len as u32 - 1);
+                self.dof = self.dof.saturating_add(w.len as u32 - 1);
                 let b = self.best();
                 match (b, self.last_best) {
                     (Some(x), Some(y)) if (x - y).abs() <= 0.0101 => {
@@ -312,19 +318,14 @@ impl LatencyFit {
         self.evaluate_pending();
     }
 
-    /// The accumulated misfit on the grid: `(latency s, sum of squares)` (diagnostics).
-    pub fn misfits(&self) -> impl Iterator<Item = (f64, f64)> + '_ {
-        (0..self.n).map(|k| (self.latency(k), self.sse[k]))
-    }
-
     /// Degrees of freedom in the fit (fixes beyond the first of each window).
-    pub fn pairs(&self) -> u32 {
-        self.pairs
+    pub fn dof(&self) -> u32 {
+        self.dof
     }
 
     /// The best-fitting latency, s, once it is observable (module docs); `None` before.
     pub fn best(&self) -> Option<f64> {
-        if self.pairs < MIN_PAIRS || self.n < 3 {
+        if self.dof < MIN_DOF || self.n < 3 {
             return None;
         }
         let (kb, sb) = (0..self.n)
@@ -338,7 +339,7 @@ impl LatencyFit {
         // `SIGNIFICANCE` times the residual variance per component, `s² = SSE_min /
         // (2 · dof)` (an F test of one parameter, strict: windows are correlated). A
         // second minimum elsewhere (too little motion to tell) fails it.
-        let var = sb / (2.0 * f64::from(self.pairs));
+        let var = sb / (2.0 * f64::from(self.dof));
         // A misfit above any receiver's velocity noise means the model does not hold
         // (IMU too slow to integrate, wrong specific force): nothing to report.
         if var <= 0.0 || !var.is_finite() || var > MAX_RESIDUAL_MPS * MAX_RESIDUAL_MPS {
@@ -404,7 +405,7 @@ mod tests {
             (50.0, 5.0, 0.3, 0.011, 60.0),
             (200.0, 1.0, 0.0, 0.021, 200.0),
         ] {
-            let mut f = LatencyFit::new(-0.1, 0.5, 0.005);
+            let mut f = LatencyFit::online();
             run(&mut f, imu_hz, gnss_hz, lat, 2.0, secs);
             let l = f.best().unwrap_or(f64::NAN);
             assert_eq!(f.estimate().map(|e| (e - l).abs() <= 0.0101), Some(true));
@@ -417,26 +418,26 @@ mod tests {
 
     #[test]
     fn nothing_to_report_from_a_telemetry_rate_imu() {
-        let mut f = LatencyFit::new(-0.1, 0.5, 0.005);
+        let mut f = LatencyFit::online();
         run(&mut f, 10.0, 5.0, 0.2, 2.0, 60.0);
-        assert_eq!((f.pairs(), f.best()), (0, None));
+        assert_eq!((f.dof(), f.best()), (0, None));
     }
 
     #[test]
     fn nothing_to_report_without_acceleration() {
-        let mut f = LatencyFit::new(-0.1, 0.5, 0.005);
+        let mut f = LatencyFit::online();
         run(&mut f, 100.0, 10.0, 0.2, 0.0, 60.0);
-        assert!(f.pairs() > 100);
+        assert!(f.dof() > 100);
         assert_eq!(f.best(), None);
     }
 
     #[test]
     fn gaps_and_bad_values_restart_the_history() {
-        let mut f = LatencyFit::new(-0.1, 0.5, 0.005);
+        let mut f = LatencyFit::online();
         f.imu(1_000, [0.0, 0.0]);
         f.imu(2_000_000, [f64::NAN, 0.0]);
         f.gnss(2_000_000, [f64::INFINITY, 0.0]);
-        assert_eq!(f.pairs(), 0);
+        assert_eq!(f.dof(), 0);
         assert_eq!(f.best(), None);
         // Time going backwards is ignored.
         f.imu(1_000, [1.0, 1.0]);

@@ -80,7 +80,8 @@ pub struct ThesisParams {
     pub gnss_delay_comp: bool,
     /// Estimate the GNSS latency on line (`crate::latency`) and predict each fix
     /// forward by it, as `gnss_delay_comp` does, once it is observable and at least
-    /// 20 ms (clamped to 0.4 s; an extension of the thesis, which had no time stamps).
+    /// 20 ms (clamped to `latency::MAX_APPLIED_S`; an extension of the thesis, which had
+    /// no time stamps).
     pub gnss_delay_auto: bool,
     /// Gate size in standard deviations; also normalises the reported test ratios.
     pub gate_sigma: f64,
@@ -335,7 +336,7 @@ impl ThesisEkf {
             t_us: 0,
             level: Level::default(),
             last_gnss_us: None,
-            latency: crate::latency::LatencyFit::new(-0.1, 0.5, 0.005),
+            latency: crate::latency::LatencyFit::online(),
             last_baro_us: None,
             last_baro_pa: None,
             t_gnss_fused: None,
@@ -850,9 +851,13 @@ impl ThesisEkf {
         if !self.prm.gnss_delay_auto {
             return 0.0;
         }
-        self.latency
-            .estimate()
-            .map_or(0.0, |l| if l >= 0.02 { l.min(0.4) } else { 0.0 })
+        self.latency.estimate().map_or(0.0, |l| {
+            if l >= 0.02 {
+                l.min(crate::latency::MAX_APPLIED_S)
+            } else {
+                0.0
+            }
+        })
     }
 
     fn fuse_gnss(&mut self, fix: &GnssFix) {

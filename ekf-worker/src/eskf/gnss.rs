@@ -10,9 +10,6 @@ use super::{skew, Eskf, GnssMeas, Ratio, YawSource};
 use crate::estimator::InputError;
 use common::geo::CurvilinearNed as Origin;
 
-/// Largest latency the on-line fit may set, s (`gnss_delay_auto`).
-const MAX_AUTO_DELAY_S: f64 = 0.4;
-
 /// Why a fix was not used (counted in [`crate::estimator::GnssRefusals`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(super) enum Refusal {
@@ -180,7 +177,7 @@ impl Eskf {
             return;
         }
         if let Some(l) = self.latency.estimate() {
-            let l = l.clamp(0.0, MAX_AUTO_DELAY_S);
+            let l = l.clamp(0.0, crate::latency::MAX_APPLIED_S);
             if (l - self.gnss_delay()).abs() >= 0.02 {
                 self.gnss_delay_fit_s = Some(l);
                 self.counters.gnss_delay_changes += 1;

@@ -48,12 +48,20 @@ impl Eskf {
     pub(super) fn reset_yaw(&mut self, yaw_new: f64, sd: f64) {
         let r = self.x.q.to_rotation_matrix().into_inner();
         let (_, _, yaw_old) = euler_from_dcm(&r);
-        let dq = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), wrap_pi(yaw_new - yaw_old));
+        self.turn_yaw(wrap_pi(yaw_new - yaw_old));
+        fuse::reset_block(&mut self.p, TH + 2, 1, sd * sd);
+    }
+
+    /// Turn the attitude and the Earth field together about the NED down axis by `delta`
+    /// rad (the magnetometer innovations are unchanged); counted as an attitude reset,
+    /// the output re-propagated. Returns the rotation.
+    fn turn_yaw(&mut self, delta: f64) -> UnitQuaternion<f64> {
+        let dq = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), delta);
         self.x.q = dq * self.x.q;
         self.x.mn = dq * self.x.mn;
-        fuse::reset_block(&mut self.p, TH + 2, 1, sd * sd);
         self.resets.attitude = self.resets.attitude.wrapping_add(1);
         self.dirty = true;
+        dq
     }
 
     /// Reset roll and pitch (keeping yaw), tilt variance `sd²` on both NED horizontal
@@ -88,17 +96,13 @@ impl Eskf {
         self.decl_model = Some(d);
         let delta = wrap_pi(self.declination_rad() - old);
         if self.yaw_source == YawSource::Mag && delta != 0.0 {
-            let dq = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), delta);
-            self.x.q = dq * self.x.q;
-            self.x.mn = dq * self.x.mn;
-            self.out.q = dq * self.out.q;
-            self.out.v = dq * self.out.v;
+            // The velocity was dead-reckoned in the old frame; the output is
+            // re-propagated from the turned state (`turn_yaw` marks it dirty).
+            let dq = self.turn_yaw(delta);
             self.x.v = dq * self.x.v;
             let sd = d.sd_deg.to_radians();
             self.p[(TH + 2, TH + 2)] += sd * sd;
-            self.resets.attitude = self.resets.attitude.wrapping_add(1);
             self.counters.declination_resets += 1;
-            self.dirty = true;
         }
     }
 
