@@ -7,7 +7,7 @@
 //!
 //! | from | topic | schema |
 //! |---|---|---|
-//! | `nav/<id>`, `nav/selected` | `<key>/fix` | `foxglove.LocationFix` (σ of the solution as ENU covariance) |
+//! | `nav/<id>`, `nav/selected` | `<key>/fix` | `foxglove.LocationFix` (σ of the solution as ENU covariance; heading and ENU velocity while the estimator vouches for them) |
 //! | `nav/<id>`, `nav/selected` | `<key>/pose` | `foxglove.PoseInFrame` (frame `enu`) |
 //! | `nav/<id>`, `nav/selected` | `<key>/tf` | `foxglove.FrameTransform` `enu` → `<id>` (`selected`) |
 //! | `raw/gnss` (2-D fix or better) | `<key>/fix` | `foxglove.LocationFix` (hAcc/vAcc as ENU covariance) |
@@ -75,7 +75,13 @@ fn well_known(name: &str) -> Option<Value> {
                         {"title": "UNKNOWN", "const": 0},
                         {"title": "APPROXIMATED", "const": 1},
                         {"title": "DIAGONAL_KNOWN", "const": 2},
-                        {"title": "KNOWN", "const": 3}]}
+                        {"title": "KNOWN", "const": 3}]},
+                "heading": {"type": "number",
+                    "description": "Heading (yaw angle), in radians, measured clockwise from north"},
+                "velocity": {"title": "foxglove.Vector3", "type": "object",
+                    "description": "Velocity in local East-North-Up (ENU) frame in m/s",
+                    "properties": {"x": {"type": "number"}, "y": {"type": "number"},
+                                   "z": {"type": "number"}}}
             }
         }),
         "foxglove.FrameTransform" => json!({
@@ -427,21 +433,26 @@ impl Translator {
             && n.flags.has(common::msg::NavFlags::POSITION_VALID);
         if has_pos {
             let s = &n.sigma.pos_ned_m;
-            out.push(self.derived(
-                format!("{topic}/fix"),
-                "foxglove.LocationFix",
-                json!({
-                    "timestamp": stamp(log_ns),
-                    "frame_id": frame,
-                    "latitude": n.lat_deg,
-                    "longitude": n.lon_deg,
-                    "altitude": n.height_m,
-                    // NED σ → ENU variances.
-                    "position_covariance": [s[1] * s[1], 0.0, 0.0, 0.0, s[0] * s[0], 0.0, 0.0, 0.0, s[2] * s[2]],
-                    "position_covariance_type": 2,
-                }),
-                t_ns,
-            ));
+            let mut fix = json!({
+                "timestamp": stamp(log_ns),
+                "frame_id": frame,
+                "latitude": n.lat_deg,
+                "longitude": n.lon_deg,
+                "altitude": n.height_m,
+                // NED σ → ENU variances.
+                "position_covariance": [s[1] * s[1], 0.0, 0.0, 0.0, s[0] * s[0], 0.0, 0.0, 0.0, s[2] * s[2]],
+                "position_covariance_type": 2,
+            });
+            // Heading and velocity only while the estimator vouches for them: an absent
+            // field draws no arrow, a zero would draw a wrong one.
+            if n.flags.has(common::msg::NavFlags::HEADING_VALID) {
+                fix["heading"] = json!(n.yaw_deg.to_radians());
+            }
+            if n.flags.has(common::msg::NavFlags::VELOCITY_VALID) {
+                let v = &n.vel_ned_mps;
+                fix["velocity"] = json!({"x": v[1], "y": v[0], "z": -v[2]});
+            }
+            out.push(self.derived(format!("{topic}/fix"), "foxglove.LocationFix", fix, t_ns));
             if self.origin.is_none() {
                 self.origin = Some(LocalNed::new(n.lat_deg, n.lon_deg, n.height_m));
             }
@@ -615,6 +626,11 @@ mod tests {
         assert_eq!(fix["position_covariance"][0], 4.0); // σE² = σ_east²
         assert_eq!(fix["position_covariance"][4], 1.0);
         assert_eq!(fix["position_covariance"][8], 9.0);
+        // Heading and velocity not vouched for: left out, not zero.
+        assert!(
+            fix.get("heading").is_none() && fix.get("velocity").is_none(),
+            "{fix}"
+        );
         // The JSON goes back to the same envelope.
         let back = envelope_from_json(MsgKind::SelectedNav, &out[0].json, 7).unwrap();
         assert_eq!(back, wire::encode(&s, 7));
@@ -634,6 +650,29 @@ mod tests {
         assert_eq!(ev["level"], 3);
         let out = t.translate(topic, &wire::encode(&s, 9), 3, 3).unwrap();
         assert!(out.iter().all(|m| m.schema_name != "foxglove.Log"));
+    }
+
+    #[test]
+    fn a_vouched_heading_and_velocity_go_into_the_fix_in_foxglove_conventions() {
+        let nav = NavState {
+            status: SolutionStatus::Valid,
+            flags: NavFlags(
+                NavFlags::POSITION_VALID | NavFlags::HEADING_VALID | NavFlags::VELOCITY_VALID,
+            ),
+            quat_nb: [1.0, 0.0, 0.0, 0.0],
+            lat_deg: 49.2,
+            lon_deg: 16.6,
+            yaw_deg: 90.0,
+            vel_ned_mps: [1.0, 2.0, -0.5],
+            ..Default::default()
+        };
+        let out = Translator::new()
+            .translate("uavnav/ul-01/nav/eskf-a", &wire::encode(&nav, 1), 1, 1)
+            .unwrap();
+        let fix: Value = serde_json::from_slice(&out[1].json).unwrap();
+        // Radians clockwise from north; velocity east, north, up.
+        assert!((fix["heading"].as_f64().unwrap() - std::f64::consts::FRAC_PI_2).abs() < 1e-12);
+        assert_eq!(fix["velocity"], json!({"x": 2.0, "y": 1.0, "z": 0.5}));
     }
 
     #[test]

@@ -15,7 +15,8 @@
 //!   channel is JSON with a JSON Schema its messages validate against, LocationFix
 //!   channels hold the flight's positions, the metadata record is there.
 //!
-//! Needs python3 with eclipse-zenoh, mcap, websockets and jsonschema; skipped with a
+//! Needs python3 with eclipse-zenoh, mcap, websockets, jsonschema and
+//! foxglove-schemas-protobuf (Foxglove's published schema definitions); skipped with a
 //! message when they are missing, unless `UAVNAV_REQUIRE_PY` is set (CI). The binaries
 //! `sensor-publisher` and `ekf-worker` must be built into the same target directory (or be
 //! in `UAVNAV_BIN_DIR`).
@@ -35,7 +36,10 @@ use testkit::{free_port, log_of, wait_log, zenoh_bin, Procs, Signal};
 
 fn python_ready() -> bool {
     Command::new("python3")
-        .args(["-c", "import zenoh, mcap, websockets, jsonschema"])
+        .args([
+            "-c",
+            "import zenoh, mcap, websockets, jsonschema, foxglove_schemas_protobuf",
+        ])
         .output()
         .is_ok_and(|o| o.status.success())
 }
@@ -67,9 +71,9 @@ fn last_json(out: &str) -> Value {
 fn python_zenoh_foxglove_and_mcap_clients_read_the_live_pipeline() {
     if !python_ready() {
         if std::env::var_os("UAVNAV_REQUIRE_PY").is_some() {
-            panic!("python3 with eclipse-zenoh, mcap, websockets, jsonschema is not importable but UAVNAV_REQUIRE_PY is set");
+            panic!("python3 with eclipse-zenoh, mcap, websockets, jsonschema, foxglove-schemas-protobuf is not importable but UAVNAV_REQUIRE_PY is set");
         }
-        eprintln!("SKIPPED: python3 with eclipse-zenoh==1.10.2, mcap, websockets, jsonschema not available (pip install them); set UAVNAV_REQUIRE_PY=1 to make this an error");
+        eprintln!("SKIPPED: python3 with eclipse-zenoh==1.10.2, mcap, websockets, jsonschema, foxglove-schemas-protobuf not available (pip install them); set UAVNAV_REQUIRE_PY=1 to make this an error");
         return;
     }
     let t_test = Instant::now();
@@ -316,6 +320,9 @@ fn python_zenoh_foxglove_and_mcap_clients_read_the_live_pipeline() {
     assert_eq!(f["channel"]["encoding"], "json");
     assert_eq!(f["channel"]["schemaEncoding"], "jsonschema");
     assert_eq!(f["decode_errors"], 0, "{f}");
+    // Every message parses as Foxglove's own LocationFix (foxglove-schemas-protobuf).
+    assert_eq!(f["official_errors"], serde_json::json!([]), "{f}");
+    assert_eq!(f["official_checked"], f["messages"], "{f}");
     let first = &f["first"];
     let lat = first["latitude"].as_f64().unwrap();
     assert!((-90.0..=90.0).contains(&lat) && lat != 0.0, "{first}");
@@ -355,10 +362,34 @@ fn python_zenoh_foxglove_and_mcap_clients_read_the_live_pipeline() {
             .count();
         assert!(n > 0, "no {prefix} channel: {:?}", ch.keys());
     }
+    let mut official = Vec::new();
     for (k, v) in ch {
         assert_eq!(v["encoding"], "json", "{k}");
         assert_eq!(v["schema_encoding"], "jsonschema", "{k}");
         assert_eq!(v["invalid"], 0, "{k}: {v}");
+        let schema = v["schema"].as_str().unwrap_or("");
+        if schema.starts_with("foxglove.") {
+            // Checked against Foxglove's own definition, not only our embedded schema.
+            assert!(v["official_checked"].as_u64().unwrap() > 0, "{k}: {v}");
+            official.push(format!(
+                "{k} ({schema}, leaves out {})",
+                v["official_missing"]
+            ));
+        }
+    }
+    eprintln!(
+        "parsed as Foxglove's own definitions:\n  {}",
+        official.join("\n  ")
+    );
+    for schema in [
+        "foxglove.LocationFix",
+        "foxglove.FrameTransform",
+        "foxglove.Log",
+    ] {
+        assert!(
+            official.iter().any(|o| o.contains(schema)),
+            "no {schema} channel checked: {official:?}"
+        );
     }
     assert_eq!(
         ch["uavnav/ul-01/nav/selected"]["schema"],

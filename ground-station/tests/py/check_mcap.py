@@ -1,8 +1,9 @@
 #!/usr/bin/env python3
 """Read a uavnav MCAP recording with the Python `mcap` library and no uavnav code: every
 channel's messages decode as their message encoding says (JSON via json.loads) and validate
-against the channel's JSON Schema (jsonschema); LocationFix channels carry the flight's
-positions; the metadata records are there. Prints one JSON object; exits 1 on a failure."""
+against the channel's JSON Schema (jsonschema); messages on `foxglove.*` schemas also parse
+as Foxglove's own published definition of that schema (foxglove_official.py); LocationFix
+channels carry the flight's positions; the metadata records are there. Prints one JSON object; exits 1 on a failure."""
 import collections
 import json
 import sys
@@ -10,10 +11,13 @@ import sys
 import jsonschema
 from mcap.reader import make_reader
 
+import foxglove_official
+
 path = sys.argv[1]
 failures = []
 channels = collections.defaultdict(lambda: {"n": 0, "schema": None, "encoding": None,
-                                            "schema_encoding": None, "invalid": 0})
+                                            "schema_encoding": None, "invalid": 0,
+                                            "official_checked": 0, "official_missing": set()})
 fixes = collections.defaultdict(list)
 validators = {}
 with open(path, "rb") as f:
@@ -42,12 +46,22 @@ with open(path, "rb") as f:
                 c["invalid"] += 1
                 if c["invalid"] == 1:
                     failures.append(f"{channel.topic}: {errs[0].message}")
+            if schema.name.startswith("foxglove."):
+                err, missing = foxglove_official.check(schema.name, msg)
+                c["official_checked"] += 1
+                c["official_missing"] |= missing
+                if err:
+                    c["invalid"] += 1
+                    if c["invalid"] == 1:
+                        failures.append(f"{channel.topic}: Foxglove's definition: {err}")
         if schema.name == "foxglove.LocationFix":
             fixes[channel.topic].append((msg["latitude"], msg["longitude"], msg["altitude"],
                                          msg["position_covariance"][0], msg["position_covariance_type"]))
     meta = {}
     for rec in reader.iter_metadata():
         meta[rec.name] = dict(rec.metadata)
+for c in channels.values():
+    c["official_missing"] = sorted(c["official_missing"])
 out = {
     "channels": channels,
     "fixes": {t: {"n": len(v), "lat": [min(x[0] for x in v), max(x[0] for x in v)],

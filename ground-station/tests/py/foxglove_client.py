@@ -1,7 +1,9 @@
 #!/usr/bin/env python3
 """A Foxglove WebSocket client (foxglove.websocket.v1, with the `websockets` library):
 connects, reads serverInfo and the advertisements, subscribes to one topic and decodes its
-messages (JSON) for a while. Prints one JSON object; the Rust test asserts."""
+messages (JSON) for a while; every message on a `foxglove.*` schema is also parsed as
+Foxglove's own published definition of it (foxglove_official.py). Prints one JSON object;
+the Rust test asserts."""
 import argparse
 import asyncio
 import json
@@ -9,6 +11,8 @@ import struct
 import time
 
 import websockets
+
+import foxglove_official
 
 ap = argparse.ArgumentParser()
 ap.add_argument("--url", required=True)
@@ -19,7 +23,8 @@ a = ap.parse_args()
 
 async def main():
     out = {"server": None, "channel": None, "messages": 0, "first": None, "last": None,
-           "span_s": 0.0, "rate_hz": 0.0, "decode_errors": 0, "status": []}
+           "span_s": 0.0, "rate_hz": 0.0, "decode_errors": 0, "status": [],
+           "official_checked": 0, "official_errors": [], "official_missing": set()}
     async with websockets.connect(a.url, subprotocols=["foxglove.websocket.v1"],
                                   max_size=None) as ws:
         assert ws.subprotocol == "foxglove.websocket.v1", ws.subprotocol
@@ -66,6 +71,11 @@ async def main():
             except ValueError:
                 out["decode_errors"] += 1
                 continue
+            err, missing = foxglove_official.check(out["channel"]["schemaName"], msg)
+            out["official_checked"] += 1
+            out["official_missing"] |= missing
+            if err and len(out["official_errors"]) < 3:
+                out["official_errors"].append(err)
             now = time.monotonic()
             if t0 is None:
                 t0 = now
@@ -78,6 +88,7 @@ async def main():
             out["span_s"] = (times[-1] - times[0]) / 1e9
             out["rate_hz"] = (len(times) - 1) / out["span_s"] if out["span_s"] > 0 else 0.0
         await ws.send(json.dumps({"op": "unsubscribe", "subscriptionIds": [sub_id]}))
+    out["official_missing"] = sorted(out["official_missing"])
     print(json.dumps(out))
 
 
