@@ -9,7 +9,7 @@
 //! client) on each side. One setup, then the claims in order:
 //!
 //! 1. budgets: the ground gets every radio key at its own downsampling budget
-//!    (`nav/selected` 10 Hz beside two estimators at 5 Hz each, each node's heartbeat 2 Hz)
+//!    (`nav/selected` 5 Hz beside two estimators at 5 Hz each, each node's heartbeat 2 Hz)
 //!    while the aircraft runs them at full rate;
 //! 2. security: logins, mutual TLS, the server name, and the access control, each negative
 //!    next to the same action succeeding where it is allowed;
@@ -18,8 +18,9 @@
 //! 4. the radio is cut for 30 s: the aircraft's CAN and RS-232 outputs go on without a gap,
 //!    the ground monitor reports the age of the lost stream, the ground reconnects by itself
 //!    and its recording shows the gap;
-//! 5. 20 % loss and 300 ms delay each way: the ground still gets `nav/selected` (at ≥ 0.5 × the
-//!    clear-link rate; the full budget under loss is not held yet).
+//! 5. 20 % loss and 300 ms delay each way: the ground still gets `nav/selected` at its
+//!    budget (≥ 0.85 ×; 0.91–1.06 × measured), no backlog that grows, while the lower
+//!    priorities thin out.
 //!
 //! Needs root (namespaces), `ip`, `openssl`, python3 with eclipse-zenoh 1.10 and mcap, and
 //! the binaries of `cargo build --workspace`. Skipped when not root unless
@@ -31,7 +32,7 @@ use std::net::{SocketAddr, UdpSocket};
 use std::os::fd::AsFd;
 use std::path::{Path, PathBuf};
 use std::process::{Child, ChildStdin, ChildStdout, Command, Stdio};
-use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
 use std::sync::{mpsc, Arc, Mutex};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
@@ -45,6 +46,9 @@ const AIRCRAFT_IP: &str = "10.20.0.1";
 const RADIO_UP_IP: &str = "10.20.0.2";
 const RADIO_GROUND_IP: &str = "10.10.0.1";
 const GROUND_IP: &str = "10.10.0.2";
+
+/// `nav/selected`'s budget on the radio (`deploy/zenoh/aircraft-router.json5`).
+const SELECTED_BUDGET_HZ: f64 = 5.0;
 
 fn manifest() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
@@ -170,6 +174,19 @@ struct Radio {
     loss_per_mille: AtomicU32,
     delay_ms: AtomicU32,
     stop: AtomicBool,
+    /// Bytes offered to the radio towards the ground (before loss), and datagrams.
+    bytes_down: AtomicU64,
+    datagrams_down: AtomicU64,
+}
+
+impl Radio {
+    /// (bytes, datagrams) offered towards the ground so far.
+    fn down(&self) -> (u64, u64) {
+        (
+            self.bytes_down.load(Ordering::Relaxed),
+            self.datagrams_down.load(Ordering::Relaxed),
+        )
+    }
 }
 
 struct Datagram {
@@ -250,6 +267,8 @@ fn spawn_radio(ns: String, listen: SocketAddr, upstream: SocketAddr, radio: Arc<
                     let mut b = vec![0u8; 65_536];
                     while !r2.stop.load(Ordering::Relaxed) {
                         if let Ok(n) = s2.recv(&mut b) {
+                            r2.bytes_down.fetch_add(n as u64, Ordering::Relaxed);
+                            r2.datagrams_down.fetch_add(1, Ordering::Relaxed);
                             send2(&tx2, &r2, &down2, Some(from), &b[..n]);
                         }
                     }
@@ -648,14 +667,21 @@ fn two_hosts_one_radio() {
         ap.ok(json!({"op": "count", "name": "all"})),
         gp.ok(json!({"op": "count", "name": "all"})),
     );
+    let (r0, t0) = (radio.down(), Instant::now());
     std::thread::sleep(Duration::from_secs(6));
     let (a1, g1) = (
         ap.ok(json!({"op": "count", "name": "all"})),
         gp.ok(json!({"op": "count", "name": "all"})),
     );
+    let (r1, dt) = (radio.down(), t0.elapsed().as_secs_f64());
+    eprintln!(
+        "two_hosts: the radio carries {:.0} B/s in {:.0} datagrams/s towards the ground",
+        (r1.0 - r0.0) as f64 / dt,
+        (r1.1 - r0.1) as f64 / dt
+    );
     let k = |s: &str| format!("uavnav/{VEHICLE}/{s}");
     let budgets = [
-        ("nav/selected", 10.0),
+        ("nav/selected", SELECTED_BUDGET_HZ),
         ("nav/thesis", 5.0),
         ("nav/eskf", 5.0),
         ("raw/imu", 10.0),
@@ -859,22 +885,50 @@ fn two_hosts_one_radio() {
     radio.delay_ms.store(300, Ordering::Relaxed);
     std::thread::sleep(Duration::from_secs(3));
     let l0 = gp.ok(json!({"op": "count", "name": "all"}));
-    std::thread::sleep(Duration::from_secs(15));
+    let (r0, t0) = (radio.down(), Instant::now());
+    std::thread::sleep(Duration::from_secs(20));
     let l1 = gp.ok(json!({"op": "count", "name": "all"}));
+    let (r1, dt) = (radio.down(), t0.elapsed().as_secs_f64());
     let lossy = rate(&l0, &l1, &sel_key);
     eprintln!(
         "two_hosts: with 20 % loss and 300 ms delay: nav/selected {lossy:.2} Hz on the ground \
-         ({sel_clear:.2} Hz over the clear radio, budget 10)"
+         ({sel_clear:.2} Hz over the clear radio, budget {SELECTED_BUDGET_HZ}); the radio offered {:.0} B/s in \
+         {:.0} datagrams/s towards the ground",
+        (r1.0 - r0.0) as f64 / dt,
+        (r1.1 - r0.1) as f64 / dt
     );
-    // Measured over nine runs: 0.66–1.09 × the clear link (6.40–10.53 Hz), alone or
-    // beside other load alike — the reliable QUIC stream's congestion window under 20 %
-    // loss and a 600 ms round trip sometimes stalls the radio for seconds (Zenoh 1.10
-    // cannot make nav/selected best-effort in the router's QoS: `QosOverwrites` has no
-    // reliability). The budget is not held under loss (an open item); the bound catches a
-    // link that collapses.
+    for key in ["nav/thesis", "raw/imu", "health/sensors", "status/sensors"] {
+        eprintln!(
+            "two_hosts:   lossy {key:<16} {:.2} Hz on the ground",
+            rate(&l0, &l1, &k(key))
+        );
+    }
+    // The age of nav/selected on the ground: arrival minus the publisher's timestamp
+    // (one clock: both namespaces share the host's), last and worst in the window.
+    let age = |c: &Value, i: usize| c["age_s"][&sel_key][i].as_f64().unwrap_or(f64::NAN);
+    eprintln!(
+        "two_hosts: nav/selected age on the ground: clear {:.0} ms (worst {:.0} ms), lossy {:.0} \
+         ms (worst {:.0} ms)",
+        age(&g1, 0) * 1e3,
+        age(&g1, 1) * 1e3,
+        age(&l1, 0) * 1e3,
+        age(&l1, 1) * 1e3
+    );
+    // The budget holds under loss: nav/selected goes first (real-time priority on the
+    // radio), and its 5 Hz fit the few packets per round trip that QUIC's congestion
+    // window allows at 20 % loss while the rest thins out. Measured over 20–40 s windows:
+    // 0.91–1.06 × the budget (messages a stall held up arrive in the next window), the
+    // shortfall from loss-recovery stalls of up to ~4 s (a
+    // lost retransmission doubles QUIC's probe timeout). The age bound catches a backlog
+    // that grows (it would reach the window's length).
     assert!(
-        lossy >= 0.5 * sel_clear,
-        "nav/selected at {lossy:.2} Hz over the lossy radio, {sel_clear:.2} Hz over a clear one"
+        lossy >= 0.85 * SELECTED_BUDGET_HZ,
+        "nav/selected at {lossy:.2} Hz over the lossy radio, budget {SELECTED_BUDGET_HZ} Hz"
+    );
+    assert!(
+        age(&l1, 1) < 8.0,
+        "nav/selected up to {:.2} s old on the ground over the lossy radio",
+        age(&l1, 1)
     );
     radio.loss_per_mille.store(0, Ordering::Relaxed);
     radio.delay_ms.store(0, Ordering::Relaxed);

@@ -378,7 +378,7 @@ fn launch_files_use_the_router_and_log_in() {
 #[test]
 fn nav_selected_goes_first_on_the_radio() {
     // Zenoh applies the QoS overwrite items in order (the last match wins): on QUIC egress
-    // every uavnav key drops to data_low, heartbeats rise to data_high, and `nav/selected`
+    // every uavnav key drops to background, heartbeats rise to data_low, and `nav/selected`
     // ends at real_time — what keeps its budget through a lossy radio (two_hosts.rs).
     let c = load("aircraft-router.json5");
     let items = json(&c, "qos/network");
@@ -403,12 +403,12 @@ fn nav_selected_goes_first_on_the_radio() {
             .unwrap_or_default()
     };
     assert_eq!(last_for("uavnav/ul-01/nav/selected"), "real_time");
-    assert_eq!(last_for("uavnav/ul-01/health/eskf"), "data_high");
+    assert_eq!(last_for("uavnav/ul-01/health/eskf"), "data_low");
     for k in [
         "uavnav/ul-01/raw/imu",
         "uavnav/ul-01/nav/eskf",
         "uavnav/ul-01/sim/truth",
     ] {
-        assert_eq!(last_for(k), "data_low", "{k}");
+        assert_eq!(last_for(k), "background", "{k}");
     }
 }

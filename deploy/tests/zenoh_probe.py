@@ -9,7 +9,9 @@ them in any order. Requests (`op`):
             -> ok, zid, routers (zids of the routers the client is connected to)
   close     name
   sub       name, session, key            count samples (per key) from now on
-  count     name  -> counts {key: n}, times {key: [first_s, last_s]}, max_gap_s {key: s}
+  count     name  -> counts {key: n}, times {key: [first_s, last_s]}, max_gap_s {key: s},
+                     age_s {key: [last, max since the previous count]}: arrival (wall clock)
+                     minus the sample's Zenoh timestamp (set where it was published)
   put       session, key, n, [payload], [period_s]
   queryable name, session, key, [reply]   answers every query with `reply`
   get       session, key, [payload], [timeout_s] -> replies [{key, ok, payload}]
@@ -41,11 +43,18 @@ class Counter:
         self.first = {}
         self.last = {}
         self.max_gap = {}
+        self.age = {}
 
     def on(self, sample):
         k = str(sample.key_expr)
         now = time.monotonic() - T0
+        age = None
+        if sample.timestamp is not None:
+            age = time.time() - sample.timestamp.get_time().timestamp()
         with lock:
+            if age is not None:
+                last_max = self.age.get(k, (age, age))[1]
+                self.age[k] = (age, max(age, last_max))
             self.counts[k] = self.counts.get(k, 0) + 1
             if k in self.last:
                 self.max_gap[k] = max(self.max_gap.get(k, 0.0), now - self.last[k])
@@ -55,12 +64,16 @@ class Counter:
 
     def report(self):
         with lock:
-            return {
+            r = {
                 "counts": dict(self.counts),
                 "times": {k: [self.first[k], self.last[k]] for k in self.counts},
                 "max_gap_s": dict(self.max_gap),
+                "age_s": {k: list(v) for k, v in self.age.items()},
                 "now_s": time.monotonic() - T0,
             }
+            # The maximum age restarts at every report.
+            self.age = {k: (v[0], v[0]) for k, v in self.age.items()}
+            return r
 
 
 def op_open(r):
