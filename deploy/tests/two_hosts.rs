@@ -19,7 +19,7 @@
 //!    the ground monitor reports the age of the lost stream, the ground reconnects by itself
 //!    and its recording shows the gap;
 //! 5. 20 % loss and 300 ms delay each way: the ground still gets `nav/selected` at its
-//!    budget (≥ 0.85 ×; 0.91–1.06 × measured), no backlog that grows, while the lower
+//!    budget (≥ 0.85 × over 30 s; 0.88–1.06 × measured), no backlog that grows, while the lower
 //!    priorities thin out.
 //!
 //! Needs root (namespaces), `ip`, `openssl`, python3 with eclipse-zenoh 1.10 and mcap, and
@@ -334,11 +334,13 @@ impl Drop for Probe {
     }
 }
 
-/// The shipped configuration `name` with `/etc/uavnav/` replaced by `side_dir`, written
-/// to `side_dir/zenoh/name`.
+/// The shipped configuration `name` with `/etc/uavnav/` replaced by `side_dir` and
+/// `/run/uavnav/` (the local Unix socket) by `side_dir/run`, written to
+/// `side_dir/zenoh/name`.
 fn render(name: &str, side_dir: &Path) -> PathBuf {
     let t = std::fs::read_to_string(manifest().join("zenoh").join(name)).unwrap();
     let t = t.replace("/etc/uavnav/", &format!("{}/", side_dir.display()));
+    let t = t.replace("/run/uavnav/", &format!("{}/run/", side_dir.display()));
     let d = side_dir.join("zenoh");
     std::fs::create_dir_all(&d).unwrap();
     let p = d.join(name);
@@ -886,7 +888,7 @@ fn two_hosts_one_radio() {
     std::thread::sleep(Duration::from_secs(3));
     let l0 = gp.ok(json!({"op": "count", "name": "all"}));
     let (r0, t0) = (radio.down(), Instant::now());
-    std::thread::sleep(Duration::from_secs(20));
+    std::thread::sleep(Duration::from_secs(30));
     let l1 = gp.ok(json!({"op": "count", "name": "all"}));
     let (r1, dt) = (radio.down(), t0.elapsed().as_secs_f64());
     let lossy = rate(&l0, &l1, &sel_key);
@@ -916,8 +918,8 @@ fn two_hosts_one_radio() {
     );
     // The budget holds under loss: nav/selected goes first (real-time priority on the
     // radio), and its 5 Hz fit the few packets per round trip that QUIC's congestion
-    // window allows at 20 % loss while the rest thins out. Measured over 20–40 s windows:
-    // 0.91–1.06 × the budget (messages a stall held up arrive in the next window), the
+    // window allows at 20 % loss while the rest thins out. Measured over 20–40 s windows (30 s here):
+    // 0.88–1.06 × the budget (messages a stall held up arrive in the next window), the
     // shortfall from loss-recovery stalls of up to ~4 s (a
     // lost retransmission doubles QUIC's probe timeout). The age bound catches a backlog
     // that grows (it would reach the window's length).
@@ -1087,7 +1089,8 @@ fn security(
     }
     gp.ok(json!({"op": "close", "name": "impostor"}));
 
-    // Logins on each side's loopback.
+    // Logins where each side's local processes connect (the aircraft's Unix socket, the
+    // ground's loopback TCP).
     let a_login = read_line0(&dir.join("secrets/aircraft/local-login"));
     let g_login = read_line0(&dir.join("secrets/ground/local-login"));
     for (p, cfg, good, side) in [
@@ -1115,7 +1118,7 @@ fn security(
             }
         }
     }
-    eprintln!("two_hosts: security: loopback on both sides: no login and a wrong password refused, the right one accepted");
+    eprintln!("two_hosts: security: the aircraft's Unix socket and the ground's loopback: no login and a wrong password refused, the right one accepted");
 
     // The TCP listener is loopback only: from the radio's side the aircraft's port is shut,
     // while its QUIC port answers (the radio link is up through it).

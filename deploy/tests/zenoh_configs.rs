@@ -59,13 +59,22 @@ fn aircraft_router_policies() {
     assert_eq!(json(&c, "scouting/multicast/enabled"), false);
     assert_eq!(json(&c, "access_control/enabled"), true);
     assert_eq!(json(&c, "access_control/default_permission"), "deny");
-    // TCP only on loopback; the radio is QUIC with client certificates; every link logs in.
-    for ep in strings(&json(&c, "listen/endpoints")) {
+    // The local processes' Unix socket, TCP only on loopback; the radio is QUIC with client
+    // certificates; every link logs in.
+    let listen = strings(&json(&c, "listen/endpoints"));
+    for ep in &listen {
         assert!(
-            ep.starts_with("tcp/127.0.0.1:") || ep.starts_with("quic/"),
+            ep.starts_with("tcp/127.0.0.1:")
+                || ep.starts_with("quic/")
+                || ep == "unixsock-stream//run/uavnav/zenoh.sock",
             "listener {ep}"
         );
     }
+    assert_eq!(
+        strings(&json(&load("aircraft-client.json5"), "connect/endpoints")),
+        [listen[0].clone()],
+        "local processes connect to the router's Unix socket"
+    );
     assert_eq!(json(&c, "transport/link/tls/enable_mtls"), true);
     assert!(json(&c, "transport/auth/usrpwd/dictionary_file").is_string());
     assert!(json(&c, "transport/auth/usrpwd/password").is_null());
@@ -74,13 +83,21 @@ fn aircraft_router_policies() {
     let local = by_id(&subjects, "local");
     assert_eq!(strings(&local["interfaces"]), ["lo"]);
     assert_eq!(strings(&local["usernames"]), ["local"]);
+    // A Unix-socket link has no interface: its own subject, the same login.
+    let socket = by_id(&subjects, "local-socket");
+    assert_eq!(strings(&socket["link_protocols"]), ["unixsock-stream"]);
+    assert_eq!(strings(&socket["usernames"]), ["local"]);
+    let policies = json(&c, "access_control/policies");
+    assert_eq!(
+        strings(&by_id(&policies, "local")["subjects"]),
+        ["local", "local-socket"]
+    );
     let ground = by_id(&subjects, "ground");
     assert_eq!(strings(&ground["link_protocols"]), ["quic"]);
     assert_eq!(strings(&ground["usernames"]), ["ground"]);
     assert_eq!(strings(&ground["cert_common_names"]), ["uavnav-ground"]);
     // The ground publishes nothing and declares nothing the aircraft would act on.
     let rules = json(&c, "access_control/rules");
-    let policies = json(&c, "access_control/policies");
     let policy = by_id(&policies, "ground");
     for id in strings(&policy["rules"]) {
         let r = by_id(&rules, &id);
@@ -224,15 +241,17 @@ fn ground_router_and_clients() {
         script.contains(&format!("set -- {host}")),
         "make-certs.sh default is not {host}"
     );
-    for f in ["aircraft-client.json5", "ground-client.json5"] {
+    for (f, ep) in [
+        (
+            "aircraft-client.json5",
+            "unixsock-stream//run/uavnav/zenoh.sock",
+        ),
+        ("ground-client.json5", "tcp/127.0.0.1:7447"),
+    ] {
         let c = load(f);
         assert_eq!(json(&c, "mode"), "client", "{f}");
         assert_eq!(json(&c, "scouting/multicast/enabled"), false, "{f}");
-        assert_eq!(
-            strings(&json(&c, "connect/endpoints")),
-            ["tcp/127.0.0.1:7447"],
-            "{f}"
-        );
+        assert_eq!(strings(&json(&c, "connect/endpoints")), [ep], "{f}");
         assert!(
             json(&c, "transport/auth/usrpwd/password").is_null(),
             "{f} holds a secret"
@@ -330,6 +349,14 @@ fn systemd_units_reference_the_configs() {
             if t.contains("router.json5") {
                 assert!(
                     t.contains("ExecStart=/usr/local/bin/uavnav-router "),
+                    "{}",
+                    p.display()
+                );
+            }
+            // The aircraft router's socket directory, owner and group only.
+            if t.contains("aircraft-router.json5") {
+                assert!(
+                    t.contains("RuntimeDirectory=uavnav\nRuntimeDirectoryMode=0750"),
                     "{}",
                     p.display()
                 );
