@@ -198,7 +198,7 @@ fn realtime() {
             }
             let at = Instant::now();
             arr.lock().unwrap().push((k, at));
-            let _ = tx.send((Input::Nav(Box::new(nav(k))), at));
+            let _ = tx.send((Input::Nav(nav(k)), at));
             if k % 10 == 0 {
                 let _ = tx.send((Input::Gnss(gnss()), at));
             }

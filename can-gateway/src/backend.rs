@@ -125,43 +125,61 @@ impl CandumpBackend {
 /// hands them over (never blocking: if the thread is more than [`BackgroundWriter::QUEUE`]
 /// flushes behind, the batch is refused with `WouldBlock` and the caller counts it), and
 /// the thread writes them to the inner writer. Dropping it writes everything still queued.
+///
+/// The thread hands each written buffer back, cleared, and `flush` takes one of those as
+/// the next buffer: in the steady state a frame costs no heap allocation (test
+/// `tests/candump_alloc.rs`).
 pub struct BackgroundWriter {
     buf: Vec<u8>,
     tx: Option<std::sync::mpsc::SyncSender<Vec<u8>>>,
+    spare: std::sync::mpsc::Receiver<Vec<u8>>,
     thread: Option<std::thread::JoinHandle<()>>,
 }
 
 impl BackgroundWriter {
     /// Batches the writer thread may be behind.
     pub const QUEUE: usize = 4096;
+    /// Capacity of a fresh buffer (a flush of the gateway is a few hundred bytes).
+    const BUF: usize = 4096;
+    /// Buffers made at the start besides the first.
+    const SPARES: usize = 8;
 
     /// Start the writer thread for `inner`.
     pub fn new(mut inner: Box<dyn Write + Send>) -> io::Result<Self> {
         let (tx, rx) = std::sync::mpsc::sync_channel::<Vec<u8>>(Self::QUEUE);
+        // Written buffers go back for reuse; if the way back is full, the buffer is freed.
+        // A few spares from the start, so a writer thread a few flushes behind costs nothing.
+        let (back_tx, spare) = std::sync::mpsc::sync_channel::<Vec<u8>>(Self::QUEUE);
+        for _ in 0..Self::SPARES {
+            let _ = back_tx.try_send(Vec::with_capacity(Self::BUF));
+        }
         let thread = std::thread::Builder::new()
             .name("candump-writer".into())
             .spawn(move || {
                 let mut failed = false;
-                let write = |inner: &mut Box<dyn Write + Send>, failed: &mut bool, b: &[u8]| {
-                    if !*failed {
-                        if let Err(e) = inner.write_all(b) {
+                let mut write = |inner: &mut Box<dyn Write + Send>, mut b: Vec<u8>| {
+                    if !failed {
+                        if let Err(e) = inner.write_all(&b) {
                             tracing::warn!("candump log: {e}; no further writes");
-                            *failed = true;
+                            failed = true;
                         }
                     }
+                    b.clear();
+                    let _ = back_tx.try_send(b);
                 };
                 while let Ok(b) = rx.recv() {
-                    write(&mut inner, &mut failed, &b);
+                    write(&mut inner, b);
                     // Everything queued meanwhile, then one flush to the device.
                     while let Ok(b) = rx.try_recv() {
-                        write(&mut inner, &mut failed, &b);
+                        write(&mut inner, b);
                     }
                     let _ = inner.flush();
                 }
             })?;
         Ok(Self {
-            buf: Vec::with_capacity(4096),
+            buf: Vec::with_capacity(Self::BUF),
             tx: Some(tx),
+            spare,
             thread: Some(thread),
         })
     }
@@ -179,9 +197,18 @@ impl Write for BackgroundWriter {
         let Some(tx) = self.tx.as_ref() else {
             return Err(io::Error::other("writer closed"));
         };
-        match tx.try_send(std::mem::take(&mut self.buf)) {
+        let next = self
+            .spare
+            .try_recv()
+            .unwrap_or_else(|_| Vec::with_capacity(Self::BUF));
+        match tx.try_send(std::mem::replace(&mut self.buf, next)) {
             Ok(()) => Ok(()),
-            Err(std::sync::mpsc::TrySendError::Full(_)) => Err(io::ErrorKind::WouldBlock.into()),
+            Err(std::sync::mpsc::TrySendError::Full(mut b)) => {
+                // Refused: the batch is lost (the caller counts it); keep its buffer.
+                b.clear();
+                self.buf = b;
+                Err(io::ErrorKind::WouldBlock.into())
+            }
             Err(std::sync::mpsc::TrySendError::Disconnected(_)) => {
                 Err(io::Error::other("writer thread ended"))
             }

@@ -15,7 +15,7 @@ use common::msg::{BaroSample, GnssFix, NavState, SelectedNav};
 use common::slcan::Bitrate;
 use std::io::BufRead;
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -151,7 +151,11 @@ struct Line {
     baro: Option<BaroSample>,
 }
 
-fn jsonl_reader(path: String, tx: mpsc::Sender<(Input, Instant)>, epoch: Instant) -> Result<()> {
+fn jsonl_reader(
+    path: String,
+    tx: mpsc::SyncSender<(Input, Instant)>,
+    epoch: Instant,
+) -> Result<()> {
     let r: Box<dyn BufRead> = if path == "-" {
         Box::new(std::io::stdin().lock())
     } else {
@@ -179,9 +183,9 @@ fn jsonl_reader(path: String, tx: mpsc::Sender<(Input, Instant)>, epoch: Instant
         }
         let now = Instant::now();
         let input = if let Some(n) = line.nav {
-            Input::Nav(Box::new(n))
+            Input::Nav(n)
         } else if let Some(s) = line.selected {
-            Input::Nav(Box::new(s.nav))
+            Input::Nav(s.nav)
         } else if let Some(g) = line.gnss {
             Input::Gnss(g)
         } else if let Some(b) = line.baro {
@@ -199,10 +203,13 @@ fn jsonl_reader(path: String, tx: mpsc::Sender<(Input, Instant)>, epoch: Instant
     Ok(())
 }
 
+/// Inputs waiting for the gateway thread at most (~0.5 s of solutions at 500 Hz).
+const INPUT_QUEUE: usize = 256;
+
 #[cfg(feature = "zenoh")]
 fn zenoh_input(
     a: &Args,
-    tx: mpsc::Sender<(Input, Instant)>,
+    tx: mpsc::SyncSender<(Input, Instant)>,
     stop: Arc<AtomicBool>,
     health: SharedHealth,
 ) -> Result<()> {
@@ -216,24 +223,33 @@ fn zenoh_input(
     rt.block_on(async move {
         let bus = Bus::open(&bus_args).await?;
         let k = bus.keys().clone();
-        let t1 = tx.clone();
+        // The callbacks never block Zenoh: a sample the gateway thread is too far behind to
+        // take (a full channel, INPUT_QUEUE samples) is dropped and counted as rejected.
+        let overflow = Arc::new(AtomicU64::new(0));
+        let offer = move |tx: &mpsc::SyncSender<(Input, Instant)>, o: &AtomicU64, i| {
+            if let Err(mpsc::TrySendError::Full(_)) = tx.try_send(i) {
+                o.fetch_add(1, Ordering::Relaxed);
+            }
+        };
+        let (t1, o1) = (tx.clone(), overflow.clone());
         let (_s1, r1) = bus
             .subscribe::<SelectedNav, _>(&k.nav_selected(), move |r| {
-                let _ = t1.send((Input::Nav(Box::new(r.msg.nav)), r.at));
+                offer(&t1, &o1, (Input::Nav(r.msg.nav), r.at));
             })
             .await?;
-        let t2 = tx.clone();
+        let (t2, o2) = (tx.clone(), overflow.clone());
         let (_s2, r2) = bus
             .subscribe::<GnssFix, _>(&k.raw(RawTopic::Gnss), move |r| {
-                let _ = t2.send((Input::Gnss(r.msg), r.at));
+                offer(&t2, &o2, (Input::Gnss(r.msg), r.at));
             })
             .await?;
-        let t3 = tx;
+        let (t3, o3) = (tx, overflow.clone());
         let (_s3, r3) = bus
             .subscribe::<BaroSample, _>(&k.raw(RawTopic::Baro), move |r| {
-                let _ = t3.send((Input::Baro(r.msg), r.at));
+                offer(&t3, &o3, (Input::Baro(r.msg), r.at));
             })
             .await?;
+        let mut overflow_logged = 0;
         let _alive = bus.declare_alive(&node).await?;
         let counters = Arc::new(NodeCounters::default());
         let _hb = bus
@@ -245,7 +261,15 @@ fn zenoh_input(
         while !stop.load(Ordering::Relaxed) {
             let report = health.lock().ok().and_then(|h| h.clone());
             if let Some(h) = report {
-                let sub_rejected = r1.rejected() + r2.rejected() + r3.rejected();
+                let dropped = overflow.load(Ordering::Relaxed);
+                if dropped > overflow_logged {
+                    tracing::warn!(
+                        "{} inputs dropped: the gateway thread fell {INPUT_QUEUE} samples behind",
+                        dropped - overflow_logged
+                    );
+                    overflow_logged = dropped;
+                }
+                let sub_rejected = r1.rejected() + r2.rejected() + r3.rejected() + dropped;
                 counters.set_state(h.state);
                 let g = &h.gateway;
                 counters
@@ -323,7 +347,9 @@ fn main() -> Result<()> {
         }),
     );
     let stop = Arc::new(AtomicBool::new(false));
-    let (tx, rx) = mpsc::channel();
+    // Bounded: its slots are allocated once, so a sample costs no allocation on its way to
+    // the gateway thread.
+    let (tx, rx) = mpsc::sync_channel(INPUT_QUEUE);
     let input = if let Some(p) = a.jsonl.clone() {
         std::thread::spawn(move || jsonl_reader(p, tx, epoch))
     } else {

@@ -13,12 +13,13 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 /// An input sample.
-// A GNSS fix is ~10 times a barometer sample; boxing it too buys nothing at 10 Hz.
+// Not boxed: a Box would cost an allocation per solution (and a GNSS fix is ~10 times a
+// barometer sample); the samples travel in a bounded channel whose slots exist once.
 #[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone)]
 pub enum Input {
-    /// Selected navigation state (boxed: it is much larger than the others).
-    Nav(Box<NavState>),
+    /// Selected navigation state.
+    Nav(NavState),
     /// GNSS fix.
     Gnss(GnssFix),
     /// Barometer sample.
@@ -147,14 +148,18 @@ pub struct Runner {
 impl Runner {
     /// A driver whose gateway clock 0 is `epoch`.
     pub fn new(gw: Gateway, backends: Vec<Box<dyn Backend>>, epoch: Instant) -> Self {
+        // A step sends each scheduled identifier at most once, plus node-service answers
+        // and the health frames: room for that from the start, so the steady state never
+        // grows the buffer (tests/candump_alloc.rs).
+        let frames_per_step = 2 * gw.schedule().len() + 32;
         let r = Self {
             gw,
             backends,
             health_period: Duration::from_millis(50),
             health_sink: None,
             epoch,
-            out: Vec::new(),
-            rx_frames: Vec::new(),
+            out: Vec::with_capacity(frames_per_step),
+            rx_frames: Vec::with_capacity(64),
             last_load: 0.0,
         };
         r.report_load();
@@ -256,8 +261,8 @@ impl Runner {
                 tracing::debug!("{}: {e}", b.name());
             }
         }
-        for f in std::mem::take(&mut self.rx_frames) {
-            self.gw.on_frame(&f, t, &mut self.out);
+        for f in &self.rx_frames {
+            self.gw.on_frame(f, t, &mut self.out);
         }
         self.gw.poll(t, &mut self.out);
         let n = self.out.len();
@@ -411,7 +416,7 @@ mod tests {
         let mut r = Runner::new(Gateway::new(Config::default(), 0).unwrap(), backends, epoch);
         let at = |ms: u64| epoch + Duration::from_millis(ms);
         assert_eq!(r.health(at(0)).state, HealthState::Starting);
-        r.input(Input::Nav(Box::new(nav(SolutionStatus::Valid))), at(0));
+        r.input(Input::Nav(nav(SolutionStatus::Valid)), at(0));
         r.step(at(0));
         let h = r.health(at(10));
         assert_eq!((h.state, h.nav), (HealthState::Ok, Fresh));
@@ -427,17 +432,14 @@ mod tests {
         assert_eq!((h.state, h.nav), (HealthState::Failed, Lost));
         assert!(h.nav_output_stopped && h.gateway.emergencies == 1);
         // Fresh again, but aligning: degraded.
-        r.input(
-            Input::Nav(Box::new(nav(SolutionStatus::Aligning))),
-            at(1300),
-        );
+        r.input(Input::Nav(nav(SolutionStatus::Aligning)), at(1300));
         r.step(at(1300));
         let h = r.health(at(1300));
         assert_eq!((h.state, h.nav), (HealthState::Degraded, Degraded));
         assert!(!h.nav_output_stopped);
         // A back end that cannot open is reported down; with the memory one up the
         // gateway is degraded, with none up it has failed.
-        r.input(Input::Nav(Box::new(nav(SolutionStatus::Valid))), at(1400));
+        r.input(Input::Nav(nav(SolutionStatus::Valid)), at(1400));
         r.backends.push(Box::new(down));
         r.step(at(1400));
         let h = r.health(at(1400));

@@ -135,7 +135,7 @@ fn feeder(
             let at_us = at.duration_since(epoch).as_micros() as u64;
             let n = nav(k);
             writeln!(out, "{}", serde_json::json!({"at_us": at_us, "nav": n})).unwrap();
-            tx.send((Input::Nav(Box::new(n)), at)).unwrap();
+            tx.send((Input::Nav(n), at)).unwrap();
             if k % 10 == 0 {
                 let g = gnss(k / 10);
                 writeln!(out, "{}", serde_json::json!({"at_us": at_us, "gnss": g})).unwrap();
@@ -274,7 +274,7 @@ fn slcan_garbage_unplug_replug_and_node_service() {
         while Instant::now() < end {
             let now = Instant::now();
             if now >= next_nav {
-                runner.input(Input::Nav(Box::new(nav(k))), now);
+                runner.input(Input::Nav(nav(k)), now);
                 k += 1;
                 next_nav += Duration::from_millis(20);
             }
