@@ -105,6 +105,12 @@ pub struct ThesisParams {
     /// sample by (28), the covariance (9) once per this interval with `T_s` the interval
     /// and the input averaged over it; 0 propagates both with every sample, s.
     pub cov_dt_s: f64,
+    /// 1σ per horizontal axis of the receiver's slowly varying position error, which the
+    /// white-noise `R` of (10)–(12) averages away: added to the reported position σ only
+    /// (interpretation I-20; the receiver's `hacc`/√2 replaces it when reported), m.
+    pub gnss_corr_sd_ne: f64,
+    /// 1σ of the receiver's slowly varying vertical error (I-20; `vacc` when reported), m.
+    pub gnss_corr_sd_d: f64,
 }
 
 impl Default for ThesisParams {
@@ -137,6 +143,10 @@ impl Default for ThesisParams {
             max_imu_gap_s: 1.0,
             max_step_s: 0.05,
             cov_dt_s: 0.01,
+            // The project's model of the thesis receiver, as the `eskf`'s correlated
+            // GNSS error (`gnss_gm_h_sd`, `gnss_gm_v_sd`).
+            gnss_corr_sd_ne: 1.4,
+            gnss_corr_sd_d: 2.8,
         }
     }
 }
@@ -171,6 +181,8 @@ const PARAM_NAMES: &[&str] = &[
     "max_imu_gap_s",
     "max_step_s",
     "cov_dt_s",
+    "gnss_corr_sd_ne",
+    "gnss_corr_sd_d",
 ];
 
 /// Recency window of the "… in the last second" flags, µs.
@@ -291,6 +303,9 @@ pub struct ThesisEkf {
     failed_updates: u32,
     /// GNSS use and refusals by reason.
     gnss_report: GnssReport,
+    /// The receiver's slowly varying error (N/E, D 1σ) as of the last fused position
+    /// (I-20), m.
+    gnss_corr: Option<(f64, f64)>,
 }
 
 fn recent(t: Option<u64>, now: u64, win: u64) -> bool {
@@ -351,6 +366,7 @@ impl ThesisEkf {
             resets: ResetCounters::default(),
             rejected: 0,
             gnss_report: GnssReport::default(),
+            gnss_corr: None,
             failed_updates: 0,
         }
     }
@@ -895,6 +911,14 @@ impl ThesisEkf {
         any |= fu.applied;
         rejected |= !fu.applied && self.prm.gating;
         let pos_refused = !fu.applied;
+        if fu.applied {
+            let p = &self.prm;
+            self.gnss_corr = Some((
+                fix.hacc_m
+                    .map_or(p.gnss_corr_sd_ne, |a| a / core::f64::consts::SQRT_2),
+                fix.vacc_m.map_or(p.gnss_corr_sd_d, |a| a),
+            ));
+        }
         self.set_ratio(0, fu.ratio);
         if !self.prm.use_baro || !self.p0_valid {
             self.set_ratio(2, fu.ratio);
@@ -1095,6 +1119,8 @@ impl ThesisEkf {
             "max_imu_gap_s" => f(p.max_imu_gap_s),
             "max_step_s" => f(p.max_step_s),
             "cov_dt_s" => f(p.cov_dt_s),
+            "gnss_corr_sd_ne" => f(p.gnss_corr_sd_ne),
+            "gnss_corr_sd_d" => f(p.gnss_corr_sd_d),
             _ => return None,
         })
     }
@@ -1475,8 +1501,15 @@ impl Estimator for ThesisEkf {
         let sq = |v: f64| v.max(0.0).sqrt();
         let jv = h_vel_ned(x);
         let pv = jv * self.p * jv.transpose();
+        // I-20: the receiver's slowly varying error, which the filter's white `R` does
+        // not model, stays in the position (added in quadrature).
+        let (c_ne, c_d) = self.gnss_corr.unwrap_or((0.0, 0.0));
         s.sigma = NavSigma {
-            pos_ned_m: [sq(d[I_POS]), sq(d[I_POS + 1]), sq(d[I_POS + 2])],
+            pos_ned_m: [
+                sq(d[I_POS] + c_ne * c_ne),
+                sq(d[I_POS + 1] + c_ne * c_ne),
+                sq(d[I_POS + 2] + c_d * c_d),
+            ],
             vel_ned_mps: [sq(pv[(0, 0)]), sq(pv[(1, 1)]), sq(pv[(2, 2)])],
             att_rad: [
                 sq(d[I_ATT]),
@@ -1550,8 +1583,14 @@ impl Estimator for ThesisEkf {
                     self.prm.cov_dt_s = v;
                     return Ok(());
                 }
-                let positive =
-                    !matches!(name, "heading_speed_min" | "sigma_p0" | "sigma_gyro_bias");
+                let positive = !matches!(
+                    name,
+                    "heading_speed_min"
+                        | "sigma_p0"
+                        | "sigma_gyro_bias"
+                        | "gnss_corr_sd_ne"
+                        | "gnss_corr_sd_d"
+                );
                 if positive && v == 0.0 {
                     return invalid("must be positive");
                 }
@@ -1577,6 +1616,8 @@ impl Estimator for ThesisEkf {
                     "level_window_s" => p.level_window_s = v,
                     "max_imu_gap_s" => p.max_imu_gap_s = v,
                     "max_step_s" => p.max_step_s = v,
+                    "gnss_corr_sd_ne" => p.gnss_corr_sd_ne = v,
+                    "gnss_corr_sd_d" => p.gnss_corr_sd_d = v,
                     _ => return Err(ParamError::Unknown(name.to_string())),
                 }
                 Ok(())

@@ -388,3 +388,47 @@ fn increment_imu_samples_give_the_same_solution_as_rates() {
         );
     }
 }
+
+#[test]
+fn the_reported_position_sigma_keeps_the_receivers_slowly_varying_error() {
+    // I-20 (EQUATIONS-thesis.md): the white-noise R averages the fixes, so P alone falls
+    // below the receiver's error; the reported σ adds the receiver's slowly varying part.
+    let run_with = |corr_ne: f64, corr_d: f64, hacc: Option<f64>| {
+        let flight = Plan::circuit(60.0, 5).fly(100.0, 5.0);
+        let mut ekf = ThesisEkf::new("t");
+        ekf.set_param("gnss_corr_sd_ne", ParamValue::F64(corr_ne))
+            .unwrap();
+        ekf.set_param("gnss_corr_sd_d", ParamValue::F64(corr_d))
+            .unwrap();
+        for ev in &flight.events {
+            match ev {
+                Event::Imu(s) => ekf.feed_imu(s).unwrap(),
+                Event::Gnss(g) => ekf
+                    .feed_gnss(&GnssFix {
+                        hacc_m: hacc,
+                        vacc_m: hacc.map(|h| 2.0 * h),
+                        ..*g
+                    })
+                    .unwrap(),
+                Event::Baro(b) => ekf.feed_baro(b).unwrap(),
+            }
+        }
+        ekf.state().sigma.pos_ned_m
+    };
+    let own = run_with(0.0, 0.0, None);
+    let with = run_with(1.4, 2.8, None);
+    let reported = run_with(1.4, 2.8, Some(4.0));
+    eprintln!("σ NED: filter {own:?}, + model {with:?}, + receiver's 4 m {reported:?}");
+    // The filter's own σ after a minute of 5 Hz fixes is below the receiver's 1.4 m.
+    assert!(own[0] < 1.4 && own[1] < 1.4, "{own:?}");
+    for i in 0..2 {
+        let want = (own[i].powi(2) + 1.4f64.powi(2)).sqrt();
+        assert!((with[i] - want).abs() < 1e-9, "{with:?} vs {want}");
+        // A reported hacc replaces the model: 4 m / √2 per axis.
+        assert!(reported[i] >= 4.0 / 2f64.sqrt(), "{reported:?}");
+    }
+    assert!(
+        with[2] >= 2.8 && reported[2] >= 8.0,
+        "{with:?} {reported:?}"
+    );
+}
