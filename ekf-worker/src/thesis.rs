@@ -111,6 +111,12 @@ pub struct ThesisParams {
     pub gnss_corr_sd_ne: f64,
     /// 1σ of the receiver's slowly varying vertical error (I-20; `vacc` when reported), m.
     pub gnss_corr_sd_d: f64,
+    /// Unmodelled attitude error floor (IMU-to-body alignment, accelerometer cross-axis
+    /// errors), added to the reported roll/pitch/yaw σ only (I-21), rad.
+    pub att_floor: f64,
+    /// Relative gyro scale-factor error the 13 states do not model: a turn at |ω̄| leaves
+    /// `imu_scale_sd · |ω̄| · 10 s` of attitude error in the reported σ (I-21).
+    pub imu_scale_sd: f64,
 }
 
 impl Default for ThesisParams {
@@ -147,6 +153,9 @@ impl Default for ThesisParams {
             // GNSS error (`gnss_gm_h_sd`, `gnss_gm_v_sd`).
             gnss_corr_sd_ne: 1.4,
             gnss_corr_sd_d: 2.8,
+            // As the `eskf`'s `att_floor_deg` and `imu_scale_sd` (EQUATIONS.md §17).
+            att_floor: 0.2f64.to_radians(),
+            imu_scale_sd: 0.01,
         }
     }
 }
@@ -183,8 +192,12 @@ const PARAM_NAMES: &[&str] = &[
     "cov_dt_s",
     "gnss_corr_sd_ne",
     "gnss_corr_sd_d",
+    "att_floor_deg",
+    "imu_scale_sd",
 ];
 
+/// Low-pass time constant of the body-rate magnitude of I-21, s.
+const RATE_LP_S: f64 = 10.0;
 /// Recency window of the "… in the last second" flags, µs.
 const RECENT_US: u64 = 1_000_000;
 /// Without a GNSS fusion for this long the solution is dead reckoning, µs.
@@ -306,6 +319,8 @@ pub struct ThesisEkf {
     /// The receiver's slowly varying error (N/E, D 1σ) as of the last fused position
     /// (I-20), m.
     gnss_corr: Option<(f64, f64)>,
+    /// Bias-corrected body-rate magnitude low-passed over `RATE_LP_S` (I-21), rad/s.
+    rate_lp: f64,
 }
 
 fn recent(t: Option<u64>, now: u64, win: u64) -> bool {
@@ -367,6 +382,7 @@ impl ThesisEkf {
             rejected: 0,
             gnss_report: GnssReport::default(),
             gnss_corr: None,
+            rate_lp: 0.0,
             failed_updates: 0,
         }
     }
@@ -1121,6 +1137,8 @@ impl ThesisEkf {
             "cov_dt_s" => f(p.cov_dt_s),
             "gnss_corr_sd_ne" => f(p.gnss_corr_sd_ne),
             "gnss_corr_sd_d" => f(p.gnss_corr_sd_d),
+            "att_floor_deg" => f(p.att_floor.to_degrees()),
+            "imu_scale_sd" => f(p.imu_scale_sd),
             _ => return None,
         })
     }
@@ -1349,6 +1367,11 @@ impl Estimator for ThesisEkf {
                 // The latency fit takes this interval's specific force in NED.
                 let dv = dcm_bn(self.x[I_ATT], self.x[I_ATT + 1], self.x[I_YAW]) * f0 * dt;
                 self.latency.imu(t, [dv.x, dv.y]);
+                let b = Vector3::new(self.x[I_BIAS], self.x[I_BIAS + 1], self.x[I_BIAS + 2]);
+                let rate = (w0 - b).norm();
+                if rate.is_finite() {
+                    self.rate_lp += (rate - self.rate_lp) * (dt / RATE_LP_S).min(1.0);
+                }
                 cov_changed = self.step(dt, &f0, &w0);
             }
         }
@@ -1504,6 +1527,9 @@ impl Estimator for ThesisEkf {
         // I-20: the receiver's slowly varying error, which the filter's white `R` does
         // not model, stays in the position (added in quadrature).
         let (c_ne, c_d) = self.gnss_corr.unwrap_or((0.0, 0.0));
+        // I-21: attitude errors no state absorbs (alignment, gyro scale in turns).
+        let att_extra =
+            self.prm.att_floor.powi(2) + (self.prm.imu_scale_sd * self.rate_lp * RATE_LP_S).powi(2);
         s.sigma = NavSigma {
             pos_ned_m: [
                 sq(d[I_POS] + c_ne * c_ne),
@@ -1512,10 +1538,10 @@ impl Estimator for ThesisEkf {
             ],
             vel_ned_mps: [sq(pv[(0, 0)]), sq(pv[(1, 1)]), sq(pv[(2, 2)])],
             att_rad: [
-                sq(d[I_ATT]),
-                sq(d[I_ATT + 1]),
+                sq(d[I_ATT] + att_extra),
+                sq(d[I_ATT + 1] + att_extra),
                 if self.heading_aligned {
-                    sq(d[I_ATT + 2])
+                    sq(d[I_ATT + 2] + att_extra)
                 } else {
                     core::f64::consts::PI
                 },
@@ -1590,6 +1616,8 @@ impl Estimator for ThesisEkf {
                         | "sigma_gyro_bias"
                         | "gnss_corr_sd_ne"
                         | "gnss_corr_sd_d"
+                        | "att_floor_deg"
+                        | "imu_scale_sd"
                 );
                 if positive && v == 0.0 {
                     return invalid("must be positive");
@@ -1618,6 +1646,8 @@ impl Estimator for ThesisEkf {
                     "max_step_s" => p.max_step_s = v,
                     "gnss_corr_sd_ne" => p.gnss_corr_sd_ne = v,
                     "gnss_corr_sd_d" => p.gnss_corr_sd_d = v,
+                    "att_floor_deg" => p.att_floor = v.to_radians(),
+                    "imu_scale_sd" => p.imu_scale_sd = v,
                     _ => return Err(ParamError::Unknown(name.to_string())),
                 }
                 Ok(())

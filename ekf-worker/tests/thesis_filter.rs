@@ -432,3 +432,49 @@ fn the_reported_position_sigma_keeps_the_receivers_slowly_varying_error() {
         "{with:?} {reported:?}"
     );
 }
+
+#[test]
+fn the_reported_attitude_sigma_keeps_the_unmodelled_imu_errors() {
+    // I-21 (EQUATIONS-thesis.md): an alignment floor and the gyro scale-factor error a
+    // turn leaves, added to the reported roll/pitch/yaw σ only.
+    let run_with = |floor_deg: f64, scale: f64| {
+        let flight = Plan::circuit(120.0, 5).fly(100.0, 5.0);
+        let mut ekf = ThesisEkf::new("t");
+        ekf.set_param("att_floor_deg", ParamValue::F64(floor_deg))
+            .unwrap();
+        ekf.set_param("imu_scale_sd", ParamValue::F64(scale))
+            .unwrap();
+        let mut out = Vec::new();
+        for ev in &flight.events {
+            match ev {
+                Event::Imu(s) => {
+                    ekf.feed_imu(s).unwrap();
+                    if s.t_us % 1_000_000 == 0 && ekf.heading_aligned() {
+                        out.push(ekf.state().sigma.att_rad);
+                    }
+                }
+                Event::Gnss(g) => ekf.feed_gnss(g).unwrap(),
+                Event::Baro(b) => ekf.feed_baro(b).unwrap(),
+            }
+        }
+        out
+    };
+    let own = run_with(0.0, 0.0);
+    let floor = run_with(0.2, 0.0);
+    let both = run_with(0.2, 0.01);
+    assert!(!own.is_empty() && own.len() == both.len());
+    let floor_rad = 0.2f64.to_radians();
+    let mut turn_extra: f64 = 0.0;
+    for ((o, f), b) in own.iter().zip(&floor).zip(&both) {
+        for i in 0..3 {
+            // The filter is unchanged: the floor adds in quadrature, exactly.
+            let want = (o[i].powi(2) + floor_rad.powi(2)).sqrt();
+            assert!((f[i] - want).abs() < 1e-12, "{f:?} vs {o:?}");
+            assert!(b[i] >= f[i] - 1e-15, "{b:?} < {f:?}");
+            turn_extra = turn_extra.max((b[i].powi(2) - f[i].powi(2)).max(0.0).sqrt());
+        }
+    }
+    // The circuit's turns leave a scale-factor term of a few tenths of a degree.
+    eprintln!("largest turn term: {:.3}°", turn_extra.to_degrees());
+    assert!(turn_extra.to_degrees() > 0.05, "{turn_extra}");
+}
