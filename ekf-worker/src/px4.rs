@@ -88,7 +88,7 @@ use ekf2::{
     MagFusionType, SolnStatus,
 };
 
-use crate::estimator::{Estimator, InputError, ParamError, ParamValue};
+use crate::estimator::{Estimator, GnssReport, InputError, ParamError, ParamValue};
 
 /// EKF2 clock at the first IMU sample, µs.
 const CLOCK_START_US: u64 = 10_000_000;
@@ -320,8 +320,12 @@ pub struct Px4Counters {
     pub imu_gaps: u32,
     /// GNSS fixes rejected as invalid input or out of time order.
     pub gnss_rejected: u32,
-    /// GNSS fixes not passed to EKF2 because they carry no velocity at all.
+    /// GNSS fixes not passed to EKF2 because they carry no horizontal velocity.
     pub gnss_no_velocity: u32,
+    /// GNSS fixes without a vertical velocity (EKF2 got its own estimate for it).
+    pub gnss_no_vd: u32,
+    /// GNSS fixes without a satellite count (EKF2 got its minimum, `gnss_min_sats`).
+    pub gnss_nsv_unknown: u32,
     /// Barometer samples rejected.
     pub baro_rejected: u32,
     /// Magnetometer samples rejected.
@@ -414,6 +418,11 @@ pub struct Px4Ekf {
     t_reinit: Option<u64>,
     t_clip: Option<u64>,
     counters: Px4Counters,
+    /// GNSS use as the [`Estimator::gnss_report`] tells it.
+    gnss: GnssReport,
+    /// EKF2's last GNSS position/velocity fusion times seen (µs, EKF2 clock): a new one
+    /// means a fix was fused.
+    gnss_fuse_seen: (u64, u64),
 }
 
 impl core::fmt::Debug for Px4Ekf {
@@ -508,6 +517,8 @@ impl Px4Ekf {
             t_reinit: None,
             t_clip: None,
             counters: Px4Counters::default(),
+            gnss: GnssReport::default(),
+            gnss_fuse_seen: (0, 0),
         }
     }
 
@@ -519,6 +530,22 @@ impl Px4Ekf {
     /// Event counters.
     pub fn counters(&self) -> &Px4Counters {
         &self.counters
+    }
+
+    /// Count the fixes EKF2 fused since the last call, from its fusion time stamps
+    /// (EKF2 fuses each GNSS sample once, on its delayed horizon).
+    fn count_gnss_fusions(&mut self) {
+        let Some(h) = self.ekf.as_ref() else { return };
+        let e = &h.0;
+        let t = (
+            e.aid_src_gnss_pos().time_last_fuse,
+            e.aid_src_gnss_vel().time_last_fuse,
+        );
+        let (p0, v0) = self.gnss_fuse_seen;
+        if (t.0 > p0 && t.0 > 0) || (t.1 > v0 && t.1 > 0) {
+            self.gnss.used = self.gnss.used.saturating_add(1);
+        }
+        self.gnss_fuse_seen = t;
     }
 
     /// True while an EKF2 instance is running (after the first IMU sample).
@@ -629,6 +656,7 @@ impl Px4Ekf {
         }
         self.t_reinit = Some(at_us);
         self.ekf = None;
+        self.gnss_fuse_seen = (0, 0);
         self.last_imu_t = None;
         self.prev_rate = None;
         self.nominal_dt = 0.0;
@@ -1008,7 +1036,10 @@ impl Estimator for Px4Ekf {
     }
 
     fn feed_gnss(&mut self, fix: &GnssFix) -> Result<(), InputError> {
+        self.gnss.fed = self.gnss.fed.saturating_add(1);
+        self.count_gnss_fusions();
         if let Err(e) = fix.validate() {
+            self.gnss.refused.invalid = self.gnss.refused.invalid.saturating_add(1);
             self.counters.gnss_rejected += 1;
             return self.reject(InputError::Invalid(e.field));
         }
@@ -1021,17 +1052,36 @@ impl Estimator for Px4Ekf {
             }
         };
         self.last_gnss_t = Some(fix.t_us);
-        let vel = match (fix.vel_ned_mps(), fix.ground_speed_mps, fix.course_deg) {
-            (Some(v), _, _) => v,
+        // Horizontal velocity from N/E, else from ground speed and course.
+        let vel_ne = match (
+            fix.vel_n_mps.zip(fix.vel_e_mps),
+            fix.ground_speed_mps,
+            fix.course_deg,
+        ) {
+            (Some((n, e)), _, _) => [n, e],
             (None, Some(gs), Some(c)) => {
                 let (s, co) = c.to_radians().sin_cos();
-                [gs * co, gs * s, fix.vel_d_mps.unwrap_or(0.0)]
+                [gs * co, gs * s]
             }
             _ => {
                 self.counters.gnss_no_velocity += 1;
                 return Ok(());
             }
         };
+        // EKF2 fuses the GNSS velocity in 3-D only. Without a vertical velocity it gets
+        // its own estimate (innovation zero: the horizontal components are what it
+        // learns from), never a made-up 0 m/s that would drag a climb or descent.
+        let vel_d = match fix.vel_d_mps {
+            Some(vd) => vd,
+            None => {
+                self.counters.gnss_no_vd += 1;
+                self.gnss.vd_unknown = self.gnss.vd_unknown.saturating_add(1);
+                self.ekf
+                    .as_ref()
+                    .map_or(0.0, |h| f64::from(h.0.velocity_ned()[2]))
+            }
+        };
+        let vel = [vel_ne[0], vel_ne[1], vel_d];
         // Accuracies a receiver did not report: from the DOPs with a 2 m / 3 m
         // range error, else 5 m / 8 m (the EKF2 requirement limits).
         let hacc = fix
@@ -1043,7 +1093,24 @@ impl Estimator for Px4Ekf {
             .or(fix.vdop.map(|d| 3.0 * d))
             .unwrap_or(self.params.gnss_max_vacc);
         let sacc = fix.sacc_mps.unwrap_or(self.params.gnss_default_sacc);
+        if fix.hacc_m.is_none() {
+            self.gnss.hacc_unknown = self.gnss.hacc_unknown.saturating_add(1);
+            self.gnss.hacc_assumed_m = Some(hacc);
+        }
+        if fix.sacc_mps.is_none() {
+            self.gnss.sacc_assumed_mps = Some(sacc);
+        }
         let pdop = fix.pdop.or(fix.hdop).unwrap_or(0.0);
+        // No satellite count (`num_sv` 0, as the eskf reads it): EKF2's minimum-satellites
+        // check cannot judge the fix, so it gets the minimum itself and the other checks
+        // (accuracies, DOP) decide; a 0 would refuse every fix of such a receiver.
+        let num_sv = if fix.num_sv == 0 {
+            self.counters.gnss_nsv_unknown += 1;
+            self.gnss.nsv_unknown = self.gnss.nsv_unknown.saturating_add(1);
+            self.params.gnss_min_sats.round().clamp(0.0, 255.0) as u8
+        } else {
+            fix.num_sv
+        };
         let sample = PxGnss::new(
             t,
             fix.lat_deg,
@@ -1055,7 +1122,7 @@ impl Estimator for Px4Ekf {
             sacc as f32,
             pdop as f32,
             fix.fix.code(),
-            fix.num_sv,
+            num_sv,
         );
         if let Some(h) = self.ekf.as_mut() {
             h.0.set_gps_data(&sample);
@@ -1122,6 +1189,10 @@ impl Estimator for Px4Ekf {
     fn reset(&mut self) {
         let now = self.now();
         self.reinit(now);
+    }
+
+    fn gnss_report(&self) -> GnssReport {
+        self.gnss
     }
 
     fn params(&self) -> Vec<(String, ParamValue)> {

@@ -11,9 +11,9 @@
 
 mod eskf_support;
 
-use common::msg::{ImuData, NavFlags, NavState, SolutionStatus, Validate};
+use common::msg::{GnssFix, ImuData, NavFlags, NavState, SolutionStatus, Validate};
 use ekf_worker::estimator::{Estimator, InputError, ParamValue};
-use ekf_worker::px4::Px4Ekf;
+use ekf_worker::px4::{Px4Counters, Px4Ekf};
 use eskf_support::sim::{wrap_deg, Cal};
 use sensor_publisher::sim::{self, Fault, ScenarioConfig, SimEvent, TruthSample};
 
@@ -38,6 +38,7 @@ struct Stats {
     vel2: f64,
     max_pos_h: f64,
     first_valid_s: Option<f64>,
+    gnss: ekf_worker::estimator::GnssReport,
     final_status: Option<SolutionStatus>,
     gnss_rejected_seen: bool,
     /// Largest horizontal error inside a time window (start s, end s).
@@ -79,6 +80,16 @@ fn filter_for(cal: &Cal) -> Px4Ekf {
 /// Run the filter over a scenario; score from `from_s` on; `window` is where the
 /// largest horizontal error is recorded separately (e.g. around a GNSS fault).
 fn run(cfg: ScenarioConfig, from_s: f64, window: (f64, f64)) -> Stats {
+    run_with(cfg, from_s, window, |_| {}).0
+}
+
+/// [`run`] with every GNSS fix passed through `fix_map` first.
+fn run_with(
+    cfg: ScenarioConfig,
+    from_s: f64,
+    window: (f64, f64),
+    fix_map: impl Fn(&mut GnssFix),
+) -> (Stats, Px4Counters) {
     let s = sim::Simulation::new(cfg).unwrap();
     let cal = Cal::of(&s);
     let mut f = filter_for(&cal);
@@ -89,7 +100,11 @@ fn run(cfg: ScenarioConfig, from_s: f64, window: (f64, f64)) -> Stats {
             SimEvent::Imu(x) => f.feed_imu(x).unwrap(),
             SimEvent::Mag(x) => f.feed_mag(x).unwrap(),
             SimEvent::Baro(x) => f.feed_baro(x).unwrap(),
-            SimEvent::Gnss { fix, .. } => f.feed_gnss(fix).unwrap(),
+            SimEvent::Gnss { fix, .. } => {
+                let mut fix = *fix;
+                fix_map(&mut fix);
+                f.feed_gnss(&fix).unwrap()
+            }
             SimEvent::Truth(tr) => {
                 let t = tr.t_us as f64 * 1e-6;
                 let s = f.state();
@@ -142,7 +157,8 @@ fn run(cfg: ScenarioConfig, from_s: f64, window: (f64, f64)) -> Stats {
         }
     }
     st.final_status = Some(f.state().status);
-    st
+    st.gnss = f.gnss_report();
+    (st, *f.counters())
 }
 
 fn circuit(seed: u64, duration_s: f64) -> ScenarioConfig {
@@ -179,6 +195,52 @@ fn px4_aligns_and_tracks_the_simulated_circuit() {
     assert!(st.rms(st.yaw2) < 2.0, "{}", st.report());
     assert!(st.rms(st.pos_h2) < 5.0, "{}", st.report());
     assert!(st.rms(st.vel2) < 0.5, "{}", st.report());
+}
+
+#[test]
+fn px4_tracks_with_every_empty_gnss_field_of_the_replay_spec() {
+    // A receiver that reports no accuracies, no satellite count and no vertical velocity
+    // (NMEA-only receivers, MAVLink/ROS bridges): EKF2 gets the documented defaults and,
+    // for the vertical velocity, its own estimate — never a fabricated 0 m/s, never a
+    // dropped fix.
+    let (st, c) = run_with(circuit(1, 200.0), 60.0, (0.0, 0.0), |f| {
+        f.hacc_m = None;
+        f.vacc_m = None;
+        f.sacc_mps = None;
+        f.vel_d_mps = None;
+        f.num_sv = 0;
+    });
+    eprintln!("px4 circuit seed 1, empty fields: {} ({c:?})", st.report());
+    // The report says what was assumed, and that the fixes were fused.
+    let r = &st.gnss;
+    assert!(r.used > 500 && r.used <= r.fed, "{r:?}");
+    assert_eq!(
+        (r.hacc_unknown, r.vd_unknown, r.nsv_unknown),
+        (r.fed, r.fed, r.fed),
+        "{r:?}"
+    );
+    assert!(
+        r.hacc_assumed_m.is_some() && r.sacc_assumed_mps.is_some(),
+        "{r:?}"
+    );
+    assert!(
+        c.gnss_no_vd > 500 && c.gnss_nsv_unknown == c.gnss_no_vd && c.gnss_no_velocity == 0,
+        "{c:?}"
+    );
+    assert!(
+        st.first_valid_s.is_some_and(|t| t < 60.0),
+        "{}",
+        st.report()
+    );
+    assert_eq!(
+        st.final_status,
+        Some(SolutionStatus::Valid),
+        "{}",
+        st.report()
+    );
+    // The climb to 250 m is in this window: a 0 m/s vertical velocity would show here.
+    assert!(st.rms(st.pos_h2) < 5.0, "{}", st.report());
+    assert!(st.rms(st.vel2) < 0.8, "{}", st.report());
 }
 
 #[test]
