@@ -328,6 +328,9 @@ pub struct Selector {
     history: Vec<Switch>,
     /// Liveliness tokens seen for ids that are not candidates (yet).
     tokens: std::collections::BTreeSet<String>,
+    /// Incremented by every change of the selection (so an evaluation can tell whether
+    /// it changed without keeping a copy of the selected id).
+    generation: u64,
 }
 
 const HISTORY_LEN: usize = 64;
@@ -349,6 +352,7 @@ impl Selector {
             src_resets: None,
             history: Vec::new(),
             tokens: Default::default(),
+            generation: 0,
         }
     }
 
@@ -595,6 +599,7 @@ impl Selector {
             at_us: now_us,
         });
         self.selected = Some(to);
+        self.generation = self.generation.wrapping_add(1);
         self.reason = reason;
         self.last_switch_us = Some(now_us);
         self.src_resets = None;
@@ -604,23 +609,25 @@ impl Selector {
         }
     }
 
-    /// Apply the policy at `now_us`; true if the selection changed.
+    /// Apply the policy at `now_us`; true if the selection changed. No allocation unless
+    /// the selection changes (it runs for every solution that arrives).
     fn evaluate(&mut self, now_us: u64) -> bool {
-        let before = self.selected.clone();
+        let before = self.generation;
         // Manual override first.
-        if let Some(m) = self.manual.clone() {
+        if let Some(m) = self.manual.as_deref() {
             let usable = self
                 .cands
-                .get(&m)
+                .get(m)
                 .is_some_and(|c| c.usability(now_us, &self.cfg) == Usability::Usable);
             if usable {
-                if self.selected.as_deref() != Some(m.as_str()) {
+                if self.selected.as_deref() != Some(m) {
+                    let m = m.to_string();
                     self.do_switch(now_us, m, SelectReason::Manual);
                 }
-                return self.selected != before;
+                return self.generation != before;
             }
         }
-        match self.selected.clone() {
+        match self.selected.as_deref() {
             None => {
                 if let Some(b) = self.best(now_us, None) {
                     self.do_switch(now_us, b, SelectReason::Initial);
@@ -629,22 +636,22 @@ impl Selector {
             Some(cur) => {
                 let u = self
                     .cands
-                    .get(&cur)
+                    .get(cur)
                     .map_or(Usability::Lost, |c| c.usability(now_us, &self.cfg));
                 if u != Usability::Usable {
-                    if let Some(b) = self.best(now_us, Some(&cur)) {
+                    if let Some(b) = self.best(now_us, Some(cur)) {
                         self.do_switch(now_us, b, u.reason());
                     }
                 } else {
-                    self.compare(now_us, &cur);
+                    self.compare(now_us);
                 }
             }
         }
-        self.selected != before
+        self.generation != before
     }
 
-    /// Hysteresis comparison of the usable selected candidate `cur` with the others.
-    fn compare(&mut self, now_us: u64, cur: &str) {
+    /// Hysteresis comparison of the usable selected candidate with the others.
+    fn compare(&mut self, now_us: u64) {
         let due = self
             .last_eval_us
             .is_none_or(|t| now_us.saturating_sub(t) >= self.cfg.eval_period_us);
@@ -652,6 +659,9 @@ impl Selector {
             return;
         }
         self.last_eval_us = Some(now_us);
+        let Some(cur) = self.selected.as_deref() else {
+            return;
+        };
         let Some(cur_c) = self.cands.get(cur) else {
             return;
         };
@@ -661,19 +671,19 @@ impl Selector {
         let dwell_ok = self
             .last_switch_us
             .is_none_or(|t| now_us.saturating_sub(t) >= self.cfg.min_dwell_us);
-        let cfg = self.cfg.clone();
+        let cfg = &self.cfg;
         let mut winner: Option<String> = None;
         let mut best_key: Option<(std::cmp::Reverse<u8>, usize, f32)> = None;
         for (id, c) in self.cands.iter_mut() {
             if id == cur {
                 continue;
             }
-            if c.usability(now_us, &cfg) != Usability::Usable {
+            if c.usability(now_us, cfg) != Usability::Usable {
                 c.score = cfg.score_limit;
                 c.better_since_us = None;
                 continue;
             }
-            let (class, rank) = (c.class(), c.rank(&cfg));
+            let (class, rank) = (c.class(), c.rank(cfg));
             // A more trusted variant of the same status that passes its own gates is
             // preferred like a better status; a less trusted one competes on test ratios
             // only while the selected one fails its gates.
@@ -697,7 +707,7 @@ impl Selector {
                 c.score < -cfg.switch_threshold
             };
             if better && dwell_ok {
-                let key = c.preference(&cfg);
+                let key = c.preference(cfg);
                 if best_key.is_none_or(|b| cmp_preference(&key, &b).is_lt()) {
                     best_key = Some(key);
                     winner = Some(id.clone());
