@@ -157,8 +157,16 @@ impl LiveUnit {
                 &k.nav_all(),
                 move |key| key != sel,
                 move |m| {
-                    let id = m.msg.estimator_id.to_string();
-                    lock(&st).navs.insert(id, (m.msg, m.at));
+                    // The id is copied (a fixed-size string) and allocated once, for a
+                    // new estimator: every solution of a known one costs no allocation.
+                    let id = m.msg.estimator_id.clone();
+                    let mut g = lock(&st);
+                    match g.navs.get_mut(id.as_str()) {
+                        Some(v) => *v = (m.msg, m.at),
+                        None => {
+                            g.navs.insert(id.to_string(), (m.msg, m.at));
+                        }
+                    }
                 },
             )
             .await?;
@@ -168,8 +176,14 @@ impl LiveUnit {
         let st = state.clone();
         let (s, r) = bus
             .subscribe::<Heartbeat, _>(&k.health_all(), move |m| {
-                let n = m.msg.node.to_string();
-                lock(&st).beats.insert(n, (m.msg, m.at));
+                let n = m.msg.node.clone();
+                let mut g = lock(&st);
+                match g.beats.get_mut(n.as_str()) {
+                    Some(v) => *v = (m.msg, m.at),
+                    None => {
+                        g.beats.insert(n.to_string(), (m.msg, m.at));
+                    }
+                }
             })
             .await?;
         subs.push(Box::new(s));
