@@ -1,11 +1,10 @@
 //! The gateway's steady state costs no heap allocation per solution: inputs go to the
 //! gateway thread unboxed, and the candump log's background writer reuses the buffers its
-//! thread hands back. Counted with a counting global allocator over a second of a 500 Hz
-//! solution stream through [`Runner`] (frames on their CANaerospace schedule) into a
-//! candump log written by a [`BackgroundWriter`].
+//! thread hands back. Counted on the gateway's thread (`testkit::CountingAlloc`) over a
+//! second of a 500 Hz solution stream through [`Runner`] (frames on their CANaerospace
+//! schedule) into a candump log written by a [`BackgroundWriter`]: a writer thread that
+//! did not hand its buffers back would show here, as new buffers for the next flush.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use can_gateway::backend::{BackgroundWriter, CandumpBackend};
@@ -13,35 +12,8 @@ use can_gateway::run::{Input, Runner};
 use can_gateway::{Config, Gateway};
 use common::msg::{NavFlags, NavState, SolutionStatus};
 
-static ALLOCS: AtomicU64 = AtomicU64::new(0);
-
-struct Counting;
-
-// SAFETY: forwards every call unchanged to `System`.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        ALLOCS.fetch_add(1, Ordering::Relaxed);
-        // SAFETY: the caller's contract.
-        unsafe { System.alloc(l) }
-    }
-    unsafe fn alloc_zeroed(&self, l: Layout) -> *mut u8 {
-        ALLOCS.fetch_add(1, Ordering::Relaxed);
-        // SAFETY: the caller's contract.
-        unsafe { System.alloc_zeroed(l) }
-    }
-    unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
-        ALLOCS.fetch_add(1, Ordering::Relaxed);
-        // SAFETY: the caller's contract.
-        unsafe { System.realloc(p, l, n) }
-    }
-    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
-        // SAFETY: the caller's contract.
-        unsafe { System.dealloc(p, l) }
-    }
-}
-
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: testkit::CountingAlloc = testkit::CountingAlloc;
 
 fn nav(k: u32) -> NavState {
     NavState {
@@ -89,10 +61,11 @@ fn a_solution_costs_no_allocation_in_the_steady_state() {
     let mut warm = 0;
     run_for(Duration::from_millis(500), &mut warm);
     std::thread::sleep(Duration::from_millis(50));
-    let (a0, n0) = (ALLOCS.load(Ordering::Relaxed), k.get());
+    testkit::count_allocations_here();
+    let (a0, n0) = (testkit::allocations(), k.get());
     let mut frames = 0;
     run_for(Duration::from_secs(1), &mut frames);
-    let (allocs, solutions) = (ALLOCS.load(Ordering::Relaxed) - a0, k.get() - n0);
+    let (allocs, solutions) = (testkit::allocations() - a0, k.get() - n0);
     eprintln!("{solutions} solutions, {frames} frames: {allocs} heap allocations");
     assert!(warm > 0 && frames > 500, "{frames} frames in 1 s");
     assert_eq!(

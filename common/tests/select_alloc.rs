@@ -1,43 +1,13 @@
 //! The selector's per-solution path allocates nothing while the selection holds: two
 //! estimators' solutions at 500 Hz each, with heartbeats at 50 Hz, through
-//! [`Selector::on_nav`], `on_heartbeat` and `tick`, counted with a counting global
-//! allocator after the first selection. (A switch may allocate: it records its history.)
-
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicU64, Ordering};
+//! [`Selector::on_nav`], `on_heartbeat` and `tick`, counted on the test's thread
+//! (`testkit::CountingAlloc`) after the first selection. (A switch may allocate: it records its history.)
 
 use common::msg::{name, HealthState, Heartbeat, NavState, NodeRole, SolutionStatus, TestRatios};
 use common::select::Selector;
 
-static ALLOCS: AtomicU64 = AtomicU64::new(0);
-
-struct Counting;
-
-// SAFETY: forwards every call unchanged to `System`.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        ALLOCS.fetch_add(1, Ordering::Relaxed);
-        // SAFETY: the caller's contract.
-        unsafe { System.alloc(l) }
-    }
-    unsafe fn alloc_zeroed(&self, l: Layout) -> *mut u8 {
-        ALLOCS.fetch_add(1, Ordering::Relaxed);
-        // SAFETY: the caller's contract.
-        unsafe { System.alloc_zeroed(l) }
-    }
-    unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
-        ALLOCS.fetch_add(1, Ordering::Relaxed);
-        // SAFETY: the caller's contract.
-        unsafe { System.realloc(p, l, n) }
-    }
-    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
-        // SAFETY: the caller's contract.
-        unsafe { System.dealloc(p, l) }
-    }
-}
-
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: testkit::CountingAlloc = testkit::CountingAlloc;
 
 fn nav(id: &str, variant: &str, t_us: u64, ratio: f32) -> NavState {
     NavState {
@@ -90,11 +60,12 @@ fn a_solution_costs_no_allocation_while_the_selection_holds() {
     }
     let selected = sel.selected().map(str::to_string);
     let switches = sel.switches();
-    let a0 = ALLOCS.load(Ordering::Relaxed);
+    testkit::count_allocations_here();
+    let a0 = testkit::allocations();
     for k in 2_000..7_000 {
         step(&mut sel, k);
     }
-    let allocs = ALLOCS.load(Ordering::Relaxed) - a0;
+    let allocs = testkit::allocations() - a0;
     eprintln!(
         "{out} solutions forwarded, selected {:?}, {} switches: {allocs} allocations in 5000 steps",
         sel.selected(),

@@ -318,3 +318,65 @@ mod tests {
         assert!(e.contains("no-such-binary-here") && e.contains("cargo build"));
     }
 }
+
+/// A counting global allocator for allocation tests. It counts the allocations and
+/// reallocations of the threads that called [`count_allocations_here`] — not the test
+/// harness's own threads, whose bookkeeping would otherwise land in a steady-state count at
+/// random. A test binary installs it with
+/// `#[global_allocator] static GLOBAL: testkit::CountingAlloc = testkit::CountingAlloc;`
+/// and differences [`allocations`] around the steady state it checks.
+pub struct CountingAlloc;
+
+static ALLOCS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+
+thread_local! {
+    static COUNTED: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+fn count() {
+    if COUNTED.try_with(|c| c.get()).unwrap_or(false) {
+        ALLOCS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    }
+}
+
+// SAFETY: every call is forwarded unchanged to `System`; the counter has no effect on the
+// memory handed out.
+unsafe impl std::alloc::GlobalAlloc for CountingAlloc {
+    unsafe fn alloc(&self, l: std::alloc::Layout) -> *mut u8 {
+        count();
+        // SAFETY: the caller's contract.
+        unsafe { std::alloc::System.alloc(l) }
+    }
+    unsafe fn alloc_zeroed(&self, l: std::alloc::Layout) -> *mut u8 {
+        count();
+        // SAFETY: the caller's contract.
+        unsafe { std::alloc::System.alloc_zeroed(l) }
+    }
+    unsafe fn realloc(&self, p: *mut u8, l: std::alloc::Layout, n: usize) -> *mut u8 {
+        count();
+        // SAFETY: the caller's contract.
+        unsafe { std::alloc::System.realloc(p, l, n) }
+    }
+    unsafe fn dealloc(&self, p: *mut u8, l: std::alloc::Layout) {
+        // SAFETY: the caller's contract.
+        unsafe { std::alloc::System.dealloc(p, l) }
+    }
+}
+
+/// Count this thread's allocations from now on (see [`CountingAlloc`]); panics if the
+/// counting allocator is not the global allocator, so a test cannot pass by not counting.
+pub fn count_allocations_here() {
+    COUNTED.with(|c| c.set(true));
+    let before = allocations();
+    drop(std::hint::black_box(Vec::<u8>::with_capacity(16)));
+    assert_eq!(
+        allocations() - before,
+        1,
+        "testkit::CountingAlloc is not the global allocator"
+    );
+}
+
+/// Allocations (and reallocations) counted so far.
+pub fn allocations() -> u64 {
+    ALLOCS.load(std::sync::atomic::Ordering::Relaxed)
+}
