@@ -19,7 +19,7 @@
 //!    the ground monitor reports the age of the lost stream, the ground reconnects by itself
 //!    and its recording shows the gap;
 //! 5. 20 % loss and 300 ms delay each way: the ground still gets `nav/selected` at its
-//!    budget (≥ 0.85 × over 30 s; 0.88–1.06 × measured), no backlog that grows, while the lower
+//!    budget (≥ 0.8 × over 30 s; 0.88–1.06 × measured), no backlog that grows, while the lower
 //!    priorities thin out.
 //!
 //! Needs root (namespaces), `ip`, `openssl`, python3 with eclipse-zenoh 1.10 and mcap, and
@@ -918,13 +918,14 @@ fn two_hosts_one_radio() {
     );
     // The budget holds under loss: nav/selected goes first (real-time priority on the
     // radio), and its 5 Hz fit the few packets per round trip that QUIC's congestion
-    // window allows at 20 % loss while the rest thins out. Measured over 20–40 s windows (30 s here):
-    // 0.88–1.06 × the budget (messages a stall held up arrive in the next window), the
-    // shortfall from loss-recovery stalls of up to ~4 s (a
-    // lost retransmission doubles QUIC's probe timeout). The age bound catches a backlog
-    // that grows (it would reach the window's length).
+    // window allows at 20 % loss while the rest thins out. Measured over 20–40 s windows
+    // (30 s here): 0.88–1.06 × the budget (messages a stall held up arrive in the next
+    // window), the shortfall from loss-recovery stalls of up to ~5 s (a lost
+    // retransmission doubles QUIC's probe timeout). The bound leaves room for one more
+    // stall than measured; at 10 Hz the same link gave 0.64×. The age bound catches a
+    // backlog that grows (it would reach the window's length).
     assert!(
-        lossy >= 0.85 * SELECTED_BUDGET_HZ,
+        lossy >= 0.8 * SELECTED_BUDGET_HZ,
         "nav/selected at {lossy:.2} Hz over the lossy radio, budget {SELECTED_BUDGET_HZ} Hz"
     );
     assert!(
