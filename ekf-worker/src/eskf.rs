@@ -56,8 +56,6 @@ use ring::Ring;
 
 /// Standard gravity, m/s² (used only for alignment plausibility checks).
 const G0: f64 = 9.806_65;
-/// Time constant of the low-passed body rate of the unmodelled attitude σ, s.
-const RATE_LP_S: f64 = 10.0;
 
 /// Capacity of the delayed-horizon IMU buffer (≥ 0.5 s at the 5 ms minimum period).
 const IMU_BUF: usize = 128;
@@ -520,8 +518,8 @@ pub struct Eskf {
     out: Nominal,
     out_t_us: u64,
     out_rate: Vector3<f64>,
-    /// Body rate magnitude low-passed over `RATE_LP_S`, rad/s (unmodelled σ term).
-    rate_lp: f64,
+    /// The low-passed body rate of the unmodelled attitude σ (§17).
+    unmodelled_att: crate::estimator::UnmodelledAttitude,
     out_accel: Vector3<f64>,
     // --- aiding bookkeeping
     gnss_good_since: Option<u64>,
@@ -633,7 +631,7 @@ impl Eskf {
             out: Nominal::default(),
             out_t_us: 0,
             out_rate: Vector3::zeros(),
-            rate_lp: 0.0,
+            unmodelled_att: Default::default(),
             out_accel: Vector3::zeros(),
             gnss_good_since: None,
             last_gnss_t: None,
@@ -1291,10 +1289,7 @@ impl Eskf {
         self.latency.imu(t_us, [dvn.x, dvn.y]);
         self.out_t_us = t_us;
         self.out_rate = rate - bg;
-        let w = self.out_rate.norm();
-        if w.is_finite() {
-            self.rate_lp += (w - self.rate_lp) * (dt / RATE_LP_S).min(1.0);
-        }
+        self.unmodelled_att.add_rate(self.out_rate.norm(), dt);
         self.out_accel = dvel / dt - ba;
         if self.acc.dt + 0.5 * self.nominal_dt.min(self.acc.dt) >= self.params.filter_dt_s {
             let d = DelayedImu {
@@ -1346,10 +1341,11 @@ impl Eskf {
         let hy = mag::yaw_jacobian(&r);
         let var_yaw = (hy.transpose() * pth * hy)[(0, 0)];
         // Unmodelled errors (EQUATIONS.md §17): an alignment floor and the gyro
-        // scale-factor error a turn leaves, `imu_scale_sd · |ω̄| · RATE_LP_S`.
+        // scale-factor error a turn leaves, `imu_scale_sd · |ω̄| · τ`.
         let pr = &self.params;
-        let extra = pr.att_floor_deg.to_radians().powi(2)
-            + (pr.imu_scale_sd * self.rate_lp * RATE_LP_S).powi(2);
+        let extra = self
+            .unmodelled_att
+            .variance(pr.att_floor_deg.to_radians(), pr.imu_scale_sd);
         [
             (ph[(0, 0)].max(0.0) + extra).sqrt(),
             (ph[(1, 1)].max(0.0) + extra).sqrt(),

@@ -144,6 +144,35 @@ pub struct MagReport {
     pub strength_failed: bool,
 }
 
+/// The unmodelled attitude errors that `eskf` (EQUATIONS.md §17) and `thesis`
+/// (EQUATIONS-thesis.md I-21) add to their reported roll/pitch/yaw σ: an alignment floor
+/// and the gyro scale-factor error a turn leaves, `s · |ω̄| · τ`, with `|ω̄|` the
+/// bias-corrected body-rate magnitude low-passed over `τ` (about the time constant of the
+/// GNSS aiding that removes it).
+#[derive(Debug, Clone, Copy, Default)]
+pub(crate) struct UnmodelledAttitude {
+    /// `|ω̄|`, rad/s.
+    rate_lp: f64,
+}
+
+impl UnmodelledAttitude {
+    /// `τ`, s.
+    pub(crate) const TAU_S: f64 = 10.0;
+
+    /// One IMU interval of `dt_s` at body-rate magnitude `rate_rad_s` (a non-finite rate
+    /// is skipped).
+    pub(crate) fn add_rate(&mut self, rate_rad_s: f64, dt_s: f64) {
+        if rate_rad_s.is_finite() {
+            self.rate_lp += (rate_rad_s - self.rate_lp) * (dt_s / Self::TAU_S).min(1.0);
+        }
+    }
+
+    /// The variance to add, rad²: `floor² + (s · |ω̄| · τ)²`.
+    pub(crate) fn variance(&self, floor_rad: f64, scale_sd: f64) -> f64 {
+        floor_rad.powi(2) + (scale_sd * self.rate_lp * Self::TAU_S).powi(2)
+    }
+}
+
 /// Named, typed parameter value (for `param get|set`).
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub enum ParamValue {

@@ -196,8 +196,6 @@ const PARAM_NAMES: &[&str] = &[
     "imu_scale_sd",
 ];
 
-/// Low-pass time constant of the body-rate magnitude of I-21, s.
-const RATE_LP_S: f64 = 10.0;
 /// Recency window of the "… in the last second" flags, µs.
 const RECENT_US: u64 = 1_000_000;
 /// Without a GNSS fusion for this long the solution is dead reckoning, µs.
@@ -319,8 +317,8 @@ pub struct ThesisEkf {
     /// The receiver's slowly varying error (N/E, D 1σ) as of the last fused position
     /// (I-20), m.
     gnss_corr: Option<(f64, f64)>,
-    /// Bias-corrected body-rate magnitude low-passed over `RATE_LP_S` (I-21), rad/s.
-    rate_lp: f64,
+    /// The low-passed body rate of the unmodelled attitude σ (I-21).
+    unmodelled_att: crate::estimator::UnmodelledAttitude,
 }
 
 fn recent(t: Option<u64>, now: u64, win: u64) -> bool {
@@ -382,7 +380,7 @@ impl ThesisEkf {
             rejected: 0,
             gnss_report: GnssReport::default(),
             gnss_corr: None,
-            rate_lp: 0.0,
+            unmodelled_att: Default::default(),
             failed_updates: 0,
         }
     }
@@ -1368,10 +1366,7 @@ impl Estimator for ThesisEkf {
                 let dv = dcm_bn(self.x[I_ATT], self.x[I_ATT + 1], self.x[I_YAW]) * f0 * dt;
                 self.latency.imu(t, [dv.x, dv.y]);
                 let b = Vector3::new(self.x[I_BIAS], self.x[I_BIAS + 1], self.x[I_BIAS + 2]);
-                let rate = (w0 - b).norm();
-                if rate.is_finite() {
-                    self.rate_lp += (rate - self.rate_lp) * (dt / RATE_LP_S).min(1.0);
-                }
+                self.unmodelled_att.add_rate((w0 - b).norm(), dt);
                 cov_changed = self.step(dt, &f0, &w0);
             }
         }
@@ -1528,8 +1523,9 @@ impl Estimator for ThesisEkf {
         // not model, stays in the position (added in quadrature).
         let (c_ne, c_d) = self.gnss_corr.unwrap_or((0.0, 0.0));
         // I-21: attitude errors no state absorbs (alignment, gyro scale in turns).
-        let att_extra =
-            self.prm.att_floor.powi(2) + (self.prm.imu_scale_sd * self.rate_lp * RATE_LP_S).powi(2);
+        let att_extra = self
+            .unmodelled_att
+            .variance(self.prm.att_floor, self.prm.imu_scale_sd);
         s.sigma = NavSigma {
             pos_ned_m: [
                 sq(d[I_POS] + c_ne * c_ne),
