@@ -322,10 +322,6 @@ pub struct Px4Counters {
     pub gnss_rejected: u32,
     /// GNSS fixes not passed to EKF2 because they carry no horizontal velocity.
     pub gnss_no_velocity: u32,
-    /// GNSS fixes without a vertical velocity (EKF2 got its own estimate for it).
-    pub gnss_no_vd: u32,
-    /// GNSS fixes without a satellite count (EKF2 got its minimum, `gnss_min_sats`).
-    pub gnss_nsv_unknown: u32,
     /// Barometer samples rejected.
     pub baro_rejected: u32,
     /// Magnetometer samples rejected.
@@ -1074,7 +1070,6 @@ impl Estimator for Px4Ekf {
         let vel_d = match fix.vel_d_mps {
             Some(vd) => vd,
             None => {
-                self.counters.gnss_no_vd += 1;
                 self.gnss.vd_unknown = self.gnss.vd_unknown.saturating_add(1);
                 self.ekf
                     .as_ref()
@@ -1105,7 +1100,6 @@ impl Estimator for Px4Ekf {
         // check cannot judge the fix, so it gets the minimum itself and the other checks
         // (accuracies, DOP) decide; a 0 would refuse every fix of such a receiver.
         let num_sv = if fix.num_sv == 0 {
-            self.counters.gnss_nsv_unknown += 1;
             self.gnss.nsv_unknown = self.gnss.nsv_unknown.saturating_add(1);
             self.params.gnss_min_sats.round().clamp(0.0, 255.0) as u8
         } else {

@@ -168,11 +168,8 @@ fn circuit(seed: u64, duration_s: f64) -> ScenarioConfig {
         .with_truth_rate(10.0)
 }
 
-#[test]
-fn px4_aligns_and_tracks_the_simulated_circuit() {
-    // 200 s: 20 s at rest, ground roll, climb to 250 m and the first turns.
-    let st = run(circuit(1, 200.0), 60.0, (0.0, 0.0));
-    eprintln!("px4 circuit seed 1: {}", st.report());
+/// Valid within the first minute and still valid at the end.
+fn assert_valid_within_60_s(st: &Stats) {
     assert!(
         st.first_valid_s.is_some_and(|t| t < 60.0),
         "{}",
@@ -184,6 +181,14 @@ fn px4_aligns_and_tracks_the_simulated_circuit() {
         "{}",
         st.report()
     );
+}
+
+#[test]
+fn px4_aligns_and_tracks_the_simulated_circuit() {
+    // 200 s: 20 s at rest, ground roll, climb to 250 m and the first turns.
+    let st = run(circuit(1, 200.0), 60.0, (0.0, 0.0));
+    eprintln!("px4 circuit seed 1: {}", st.report());
+    assert_valid_within_60_s(&st);
     assert!(st.n > 1000, "{}", st.report());
     // Generous bounds (measured: roll 0.05°, pitch 0.27°, yaw 0.29°, 1.8 m, 0.08 m/s):
     // EKF2 with PX4's default tuning on the thesis unit's sensors.
@@ -223,21 +228,8 @@ fn px4_tracks_with_every_empty_gnss_field_of_the_replay_spec() {
         r.hacc_assumed_m.is_some() && r.sacc_assumed_mps.is_some(),
         "{r:?}"
     );
-    assert!(
-        c.gnss_no_vd > 500 && c.gnss_nsv_unknown == c.gnss_no_vd && c.gnss_no_velocity == 0,
-        "{c:?}"
-    );
-    assert!(
-        st.first_valid_s.is_some_and(|t| t < 60.0),
-        "{}",
-        st.report()
-    );
-    assert_eq!(
-        st.final_status,
-        Some(SolutionStatus::Valid),
-        "{}",
-        st.report()
-    );
+    assert!(r.vd_unknown > 500 && c.gnss_no_velocity == 0, "{r:?} {c:?}");
+    assert_valid_within_60_s(&st);
     // The climb to 250 m is in this window: a 0 m/s vertical velocity would show here.
     assert!(st.rms(st.pos_h2) < 5.0, "{}", st.report());
     assert!(st.rms(st.vel2) < 0.8, "{}", st.report());
