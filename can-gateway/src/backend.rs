@@ -197,12 +197,14 @@ impl Write for BackgroundWriter {
         let Some(tx) = self.tx.as_ref() else {
             return Err(io::Error::other("writer closed"));
         };
-        let next = self
-            .spare
-            .try_recv()
-            .unwrap_or_else(|_| Vec::with_capacity(Self::BUF));
-        match tx.try_send(std::mem::replace(&mut self.buf, next)) {
-            Ok(()) => Ok(()),
+        match tx.try_send(std::mem::take(&mut self.buf)) {
+            Ok(()) => {
+                self.buf = self
+                    .spare
+                    .try_recv()
+                    .unwrap_or_else(|_| Vec::with_capacity(Self::BUF));
+                Ok(())
+            }
             Err(std::sync::mpsc::TrySendError::Full(mut b)) => {
                 // Refused: the batch is lost (the caller counts it); keep its buffer.
                 b.clear();
