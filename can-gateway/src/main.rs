@@ -226,27 +226,22 @@ fn zenoh_input(
         // The callbacks never block Zenoh: a sample the gateway thread is too far behind to
         // take (a full channel, INPUT_QUEUE samples) is dropped and counted as rejected.
         let overflow = Arc::new(AtomicU64::new(0));
-        let offer = move |tx: &mpsc::SyncSender<(Input, Instant)>, o: &AtomicU64, i| {
-            if let Err(mpsc::TrySendError::Full(_)) = tx.try_send(i) {
-                o.fetch_add(1, Ordering::Relaxed);
-            }
-        };
         let (t1, o1) = (tx.clone(), overflow.clone());
         let (_s1, r1) = bus
             .subscribe::<SelectedNav, _>(&k.nav_selected(), move |r| {
-                offer(&t1, &o1, (Input::Nav(r.msg.nav), r.at));
+                common::bus::offer(&t1, &o1, (Input::Nav(r.msg.nav), r.at));
             })
             .await?;
         let (t2, o2) = (tx.clone(), overflow.clone());
         let (_s2, r2) = bus
             .subscribe::<GnssFix, _>(&k.raw(RawTopic::Gnss), move |r| {
-                offer(&t2, &o2, (Input::Gnss(r.msg), r.at));
+                common::bus::offer(&t2, &o2, (Input::Gnss(r.msg), r.at));
             })
             .await?;
         let (t3, o3) = (tx, overflow.clone());
         let (_s3, r3) = bus
             .subscribe::<BaroSample, _>(&k.raw(RawTopic::Baro), move |r| {
-                offer(&t3, &o3, (Input::Baro(r.msg), r.at));
+                common::bus::offer(&t3, &o3, (Input::Baro(r.msg), r.at));
             })
             .await?;
         let mut overflow_logged = 0;

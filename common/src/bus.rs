@@ -900,6 +900,19 @@ pub fn reply_json<S: serde::Serialize>(q: &Query, key: &str, v: &S) -> Result<()
         .map_err(zerr)
 }
 
+/// Hand `item` to a bounded channel without blocking the thread that has it (a Zenoh
+/// callback): a full channel drops it and counts it in `dropped`, and this returns false.
+/// A closed channel (the consumer is shutting down) drops it silently.
+pub fn offer<T>(tx: &std::sync::mpsc::SyncSender<T>, dropped: &AtomicU64, item: T) -> bool {
+    match tx.try_send(item) {
+        Err(std::sync::mpsc::TrySendError::Full(_)) => {
+            dropped.fetch_add(1, Ordering::Relaxed);
+            false
+        }
+        _ => true,
+    }
+}
+
 /// Reply to `q` with an error text (`text/plain`).
 pub fn reply_error(q: &Query, msg: &str) -> Result<(), BusError> {
     q.reply_err(msg.to_string())

@@ -28,7 +28,7 @@
 pub mod select;
 
 use std::sync::atomic::Ordering;
-use std::sync::mpsc::{sync_channel, Receiver, RecvTimeoutError, SyncSender, TrySendError};
+use std::sync::mpsc::{sync_channel, Receiver, RecvTimeoutError, SyncSender};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
@@ -232,13 +232,8 @@ fn enqueue(
     overflow: &std::sync::atomic::AtomicU64,
     q: Query,
 ) {
-    match tx.try_send(q) {
-        Ok(()) => {}
-        Err(TrySendError::Full(_)) => {
-            overflow.fetch_add(1, Ordering::Relaxed);
-            counters.msgs_rejected.fetch_add(1, Ordering::Relaxed);
-        }
-        Err(TrySendError::Disconnected(_)) => {}
+    if !common::bus::offer(tx, overflow, q) {
+        counters.msgs_rejected.fetch_add(1, Ordering::Relaxed);
     }
 }
 

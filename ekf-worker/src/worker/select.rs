@@ -27,7 +27,7 @@
 //! time (rare: a new candidate, a switch) wakes it.
 
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::mpsc::{sync_channel, Receiver, RecvTimeoutError, SyncSender, TrySendError};
+use std::sync::mpsc::{sync_channel, Receiver, RecvTimeoutError, SyncSender};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
@@ -119,12 +119,6 @@ enum Job {
     Wake,
 }
 
-fn push(tx: &SyncSender<Job>, over: &AtomicU64, q: Query) {
-    if let Err(TrySendError::Full(_)) = tx.try_send(Job::Query(q)) {
-        over.fetch_add(1, Ordering::Relaxed);
-    }
-}
-
 /// The core, locked (a panic elsewhere while it was held does not stop the selector).
 fn lock(core: &Mutex<Core>) -> MutexGuard<'_, Core> {
     core.lock().unwrap_or_else(|p| p.into_inner())
@@ -197,7 +191,9 @@ pub async fn run_selector(bus: &Bus, cfg: SelectorConfig) -> Result<SelectorHand
         let q = bus
             .session()
             .declare_queryable(ke)
-            .callback(move |q| push(&t, &o, q))
+            .callback(move |q| {
+                bus::offer(&t, &o, Job::Query(q));
+            })
             .await
             .map_err(|e| BusError::Zenoh(e.to_string()))?;
         keep.push(Box::new(q));
