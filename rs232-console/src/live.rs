@@ -119,6 +119,17 @@ fn lock(s: &Mutex<State>) -> MutexGuard<'_, State> {
     s.lock().unwrap_or_else(|p| p.into_inner())
 }
 
+/// Replace `key`'s value; the key is allocated only the first time it is seen, so the
+/// samples of a known sender cost no allocation.
+fn put_latest<V>(map: &mut BTreeMap<String, V>, key: &str, v: V) {
+    match map.get_mut(key) {
+        Some(old) => *old = v,
+        None => {
+            map.insert(key.to_string(), v);
+        }
+    }
+}
+
 impl LiveUnit {
     /// Subscribe to the pipeline. `selector` is the node name of the selector process.
     pub async fn start(
@@ -157,16 +168,9 @@ impl LiveUnit {
                 &k.nav_all(),
                 move |key| key != sel,
                 move |m| {
-                    // The id is copied (a fixed-size string) and allocated once, for a
-                    // new estimator: every solution of a known one costs no allocation.
+                    // The id is copied (a fixed-size string, no allocation).
                     let id = m.msg.estimator_id.clone();
-                    let mut g = lock(&st);
-                    match g.navs.get_mut(id.as_str()) {
-                        Some(v) => *v = (m.msg, m.at),
-                        None => {
-                            g.navs.insert(id.to_string(), (m.msg, m.at));
-                        }
-                    }
+                    put_latest(&mut lock(&st).navs, &id, (m.msg, m.at));
                 },
             )
             .await?;
@@ -177,13 +181,7 @@ impl LiveUnit {
         let (s, r) = bus
             .subscribe::<Heartbeat, _>(&k.health_all(), move |m| {
                 let n = m.msg.node.clone();
-                let mut g = lock(&st);
-                match g.beats.get_mut(n.as_str()) {
-                    Some(v) => *v = (m.msg, m.at),
-                    None => {
-                        g.beats.insert(n.to_string(), (m.msg, m.at));
-                    }
-                }
+                put_latest(&mut lock(&st).beats, &n, (m.msg, m.at));
             })
             .await?;
         subs.push(Box::new(s));
