@@ -390,6 +390,12 @@ impl Default for AlignStats {
     }
 }
 
+/// Largest specific-force variance (per axis at alignment, summed in the stationary
+/// detector) still taken for rest, (m/s²)²: an idling piston engine shakes the IMU by
+/// 1–2.5 m/s² RMS while the vehicle stands still; manoeuvres show in the rate variance
+/// and in the mean specific force instead.
+const VIBRATION_VAR: f64 = 2.5 * 2.5;
+
 /// Low-passed IMU statistics for the stationary detector.
 #[derive(Debug, Clone, Copy)]
 struct StillDetector {
@@ -426,9 +432,11 @@ impl StillDetector {
         self.w_var += ((w - self.w).norm_squared() - self.w_var) * a;
     }
     fn still(&self) -> bool {
+        // The specific-force variance allows an idling engine's vibration (2.5 m/s²
+        // RMS): at rest the rate is steady and the mean specific force is gravity.
         self.init
             && (self.f.norm() - G0).abs() < 0.4
-            && self.f_var < 0.2 * 0.2
+            && self.f_var < VIBRATION_VAR
             && self.w.norm() < 0.05
             && self.w_var < 0.02 * 0.02
     }
@@ -837,8 +845,15 @@ impl Eskf {
             self.align = AlignStats::default();
             return;
         }
-        let stationary =
-            (fnorm - G0).abs() < 0.5 && vf < 0.3 * 0.3 && mw.norm() < 0.1 && vw < 0.03 * 0.03;
+        // At rest the mean rate is the raw gyro bias: anything up to 2.5 × its prior σ
+        // per axis (7.5 °/s by default: consumer MEMS reach 5 °/s), steady to 0.03 rad/s;
+        // the specific force is gravity to the raw accelerometer's bias and scale error
+        // (4 × the bias prior σ: 1.2 m/s² by default, consumer parts are 0.5 m/s² per
+        // axis and 3 % off in scale).
+        let stationary = (fnorm - G0).abs() < 4.0 * self.params.accel_bias_init_sd
+            && vf < VIBRATION_VAR
+            && mw.amax() < 2.5 * self.params.gyro_bias_init_sd
+            && vw < 0.03 * 0.03;
         let roll = (-mf.y).atan2(-mf.z);
         let pitch = mf.x.atan2((mf.y * mf.y + mf.z * mf.z).sqrt());
         let mut yaw = 0.0;
@@ -1615,7 +1630,13 @@ impl Estimator for Eskf {
         }
         self.last_imu_t = Some(t);
         if let Some((dt, _, _)) = inc {
-            self.still.update(&w, &f, dt);
+            // Bias-corrected: a raw consumer gyro reads several °/s at rest.
+            let (bg, ba) = if self.aligned {
+                (self.out.bg, self.out.ba)
+            } else {
+                (Vector3::zeros(), Vector3::zeros())
+            };
+            self.still.update(&(w - bg), &(f - ba), dt);
         }
         if !self.aligned {
             let a = &mut self.align;

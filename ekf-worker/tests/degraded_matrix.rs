@@ -78,7 +78,6 @@ const PENDING: &[(&str, &str, &str, &str)] = &[
     ("sim circuit", "eskf", "gnss+0.2s", "3σ"),
     ("sim circuit", "eskf", "gnss+0.2s", "att"),
     ("sim circuit", "eskf", "gnss+0.2s", "horiz"),
-    ("sim circuit", "eskf", "no-mag", "att"),
     ("sim circuit", "thesis", "gnss+0.2s", "3σ"),
     ("sim circuit", "thesis", "gnss+0.2s", "horiz"),
     ("sim circuit", "thesis", "gyro+3dps", "3σ"),
@@ -86,7 +85,6 @@ const PENDING: &[(&str, &str, &str, &str)] = &[
     ("sim circuit", "thesis", "no-vd", "3σ"),
     ("sim circuit consumer", "eskf", "*", "3σ"),
     ("sim circuit consumer", "eskf", "gnss+0.2s", "horiz"),
-    ("sim circuit consumer", "eskf", "no-mag", "horiz"),
     ("sim circuit consumer", "thesis", "*", "3σ"),
     ("sim circuit consumer", "thesis", "gnss+0.2s", "horiz"),
     ("sim circuit consumer", "thesis", "gnss-1hz", "horiz"),
@@ -352,4 +350,78 @@ fn degraded_input_matrix_full_table() {
     for b in &bad {
         println!("FAIL {b}");
     }
+}
+
+/// A car with consumer-grade MEMS (raw gyro biases 2.9, −3.6, 4.0 °/s: 6.1 °/s in norm;
+/// accelerometer biases to 0.5 m/s² and 3 % scale, so at rest |f| reads 0.7 m/s² off
+/// gravity) and no magnetometer, standing 11 s before it drives off. Two bugs this
+/// caught: the alignment took neither for rest (its limits were 0.1 rad/s on the mean
+/// rate's norm and 0.5 m/s² on |f| − g), so the biases went unestimated and the tilt
+/// drifted 3 °/s; and the yaw estimator bank's heading was taken at rest, where its
+/// weights follow its references' tilt drift: heading vouched for 130° off, 101° RMS
+/// over the run.
+#[test]
+fn consumer_car_without_magnetometer_levels_at_rest_and_finds_heading_in_motion() {
+    use common::msg::NavFlags;
+    use common::replay::ReplayRecord;
+    use sensor_publisher::sim::{ScenarioKind, SensorGrade};
+    let rec = degraded_support::simulated(
+        "car consumer",
+        ScenarioKind::Car,
+        SensorGrade::Consumer,
+        7,
+        60.0,
+    );
+    let t: Transform = "drop=mag".parse().unwrap();
+    let (recs, _) = t.apply(&rec.records).unwrap();
+    let mut e = ekf_worker::registry::create("eskf", "car").unwrap();
+    let mut at_rest = None;
+    for r in &recs {
+        match r {
+            ReplayRecord::Imu(x) => drop(e.feed_imu(x)),
+            ReplayRecord::Gnss(x) => drop(e.feed_gnss(x)),
+            ReplayRecord::Baro(x) => drop(e.feed_baro(x)),
+            ReplayRecord::Truth(tr) if tr.t_us >= 10_000_000 && at_rest.is_none() => {
+                let speed = tr.vn.unwrap().hypot(tr.ve.unwrap());
+                assert!(speed < 0.1, "the car moves at 10 s ({speed} m/s)");
+                at_rest = Some((e.state(), *tr));
+            }
+            _ => {}
+        }
+    }
+    let (s, tr) = at_rest.unwrap();
+    assert!(
+        !s.flags.has(NavFlags::HEADING_VALID),
+        "heading vouched for at rest without a magnetometer: {}° (σ {}°), truth {}°",
+        s.yaw_deg,
+        s.sigma.att_rad[2].to_degrees(),
+        tr.yaw_deg.unwrap()
+    );
+    let bg_dps = s.gyro_bias_rad_s.map(f64::to_degrees);
+    for (i, (b, truth)) in bg_dps.iter().zip([2.9, -3.6, 4.0]).enumerate() {
+        assert!(
+            (b - truth).abs() < 0.5,
+            "gyro bias axis {i}: {b} °/s estimated at rest, raw {truth} °/s"
+        );
+    }
+    for (est, truth, sd, name) in [
+        (s.roll_deg, tr.roll_deg.unwrap(), s.sigma.att_rad[0], "roll"),
+        (
+            s.pitch_deg,
+            tr.pitch_deg.unwrap(),
+            s.sigma.att_rad[1],
+            "pitch",
+        ),
+    ] {
+        let err = degraded_support::wrap_deg(est - truth);
+        assert!(
+            s.flags.has(NavFlags::ATTITUDE_VALID) && err.abs() <= 3.0 * sd.to_degrees(),
+            "{name} at rest {err}° off, σ {}°",
+            sd.to_degrees()
+        );
+    }
+    let c = degraded_support::run("eskf", &recs);
+    let hdg = c.heading_rms_deg.unwrap();
+    assert!(hdg <= 3.0, "heading {hdg}° RMS from 20 s in motion");
+    assert!(c.gnss_s.unwrap() <= 5.0);
 }

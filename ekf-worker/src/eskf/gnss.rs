@@ -378,7 +378,14 @@ impl Eskf {
         } else {
             self.moving_since = None;
         }
-        if let Some((yaw, var)) = self.gsf.yaw() {
+        // At rest the bank has nothing to see: its weights follow the velocity drift of
+        // its references' tilt errors (raw gyro biases), and a "converged" yaw there is
+        // noise (EKF2 runs its yaw reset only in flight).
+        let gsf_yaw = self
+            .gsf
+            .yaw()
+            .filter(|_| speed >= self.params.gsf_min_speed);
+        if let Some((yaw, var)) = gsf_yaw {
             if var.sqrt() < self.params.gsf_yaw_max_sd_deg.to_radians() {
                 if !self.static_aligned {
                     // Levelled in motion (a turn tilts the mean specific force): the
@@ -591,7 +598,8 @@ impl Eskf {
                     // A wrong heading is the usual cause of persistently rejected
                     // velocity without a magnetometer: take the yaw estimator's when it
                     // is confident and differs (PX4 EKF2 emergency yaw reset).
-                    if self.yaw_source != YawSource::Mag {
+                    let moving = v.xy().norm() >= self.params.gsf_min_speed;
+                    if self.yaw_source != YawSource::Mag && moving {
                         if let Some((yaw, var)) = self.gsf.yaw() {
                             let (_, _, y0) = super::euler_from_dcm(&r);
                             let sd = var.sqrt();

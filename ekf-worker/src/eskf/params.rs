@@ -83,6 +83,9 @@ pub struct EskfParams {
     /// Yaw estimator bank (EQUATIONS.md §14): the composite 1σ below which the heading
     /// is taken from it, degrees (PX4 `EKF2_GSF_TAS`-era `EKFGSF_yaw_err_max` 15°).
     pub gsf_yaw_max_sd_deg: f64,
+    /// Horizontal GNSS speed below which the yaw estimator bank's heading is not taken,
+    /// m/s (at rest its weights follow its references' tilt drift, not the heading).
+    pub gsf_min_speed: f64,
     /// Initial 1σ of the gyro bias when the alignment is not at rest, rad/s (raw MEMS
     /// gyros: up to 5 °/s).
     pub gyro_bias_init_sd: f64,
@@ -127,6 +130,7 @@ pub struct EskfParams {
     /// Magnetic declination, degrees (east positive). Setting it (or giving a value
     /// other than 0 at construction) overrides the model of `mag_declination_auto`.
     pub mag_declination_deg: f64,
+
     /// Relative field-strength deviation above which only heading is fused.
     pub mag_disturb_frac: f64,
     /// Relative field-strength deviation above which the magnetometer is not used.
@@ -204,6 +208,7 @@ impl Default for EskfParams {
             gnss_yaw_min_speed: 5.0,
             gnss_yaw_course_s: 15.0,
             gsf_yaw_max_sd_deg: 15.0,
+            gsf_min_speed: 2.0,
             gyro_bias_init_sd: 3f64.to_radians(),
             accel_bias_init_sd: 0.3,
             max_unaided_att_s: 10.0,
@@ -307,6 +312,7 @@ param_table! {
     gnss_yaw_min_speed: 0.5, 100.0;
     gnss_yaw_course_s: 0.0, 600.0;
     gsf_yaw_max_sd_deg: 1.0, 90.0;
+    gsf_min_speed: 0.0, 100.0;
     gyro_bias_init_sd: 1e-4, 0.2;
     accel_bias_init_sd: 1e-3, 2.0;
     max_unaided_att_s: 0.5, 3600.0;
@@ -362,6 +368,6 @@ mod tests {
         assert!(l
             .iter()
             .any(|(n, v)| n == "use_mag" && *v == ParamValue::Bool(false)));
-        assert_eq!(l.len(), 61);
+        assert_eq!(l.len(), 62);
     }
 }

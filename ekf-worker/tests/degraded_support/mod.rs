@@ -29,7 +29,7 @@ use std::path::{Path, PathBuf};
 
 use common::msg::{FixType, NavFlags, NavState, SolutionStatus};
 use common::replay::{ReplayRecord, Truth};
-use ekf_worker::estimator::Estimator;
+use ekf_worker::estimator::{Estimator, ParamValue};
 use sensor_publisher::sim::{self, ScenarioKind, SensorGrade, Simulation};
 use sensor_publisher::transform::Transform;
 
@@ -44,7 +44,7 @@ pub struct Recording {
     pub ground_truth: bool,
 }
 
-fn wrap_deg(a: f64) -> f64 {
+pub fn wrap_deg(a: f64) -> f64 {
     (a + 540.0).rem_euclid(360.0) - 180.0
 }
 
@@ -309,6 +309,21 @@ fn first_motion_us(recs: &[ReplayRecord]) -> Option<u64> {
 pub fn run(variant: &str, recs: &[ReplayRecord]) -> Cell {
     let mut est: Box<dyn Estimator> =
         ekf_worker::registry::create(variant, "matrix").expect("variant");
+    // `UAVNAV_MATRIX_PARAMS=variant:name=value,...`: parameters to try on one variant.
+    if let Ok(ps) = std::env::var("UAVNAV_MATRIX_PARAMS") {
+        for kv in ps.split(',').filter(|s| !s.is_empty()) {
+            let (v, kv) = kv.split_once(':').expect("variant:name=value");
+            let (k, val) = kv.split_once('=').expect("variant:name=value");
+            if v != variant {
+                continue;
+            }
+            let val = match val {
+                "true" | "false" => ParamValue::Bool(val == "true"),
+                x => ParamValue::F64(x.parse().expect("number")),
+            };
+            est.set_param(k, val).expect("parameter");
+        }
+    }
     let mut cell = Cell {
         receiver_h_rms_m: receiver_rms(recs),
         ..Default::default()
