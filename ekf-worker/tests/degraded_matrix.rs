@@ -67,7 +67,6 @@ const PENDING: &[(&str, &str, &str, &str)] = &[
     ("px4-octo-2015", "thesis", "gyro+3dps", "3σ"),
     ("px4-octo-2015", "thesis", "gyro+3dps", "att"),
     ("px4-octo-2015", "thesis", "imu-10hz", "att"),
-    ("sim car", "eskf", "*", "3σ"),
     ("sim car", "eskf", "gnss+0.2s", "att"),
     ("sim car", "eskf", "gnss+0.2s", "horiz"),
     ("sim car", "thesis", "*", "3σ"),

@@ -96,8 +96,8 @@ pub struct EskfParams {
     pub max_unaided_att_s: f64,
     /// Unmodelled attitude error floor, 1σ, deg: IMU-to-body alignment and the
     /// accelerometer cross-axis errors no state absorbs (a tilt offset the filter cannot
-    /// observe). Added to the reported roll/pitch/yaw σ, not to the filter's
-    /// covariance (EQUATIONS.md §17).
+    /// observe; 1° covers an uncalibrated unit's accelerometer misalignment). Added to
+    /// the reported roll/pitch/yaw σ, not to the filter's covariance (EQUATIONS.md §17).
     pub att_floor_deg: f64,
     /// Unmodelled gyro scale-factor and misalignment error, 1σ, fraction: adds
     /// `imu_scale_sd · |ω̄| · 10 s` to the reported attitude σ, `|ω̄|` the body rate
@@ -212,7 +212,7 @@ impl Default for EskfParams {
             gyro_bias_init_sd: 3f64.to_radians(),
             accel_bias_init_sd: 0.3,
             max_unaided_att_s: 10.0,
-            att_floor_deg: 0.2,
+            att_floor_deg: 1.0,
             imu_scale_sd: 0.01,
             antenna_x: 0.0,
             antenna_y: 0.0,
