@@ -390,6 +390,11 @@ impl Default for AlignStats {
     }
 }
 
+/// Largest heading variance at which the specific force feeds the GNSS latency fit,
+/// rad² (3° 1σ).
+const LATENCY_YAW_VAR: f64 =
+    (3.0 * core::f64::consts::PI / 180.0) * (3.0 * core::f64::consts::PI / 180.0);
+
 /// Largest specific-force variance (per axis at alignment, summed in the stationary
 /// detector) still taken for rest, (m/s²)²: an idling piston engine shakes the IMU by
 /// 1–2.5 m/s² RMS while the vehicle stands still; manoeuvres show in the rate variance
@@ -735,6 +740,19 @@ impl Eskf {
         match (self.params.gnss_delay_auto, self.gnss_delay_fit_s) {
             (true, Some(l)) => l,
             _ => self.params.gnss_delay_s,
+        }
+    }
+
+    /// 1σ of the GNSS latency in use, s: `gnss_delay_sd_s` until the on-line fit
+    /// confirms a latency (then 0.02 s, twice its agreement window), 0 when
+    /// `gnss_delay_auto` is off (the latency is the user's, vouched for).
+    pub fn latency_sd_s(&self) -> f64 {
+        if !self.params.gnss_delay_auto {
+            0.0
+        } else if self.latency.estimate().is_some() {
+            0.02
+        } else {
+            self.params.gnss_delay_sd_s
         }
     }
 
@@ -1301,7 +1319,15 @@ impl Eskf {
         let (bg, ba) = (self.x.bg, self.x.ba);
         let dvn = Self::strapdown(&mut self.out, &self.env, &bg, &ba, dt, &dtheta, &dvel);
         self.acc.dvn += dvn;
-        self.latency.imu(t_us, [dvn.x, dvn.y]);
+        // The fit resolves the specific force with this filter's attitude: while the
+        // heading is unknown or poor (no magnetometer, before the yaw bank converged) a
+        // window would compare the receiver's velocities with a rotated integral and
+        // bias the latency; such stretches are left out.
+        if self.yaw_source != YawSource::None && self.p[(TH + 2, TH + 2)] < LATENCY_YAW_VAR {
+            self.latency.imu(t_us, [dvn.x, dvn.y]);
+        } else {
+            self.latency.restart();
+        }
         self.out_t_us = t_us;
         self.out_rate = rate - bg;
         self.unmodelled_att.add_rate(self.out_rate.norm(), dt);
@@ -1455,9 +1481,18 @@ impl Eskf {
             (0.0, 0.0, self.origin.h0_m() - o.p.z)
         };
         let sd = |i: usize| self.p[(i, i)].max(0.0).sqrt();
+        // An unconfirmed GNSS latency `L ± σ_L` puts each fix `v σ_L` behind or ahead
+        // and its velocity `a σ_L` (EQUATIONS.md §16): reported, not fused.
+        let sl = if self.ever_gnss_aided {
+            self.latency_sd_s()
+        } else {
+            0.0
+        };
+        let a_n = r * self.out_accel + self.env.g_n;
+        let with = |i: usize, e: f64| (self.p[(i, i)].max(0.0) + (e * sl).powi(2)).sqrt();
         let sigma = NavSigma {
-            pos_ned_m: [sd(POS), sd(POS + 1), sd(POS + 2)],
-            vel_ned_mps: [sd(VEL), sd(VEL + 1), sd(VEL + 2)],
+            pos_ned_m: [with(POS, o.v.x), with(POS + 1, o.v.y), with(POS + 2, o.v.z)],
+            vel_ned_mps: [with(VEL, a_n.x), with(VEL + 1, a_n.y), with(VEL + 2, a_n.z)],
             att_rad: self.attitude_sigmas(),
             gyro_bias_rad_s: [sd(BG), sd(BG + 1), sd(BG + 2)],
             accel_bias_mps2: [sd(BA), sd(BA + 1), sd(BA + 2)],

@@ -74,7 +74,6 @@ const PENDING: &[(&str, &str, &str, &str)] = &[
     ("sim car", "thesis", "gnss-1hz", "hdg"),
     ("sim car", "thesis", "gyro+3dps", "att"),
     ("sim car", "thesis", "gyro+3dps", "hdg"),
-    ("sim circuit", "eskf", "gnss+0.2s", "3σ"),
     ("sim circuit", "eskf", "gnss+0.2s", "att"),
     ("sim circuit", "eskf", "gnss+0.2s", "horiz"),
     ("sim circuit", "thesis", "gnss+0.2s", "3σ"),

@@ -21,6 +21,10 @@ pub struct EskfParams {
     /// Latency subtracted from a GNSS fix time stamp to get its time of validity, s
     /// (the starting value when `gnss_delay_auto` is set).
     pub gnss_delay_s: f64,
+    /// 1σ of the GNSS latency while the on-line fit has not confirmed one
+    /// (`gnss_delay_auto`), s: receivers stamp fixes 0–0.3 s late; the reported
+    /// position and velocity σ add `v σ` and `a σ`.
+    pub gnss_delay_sd_s: f64,
     /// Gyro white noise (angle random walk), rad/s/√Hz. ADXRS453: 0.9 °/√h.
     pub gyro_noise: f64,
     /// Accelerometer white noise (velocity random walk), m/s²/√Hz. Default 0.03
@@ -178,6 +182,7 @@ impl Default for EskfParams {
             filter_dt_s: 0.01,
             fusion_delay_s: 0.2,
             gnss_delay_s: 0.0,
+            gnss_delay_sd_s: 0.1,
             // 0.9 °/√h = 0.015 °/√s.
             gyro_noise: 0.9_f64.to_radians() / 60.0,
             // FXOS8700 99 µg/√Hz plus vibration (EQUATIONS.md §10).
@@ -286,6 +291,7 @@ param_table! {
     filter_dt_s: 0.001, 0.05;
     fusion_delay_s: 0.0, 0.5;
     gnss_delay_s: 0.0, 0.5;
+    gnss_delay_sd_s: 0.0, 0.5;
     gyro_noise: 1e-7, 1.0;
     accel_noise: 1e-6, 10.0;
     gyro_bias_rw: 0.0, 0.1;
@@ -368,6 +374,6 @@ mod tests {
         assert!(l
             .iter()
             .any(|(n, v)| n == "use_mag" && *v == ParamValue::Bool(false)));
-        assert_eq!(l.len(), 62);
+        assert_eq!(l.len(), 63);
     }
 }
