@@ -23,7 +23,10 @@
 //! `magnetometer_timestamp_relative`) and barometer (`baro_alt_meter`,
 //! `baro_timestamp_relative`): those become `mag` and `baro_alt` rows, one per new
 //! sample (a relative time stamp of `0x7fffffff` means no sample), unless the log has a
-//! magnetometer or barometer topic of its own. When a log has both
+//! magnetometer or barometer topic of its own. When PX4's estimator resets its own
+//! heading by more than [`REFERENCE_YAW_RESET_DEG`] during the log (`vehicle_attitude`
+//! `quat_reset_counter` and `delta_q_reset`), the estimate's truth rows carry no yaw from
+//! then on ([`UlogImport::reference_yaw_resets`]). When a log has both
 //! topics for one sensor (newer PX4 logs `vehicle_gps_position` and `sensor_gps`,
 //! `vehicle_magnetometer` and `sensor_mag`, …) only the first named is used, so no
 //! sample is imported twice. A data message may omit the trailing `_padding` bytes of
@@ -260,6 +263,57 @@ pub struct UlogImport {
     /// log (e.g. `sensor_gps` beside `vehicle_gps_position`), so no sample is imported
     /// twice, and the truth topics of the source not chosen ([`TruthSource`]).
     pub superseded: Vec<String>,
+    /// Heading resets of PX4's own estimator during the log (`vehicle_attitude`
+    /// `quat_reset_counter` changes with a yaw step of `delta_q_reset` above
+    /// [`REFERENCE_YAW_RESET_DEG`]): (time µs, yaw step °). From the first such reset on
+    /// the estimate's heading is not a reference (the log cannot say whether the heading
+    /// before or after the step was right), so its truth rows carry no `yaw_deg`.
+    pub reference_yaw_resets: Vec<(u64, f64)>,
+}
+
+/// Yaw step of a reset of PX4's estimator above which its heading stops being a
+/// reference, degrees (EKF2's own small resets at alignment and on GNSS start are
+/// 0.1–1.5°; a magnetometer fault's or the yaw estimator's emergency reset is tens of
+/// degrees).
+pub const REFERENCE_YAW_RESET_DEG: f64 = 5.0;
+
+/// Tracks `vehicle_attitude.quat_reset_counter` during a parse.
+#[derive(Default)]
+struct AttitudeResets {
+    last: Option<f64>,
+    blank_yaw: bool,
+}
+
+impl AttitudeResets {
+    fn observe(&mut self, l: &Layout, d: &[u8], out: &mut UlogImport) {
+        let g = |n: &str| l.fields.get(n).map(|(o, p)| p.read(&d[*o..]));
+        let Some(c) = g("quat_reset_counter") else {
+            return;
+        };
+        let changed = self.last.is_some_and(|p| p != c);
+        self.last = Some(c);
+        if !changed {
+            return;
+        }
+        let q = [
+            g("delta_q_reset[0]"),
+            g("delta_q_reset[1]"),
+            g("delta_q_reset[2]"),
+            g("delta_q_reset[3]"),
+        ];
+        let (Some(w), Some(x), Some(y), Some(z)) = (q[0], q[1], q[2], q[3]) else {
+            return;
+        };
+        // Yaw of the reset quaternion (ZYX, Titterton & Weston 2004 §3.6).
+        let dyaw = (2.0 * (w * z + x * y))
+            .atan2(1.0 - 2.0 * (y * y + z * z))
+            .to_degrees();
+        if dyaw.is_finite() && dyaw.abs() > REFERENCE_YAW_RESET_DEG {
+            let t = g("timestamp").unwrap_or(0.0) as u64;
+            out.reference_yaw_resets.push((t, dyaw));
+            self.blank_yaw = true;
+        }
+    }
 }
 
 /// (sensor group, preference: 0 = best) of a topic that becomes records; truth topics
@@ -383,6 +437,12 @@ pub fn import_with(b: &[u8], opts: &ImportOptions) -> (UlogImport, Option<UlogEr
         ),
         TruthUsed::None => {}
     }
+    if let (TruthUsed::Estimate, Some((t, d))) = (out.truth_used, out.reference_yaw_resets.first())
+    {
+        out.meta.truth.push(format!(
+            "no yaw from t_us {t} on: PX4's estimator reset its heading by {d:.1} deg there (quat_reset_counter), so the log cannot say which heading was right"
+        ));
+    }
     (out, err.err())
 }
 
@@ -399,6 +459,7 @@ fn parse(b: &[u8], out: &mut UlogImport, from: &mut Vec<(u8, u8)>) -> Result<(),
     if b[..7] != MAGIC {
         return Err(UlogError::Magic);
     }
+    let mut att_resets = AttitudeResets::default();
     let mut pos = 16usize;
     let mut formats: HashMap<String, String> = HashMap::new();
     let mut cache: HashMap<String, Layout> = HashMap::new();
@@ -508,7 +569,15 @@ fn parse(b: &[u8], out: &mut UlogImport, from: &mut Vec<(u8, u8)>) -> Result<(),
                     )));
                 }
                 *out.counts.entry(sub.topic.clone()).or_default() += 1;
-                if let Some(r) = decode(&sub.topic, &sub.layout, data) {
+                if sub.topic == "vehicle_attitude" {
+                    att_resets.observe(&sub.layout, data, out);
+                }
+                if let Some(mut r) = decode(&sub.topic, &sub.layout, data) {
+                    if let (ReplayRecord::Truth(t), true) = (&mut r, att_resets.blank_yaw) {
+                        if sub.topic == "vehicle_attitude" {
+                            t.yaw_deg = None;
+                        }
+                    }
                     out.records.push(r);
                     from.push(preference(&sub.topic));
                 }
@@ -992,6 +1061,48 @@ mod tests {
         assert_eq!(y.len(), 8);
         assert!(y.iter().all(|y| y.abs() < 1e-4), "{y:?}");
         assert_eq!(imp.superseded, ["vehicle_attitude_groundtruth"]);
+    }
+
+    /// PX4's estimator turning its own heading by 120° mid-log (a real fmu-v5 sample
+    /// does at 10.6 s, a magnetometer fault) ends its use as a heading reference; its
+    /// small resets (alignment, GNSS start: ~1°) do not.
+    #[test]
+    fn a_large_yaw_reset_of_the_estimate_ends_its_heading_reference() {
+        let mut w = W::new();
+        w.format("vehicle_attitude:uint64_t timestamp;float[4] q;float[4] delta_q_reset;uint8_t quat_reset_counter;uint8_t[7] _padding0;");
+        w.sub(0, "vehicle_attitude");
+        let small = 0.5f32.to_radians();
+        let big = 60f32.to_radians(); // half of the 120° step
+        for i in 0..6u64 {
+            let (counter, dq) = match i {
+                0 | 1 => (0u8, [1.0, 0.0, 0.0, 0.0]),
+                2 | 3 => (1, [small.cos(), 0.0, 0.0, small.sin()]),
+                _ => (2, [big.cos(), 0.0, 0.0, big.sin()]),
+            };
+            let mut a = (1_000_000 + i * 10_000).to_le_bytes().to_vec();
+            a.extend(f32s(&[1.0, 0.0, 0.0, 0.0]));
+            a.extend(f32s(&dq));
+            a.push(counter);
+            a.extend([0u8; 7]);
+            w.data(0, &a);
+        }
+        let (imp, err) = import(&w.0);
+        assert!(err.is_none(), "{err:?}");
+        let yaws: Vec<Option<f64>> = imp
+            .records
+            .iter()
+            .filter_map(|r| match r {
+                ReplayRecord::Truth(t) => Some(t.yaw_deg),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(yaws.len(), 6);
+        assert!(yaws[..4].iter().all(Option::is_some), "{yaws:?}");
+        assert!(yaws[4..].iter().all(Option::is_none), "{yaws:?}");
+        assert_eq!(imp.reference_yaw_resets.len(), 1);
+        let (t, d) = imp.reference_yaw_resets[0];
+        assert_eq!(t, 1_040_000);
+        assert!((d - 120.0).abs() < 0.01, "{d}");
     }
 
     #[test]
