@@ -516,6 +516,8 @@ pub struct Eskf {
     t_filter_us: u64,
     env: Env,
     filter_rate: Vector3<f64>,
+    /// Kinematic acceleration (NED, m/s²) of the last delayed-horizon step.
+    filter_accel_n: Vector3<f64>,
     origin: Origin,
     origin_set: bool,
     acc: Accum,
@@ -630,6 +632,7 @@ impl Eskf {
             t_filter_us: 0,
             env: Env::default(),
             filter_rate: Vector3::zeros(),
+            filter_accel_n: Vector3::zeros(),
             origin: Origin::new(0.0, 0.0, 0.0),
             origin_set: false,
             acc: Accum::default(),
@@ -1034,6 +1037,9 @@ impl Eskf {
         let (bg, ba) = (self.x.bg, self.x.ba);
         let dv_n = Self::strapdown(&mut self.x, &self.env, &bg, &ba, dt, &s.dtheta, &s.dvel);
         self.filter_rate = s.rate - self.x.bg;
+        if dt > 0.0 {
+            self.filter_accel_n = dv_n / dt + self.env.g_n;
+        }
         if self.yaw_source != YawSource::Mag && self.gsf.is_running() {
             // The bank sees the increments corrected by this filter's biases.
             self.gsf

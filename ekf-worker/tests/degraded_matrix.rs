@@ -35,8 +35,6 @@ const PENDING: &[(&str, &str, &str, &str)] = &[
     ("auav-2016 (att)", "eskf", "imu-10hz", "att"),
     ("cubeorange (rest)", "thesis", "gyro+3dps", "3σ"),
     ("cubeorange (rest)", "thesis", "gyro+3dps", "att"),
-    // 36 fixes: too few for the on-line latency fit; 0.23 m against 1.5 × 0.15 m.
-    ("fmu-v5", "eskf", "gnss+0.2s", "horiz"),
     ("fmu-v5", "eskf", "imu-10hz", "att"),
     ("fmu-v5", "thesis", "gnss-1hz", "horiz"),
     ("fmu-v5", "thesis", "gyro+3dps", "3σ"),
@@ -57,14 +55,12 @@ const PENDING: &[(&str, &str, &str, &str)] = &[
     ("px4-octo-2015", "thesis", "gyro+3dps", "3σ"),
     ("px4-octo-2015", "thesis", "gyro+3dps", "att"),
     ("px4-octo-2015", "thesis", "imu-10hz", "att"),
-    ("sim car", "eskf", "gnss+0.2s", "att"),
     ("sim car", "eskf", "gnss+0.2s", "horiz"),
     ("sim car", "thesis", "*", "3σ"),
     ("sim car", "thesis", "gnss+0.2s", "horiz"),
     ("sim car", "thesis", "gnss-1hz", "hdg"),
     ("sim car", "thesis", "gyro+3dps", "att"),
     ("sim car", "thesis", "gyro+3dps", "hdg"),
-    ("sim circuit", "eskf", "gnss+0.2s", "att"),
     ("sim circuit", "eskf", "gnss+0.2s", "horiz"),
     ("sim circuit", "thesis", "gnss+0.2s", "3σ"),
     ("sim circuit", "thesis", "gnss+0.2s", "horiz"),
@@ -411,5 +407,33 @@ fn consumer_car_without_magnetometer_levels_at_rest_and_finds_heading_in_motion(
     let c = degraded_support::run("eskf", &recs);
     let hdg = c.heading_rms_deg.unwrap();
     assert!(hdg <= 3.0, "heading {hdg}° RMS from 20 s in motion");
+    assert!(c.gnss_s.unwrap() <= 5.0);
+}
+
+/// The held-out car of the issue, on the simulator: a car without magnetometer or
+/// barometer, a receiver that reports fix type and position/velocity only (no
+/// accuracies, satellites or vertical velocity) and stamps fixes 0.2 s late, raw gyro
+/// biases +4/−3/+2 °/s on top of the thesis unit's (120 s). Before: the latency fit was
+/// fed while the heading was unknown and found 0.38 s (horizontal 3.4 m against the
+/// receiver's 2.08 m); with the fit gated, 1.31 m and heading 1.91° (yaw 94 % inside
+/// 3σ); with the unconfirmed latency in the GNSS noise as well, 1.07 m, 1.48°, 98 %.
+#[test]
+fn car_with_a_late_receiver_without_accuracies_or_magnetometer() {
+    use sensor_publisher::sim::{ScenarioKind, SensorGrade};
+    let rec = degraded_support::simulated("car", ScenarioKind::Car, SensorGrade::Thesis, 7, 120.0);
+    let t: Transform = "strip=acc,vd,nsv;drop=mag,baro;gyro_bias_dps=4,-3,2;gnss_delay_s=0.2"
+        .parse()
+        .unwrap();
+    let (recs, _) = t.apply(&rec.records).unwrap();
+    let c = degraded_support::run("eskf", &recs);
+    println!("{}", row("car, late receiver", "eskf", "held-out", &c, &[]));
+    let fit = c.latency_fit_s.expect("latency fitted");
+    assert!((fit - 0.2).abs() < 0.03, "latency fit {fit} s");
+    let (h, rx) = (c.h_rms_m.unwrap(), c.receiver_h_rms_m.unwrap());
+    assert!(h <= rx, "horizontal {h} m against the receiver's {rx} m");
+    let hdg = c.heading_rms_deg.unwrap();
+    assert!(hdg <= 3.0, "heading {hdg}° RMS");
+    let (inside, what) = c.honesty.unwrap();
+    assert!(inside >= 0.9, "{what}: {:.0} % inside 3σ", inside * 100.0);
     assert!(c.gnss_s.unwrap() <= 5.0);
 }

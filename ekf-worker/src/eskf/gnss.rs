@@ -487,7 +487,17 @@ impl Eskf {
         let pr = &self.params;
         let wh = (m.hacc.powi(2) - pr.gnss_gm_h_sd.powi(2)).max(pr.gnss_pos_noise_min.powi(2));
         let wv = (m.vacc.powi(2) - pr.gnss_gm_v_sd.powi(2)).max(pr.gnss_hgt_noise_min.powi(2));
-        let r_p = [wh, wh, wv];
+        // A latency not yet confirmed by the fit (`latency_sd_s`, EQUATIONS.md §16) puts
+        // the fix `v σ_L` along the track and its velocity `a σ_L` off: in the noise, so
+        // a turn's lagged velocity does not turn the heading (a car turning at
+        // 0.45 rad/s with fixes 0.2 s late: −11° at σ 1.8° before).
+        let sl = self.latency_sd_s();
+        let a_n = self.filter_accel_n;
+        let r_p = [
+            wh + (self.x.v.x * sl).powi(2),
+            wh + (self.x.v.y * sl).powi(2),
+            wv + (self.x.v.z * sl).powi(2),
+        ];
         // p_ant = p + q{δθ} R l ≈ p + R l − [R l]× δθ.
         let h_th_p = -skew(&rl);
         let h_th_v = -skew(&vl);
@@ -530,13 +540,13 @@ impl Eskf {
         // inflates the vertical by 1.5²; on the simulator's receiver, whose vertical
         // error is 1.5× the horizontal, that made the velocity worse: 0.0499 → 0.0536
         // m/s RMS over 40 circuits, EQUATIONS.md §11).
-        let vel_var = m.sacc * m.sacc;
+        let vel_var = |i: usize| m.sacc * m.sacc + (a_n[i] * sl).powi(2);
         if let Some(v) = vel {
             nu_v = v - (self.x.v + vl);
             for i in 0..n_vel {
                 let h = row(VEL, i, &h_th_v);
                 let hph = h.quad(&self.p);
-                let s = fuse::innovation_variance(&self.p, &h, vel_var);
+                let s = fuse::innovation_variance(&self.p, &h, vel_var(i));
                 ratio_v = ratio_v.max(fuse::test_ratio(nu_v[i], s, self.params.gnss_vel_gate));
                 if !m.sacc_known {
                     let g = self.params.gnss_vel_gate;
@@ -624,7 +634,7 @@ impl Eskf {
         if vel_ok {
             for i in 0..n_vel {
                 let h = row(VEL, i, &h_th_v);
-                fuse::fuse_scalar(&mut self.p, &mut dx, &h, nu_v[i], vel_var);
+                fuse::fuse_scalar(&mut self.p, &mut dx, &h, nu_v[i], vel_var(i));
             }
             self.t_gnss_vel_fused = Some(m.t_us);
         }
