@@ -416,7 +416,8 @@ fn consumer_car_without_magnetometer_levels_at_rest_and_finds_heading_in_motion(
 /// biases +4/−3/+2 °/s on top of the thesis unit's (120 s). Before: the latency fit was
 /// fed while the heading was unknown and found 0.38 s (horizontal 3.4 m against the
 /// receiver's 2.08 m); with the fit gated, 1.31 m and heading 1.91° (yaw 94 % inside
-/// 3σ); with the unconfirmed latency in the GNSS noise as well, 1.07 m, 1.48°, 98 %.
+/// 3σ); with the unconfirmed latency in the GNSS velocity noise as well, 0.98 m, 1.26°,
+/// 100 %.
 #[test]
 fn car_with_a_late_receiver_without_accuracies_or_magnetometer() {
     use sensor_publisher::sim::{ScenarioKind, SensorGrade};

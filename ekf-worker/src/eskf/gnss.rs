@@ -488,16 +488,14 @@ impl Eskf {
         let wh = (m.hacc.powi(2) - pr.gnss_gm_h_sd.powi(2)).max(pr.gnss_pos_noise_min.powi(2));
         let wv = (m.vacc.powi(2) - pr.gnss_gm_v_sd.powi(2)).max(pr.gnss_hgt_noise_min.powi(2));
         // A latency not yet confirmed by the fit (`latency_sd_s`, EQUATIONS.md §16) puts
-        // the fix `v σ_L` along the track and its velocity `a σ_L` off: in the noise, so
-        // a turn's lagged velocity does not turn the heading (a car turning at
-        // 0.45 rad/s with fixes 0.2 s late: −11° at σ 1.8° before).
+        // the fix's velocity `a σ_L` off: in the velocity noise, so a turn's lagged
+        // velocity does not turn the heading (a car turning at 0.45 rad/s with fixes
+        // 0.2 s late: −11° at σ 1.8° before). The position's `v σ_L` stays out of `R`:
+        // a bias along the track, not noise, it only weakened the position at 1 Hz
+        // (1.23 → 3.10 m); it is in the reported σ.
         let sl = self.latency_sd_s();
         let a_n = self.filter_accel_n;
-        let r_p = [
-            wh + (self.x.v.x * sl).powi(2),
-            wh + (self.x.v.y * sl).powi(2),
-            wv + (self.x.v.z * sl).powi(2),
-        ];
+        let r_p = [wh, wh, wv];
         // p_ant = p + q{δθ} R l ≈ p + R l − [R l]× δθ.
         let h_th_p = -skew(&rl);
         let h_th_v = -skew(&vl);

@@ -22,8 +22,9 @@ pub struct EskfParams {
     /// (the starting value when `gnss_delay_auto` is set).
     pub gnss_delay_s: f64,
     /// 1σ of the GNSS latency while the on-line fit has not confirmed one
-    /// (`gnss_delay_auto`), s: receivers stamp fixes 0–0.3 s late; the reported
-    /// position and velocity σ add `v σ` and `a σ`.
+    /// (`gnss_delay_auto`), s: receivers and their bridges stamp fixes 0–0.3 s late or
+    /// more (about `gnss_delay_s` = 0 that is 0.17 s RMS for 0–0.3 s); the GNSS velocity
+    /// noise adds `a σ`, the reported position and velocity σ `v σ` and `a σ`.
     pub gnss_delay_sd_s: f64,
     /// Gyro white noise (angle random walk), rad/s/√Hz. ADXRS453: 0.9 °/√h.
     pub gyro_noise: f64,
@@ -182,7 +183,7 @@ impl Default for EskfParams {
             filter_dt_s: 0.01,
             fusion_delay_s: 0.2,
             gnss_delay_s: 0.0,
-            gnss_delay_sd_s: 0.1,
+            gnss_delay_sd_s: 0.2,
             // 0.9 °/√h = 0.015 °/√s.
             gyro_noise: 0.9_f64.to_radians() / 60.0,
             // FXOS8700 99 µg/√Hz plus vibration (EQUATIONS.md §10).
