@@ -183,6 +183,11 @@ pub struct BusArgs {
     /// (Zenoh user/password authentication; the secret stays out of the configuration).
     #[arg(long = "zenoh-login", value_name = "FILE", env = "UAVNAV_ZENOH_LOGIN")]
     pub zenoh_login: Option<PathBuf>,
+    /// Every sample through Zenoh shared memory to the processes of this machine that
+    /// also ask for it (needs a build with the `shm` feature; a floor option of the
+    /// latency bench).
+    #[arg(long, env = "UAVNAV_SHM")]
+    pub shm: bool,
 }
 
 impl Default for BusArgs {
@@ -195,6 +200,7 @@ impl Default for BusArgs {
             zenoh_config: None,
             multicast_scouting: false,
             zenoh_login: None,
+            shm: false,
         }
     }
 }
@@ -242,6 +248,31 @@ impl BusArgs {
                 &j(&DROP_WAIT_US),
             )
             .map_err(zerr)?;
+        }
+        // `--shm`: every sample through Zenoh shared memory between processes of
+        // this machine (the transport optimisation with no size threshold: our messages
+        // are 60–450 bytes, below its default of 3072). A floor option of the latency
+        // bench (`-shm`), built only with the `shm` feature.
+        if self.shm {
+            if !cfg!(feature = "shm") {
+                return Err(BusError::Zenoh(
+                    "--shm (UAVNAV_SHM): this program was built without the `shm` feature (cargo build --release --features uavnav-deploy/shm …)".into(),
+                ));
+            }
+            for (k, v) in [
+                ("transport/shared_memory/enabled", "true"),
+                ("transport/shared_memory/mode", r#""init""#),
+                (
+                    "transport/shared_memory/transport_optimization/enabled",
+                    "true",
+                ),
+                (
+                    "transport/shared_memory/transport_optimization/message_size_threshold",
+                    "1",
+                ),
+            ] {
+                c.insert_json5(k, v).map_err(zerr)?;
+            }
         }
         // Every sample carries its publication time (the session's HLC), whatever the
         // file says: recorders, monitors and other Zenoh tools rely on it.
@@ -294,6 +325,9 @@ impl BusArgs {
         if let Some(p) = &self.zenoh_login {
             v.push("--zenoh-login".into());
             v.push(p.display().to_string());
+        }
+        if self.shm {
+            v.push("--shm".into());
         }
         v
     }
@@ -956,6 +990,32 @@ pub async fn shutdown_signal() {
 
 #[cfg(test)]
 mod tests {
+    /// `--shm` sets Zenoh's shared memory for every sample, travels on the command line,
+    /// and is refused with a clear error by a build without the `shm` feature.
+    #[test]
+    fn shared_memory_option() {
+        let a = BusArgs {
+            shm: true,
+            ..Default::default()
+        };
+        assert!(a.to_cli().iter().any(|x| x == "--shm"));
+        #[cfg(feature = "shm")]
+        {
+            let c = a.to_config().unwrap();
+            assert_eq!(
+                c.get_json("transport/shared_memory/transport_optimization/message_size_threshold")
+                    .unwrap(),
+                "1"
+            );
+        }
+        #[cfg(not(feature = "shm"))]
+        {
+            let e = a.to_config().unwrap_err();
+            assert!(e.to_string().contains("`shm` feature"), "{e}");
+        }
+        assert!(!BusArgs::default().to_cli().iter().any(|x| x == "--shm"));
+    }
+
     use super::*;
     use crate::msg::{name, ImuData};
 

@@ -19,7 +19,8 @@
 //! republish, nothing else). A suffix changes how a pipeline's processes meet: `-unix`
 //! (every link a Zenoh Unix-socket link, `unixsock-stream/…`, instead of TCP loopback),
 //! `-zrt` (Zenoh's own default runtime layout, `ZENOH_RUNTIME=()`, instead of
-//! `common::bus::init_process`'s single thread). Every pipeline runs from the start (on its
+//! `common::bus::init_process`'s single thread), `-shm` (every sample through Zenoh shared
+//! memory, `--shm`; a build with `--features uavnav-deploy/shm`). Every pipeline runs from the start (on its
 //! own vehicle name and hub session, so they never see each other) but only one is fed at a
 //! time: the measurement is `--windows` windows per pipeline, round robin, each after a
 //! `--settle` pause, so every pipeline sees the same machine load over the run.
@@ -79,7 +80,8 @@ struct Args {
     #[arg(long, default_value_t = 3.0)]
     settle: f64,
     /// Pipelines to run beside `real`, comma-separated: `null`, `real`/`null` with the
-    /// suffixes `-unix` (Unix-socket links) and `-zrt` (Zenoh's default runtime layout),
+    /// suffixes `-unix` (Unix-socket links), `-zrt` (Zenoh's default runtime layout) and
+    /// `-shm` (Zenoh shared memory; built with `--features uavnav-deploy/shm`),
     /// e.g. `null,null-unix,real-unix`.
     #[arg(long, value_delimiter = ',')]
     compare: Vec<String>,
@@ -107,6 +109,7 @@ struct Spec {
     null: bool,
     unix: bool,
     zenoh_default_runtime: bool,
+    shm: bool,
 }
 
 impl Spec {
@@ -122,12 +125,14 @@ impl Spec {
             null,
             unix: false,
             zenoh_default_runtime: false,
+            shm: false,
         };
         for p in parts {
             match p {
                 "unix" => spec.unix = true,
                 "zrt" => spec.zenoh_default_runtime = true,
-                other => bail!("pipeline `{s}`: unknown option `{other}` (unix, zrt)"),
+                "shm" => spec.shm = true,
+                other => bail!("pipeline `{s}`: unknown option `{other}` (unix, zrt, shm)"),
             }
         }
         Ok(spec)
@@ -320,6 +325,7 @@ fn start_pipeline(
         vehicle: vehicle.clone(),
         listen: vec![hub.clone()],
         zenoh_config: a.zenoh_config.clone(),
+        shm: spec.shm,
         ..Default::default()
     }))?;
     let k = bus.keys().clone();
@@ -382,6 +388,9 @@ fn start_pipeline(
         if let Some(z) = &a.zenoh_config {
             v.push("--zenoh-config".into());
             v.push(z.display().to_string());
+        }
+        if spec.shm {
+            v.push("--shm".into());
         }
         v
     };
@@ -1152,8 +1161,9 @@ mod tests {
     fn pipeline_specs() {
         let s = Spec::parse("null-unix-zrt").unwrap();
         assert!(s.null && s.unix && s.zenoh_default_runtime);
+        let s = Spec::parse("null-shm").unwrap();
+        assert!(s.null && s.shm && !s.unix);
         assert!(!Spec::parse("real").unwrap().null);
         assert!(Spec::parse("fast").is_err());
-        assert!(Spec::parse("null-shm").is_err());
     }
 }
