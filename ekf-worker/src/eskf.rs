@@ -395,6 +395,83 @@ impl Default for AlignStats {
 const LATENCY_YAW_VAR: f64 =
     (3.0 * core::f64::consts::PI / 180.0) * (3.0 * core::f64::consts::PI / 180.0);
 
+/// The IMU's own noise, measured (EQUATIONS.md §10): half the low-passed squared
+/// difference of successive samples, per axis, times the sample interval — the density
+/// of white noise per sample. A point-sampled telemetry stream (10 Hz rows of a
+/// vibrating airframe) aliases the vibration into its samples; an averaging logger
+/// reduces it by the average's length and lengthens the interval by as much, so both give
+/// the same density. The process noise uses the larger of it and the configured density.
+#[derive(Debug, Clone, Copy, Default)]
+struct ImuNoise {
+    prev: Option<(Vector3<f64>, Vector3<f64>)>,
+    /// Rate and specific-force noise density², (rad/s)²·s and (m/s²)²·s.
+    w2: f64,
+    f2: f64,
+    n: u32,
+}
+
+impl ImuNoise {
+    /// Time constant of the estimate, s.
+    const TAU_S: f64 = 2.0;
+    /// Shortest sample interval whose measured noise is used, s: faster IMUs resolve
+    /// the vibration, which then integrates out (a periodic signal, not a random walk:
+    /// on the circuit's 100 Hz data the differences read 0.47 m/s²/√Hz and using it
+    /// made the roll 0.6 → 2.0° RMS); slower ones alias it into their samples.
+    const MIN_DT_S: f64 = 0.015;
+
+    /// The measured density is an upper bound of what matters for the integration: a
+    /// resolved vibration or a manoeuvre between samples reads as noise too. Within
+    /// `ratio` of the configured density the configured one holds; beyond, the samples
+    /// carry what it cannot describe and the measured one is used. Returns the density²
+    /// to use. Accelerometer ([`Self::ACCEL_RATIO`] = 10): averaged 10–50 Hz data of the
+    /// circuit read 2–4 × (using it made the roll 0.6 → 1.25°), point-sampled vibration
+    /// 63 × at 10 Hz. Gyro ([`Self::GYRO_RATIO`] = 100, its configured density being a
+    /// data-sheet figure): manoeuvres between 10 Hz samples read 11 × (fixed-wing) to
+    /// 60 × (the 2015 octocopter; using it made the roll 1.35 → 1.9°), the fmu-v5 sample's
+    /// point-sampled 10 Hz rates 370 × (roll 12.5 → 2.9° using it).
+    fn pick(configured: f64, measured2: f64, ratio: f64) -> f64 {
+        let c2 = configured * configured;
+        if measured2 > ratio * ratio * c2 {
+            measured2
+        } else {
+            c2
+        }
+    }
+    /// See [`Self::pick`].
+    const ACCEL_RATIO: f64 = 10.0;
+    /// See [`Self::pick`].
+    const GYRO_RATIO: f64 = 100.0;
+
+    /// The measured densities² to use at this nominal sample interval (0: none).
+    fn densities(&self, nominal_dt: f64) -> (f64, f64) {
+        if nominal_dt >= Self::MIN_DT_S && self.n >= 20 {
+            (self.w2, self.f2)
+        } else {
+            (0.0, 0.0)
+        }
+    }
+
+    fn update(&mut self, w: &Vector3<f64>, f: &Vector3<f64>, dt: f64) {
+        if let Some((pw, pf)) = self.prev {
+            if dt > 0.0 && dt < 1.0 {
+                let dw = 0.5 * (w - pw).norm_squared() / 3.0 * dt;
+                let df = 0.5 * (f - pf).norm_squared() / 3.0 * dt;
+                if dw.is_finite() && df.is_finite() {
+                    let a = if self.n < 20 {
+                        1.0 / f64::from(self.n + 1)
+                    } else {
+                        (dt / Self::TAU_S).min(1.0)
+                    };
+                    self.w2 += (dw - self.w2) * a;
+                    self.f2 += (df - self.f2) * a;
+                    self.n = self.n.saturating_add(1);
+                }
+            }
+        }
+        self.prev = Some((*w, *f));
+    }
+}
+
 /// Largest specific-force variance (per axis at alignment, summed in the stationary
 /// detector) still taken for rest, (m/s²)²: an idling piston engine shakes the IMU by
 /// 1–2.5 m/s² RMS while the vehicle stands still; manoeuvres show in the rate variance
@@ -569,6 +646,7 @@ pub struct Eskf {
     last_zupt_us: u64,
     last_sideslip_us: u64,
     still: StillDetector,
+    imu_noise: ImuNoise,
     // --- event times (sensor clock, µs) for the "last second" flags
     t_gnss_pos_fused: Option<u64>,
     t_gnss_vel_fused: Option<u64>,
@@ -675,6 +753,7 @@ impl Eskf {
             last_zupt_us: 0,
             last_sideslip_us: 0,
             still: StillDetector::default(),
+            imu_noise: ImuNoise::default(),
             t_gnss_pos_fused: None,
             t_gnss_vel_fused: None,
             t_mag_fused: None,
@@ -1064,8 +1143,11 @@ impl Eskf {
         } else {
             1.0
         };
-        let q_th = (pr.gyro_noise * gk).powi(2) * dt;
-        let q_v = (pr.accel_noise * ak).powi(2) * dt;
+        // The configured densities, or the measured ones where the IMU is noisier
+        // (aliased vibration, `ImuNoise`).
+        let (w2, f2) = self.imu_noise.densities(self.nominal_dt);
+        let q_th = ImuNoise::pick(pr.gyro_noise, w2, ImuNoise::GYRO_RATIO) * gk * gk * dt;
+        let q_v = ImuNoise::pick(pr.accel_noise, f2, ImuNoise::ACCEL_RATIO) * ak * ak * dt;
         let q_bg = pr.gyro_bias_rw.powi(2) * dt;
         let q_ba = pr.accel_bias_rw.powi(2) * dt;
         let q_mn = pr.mag_earth_rw.powi(2) * dt;
@@ -1678,6 +1760,9 @@ impl Estimator for Eskf {
                 (Vector3::zeros(), Vector3::zeros())
             };
             self.still.update(&(w - bg), &(f - ba), dt);
+            if self.params.imu_noise_auto {
+                self.imu_noise.update(&w, &f, dt);
+            }
         }
         if !self.aligned {
             let a = &mut self.align;

@@ -438,3 +438,26 @@ fn car_with_a_late_receiver_without_accuracies_or_magnetometer() {
     assert!(inside >= 0.9, "{what}: {:.0} % inside 3σ", inside * 100.0);
     assert!(c.gnss_s.unwrap() <= 5.0);
 }
+
+/// A telemetry-rate IMU: the fmu-v5 log point-sampled at 10 Hz (`imu_sampled_hz=10`,
+/// as an autopilot streams `RAW_IMU`), its vibration and rotation between rows aliased
+/// into them. With the configured noise densities the filter trusted those rows: roll
+/// 14.3° RMS, horizontal 39.7 m, 56 % of the roll epochs inside 3σ (the held-out
+/// fixed-wing: 8.8°/8.5°, 17–31 %). The measured noise (`imu_noise_auto`, EQUATIONS.md
+/// §10) reads 370 × the gyro's configured density there and is used.
+#[test]
+fn point_sampled_telemetry_imu_at_10_hz() {
+    let gs = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../ground-station/tests/data/px4-fmu-v5-sample-small.ulg");
+    let rec = degraded_support::ulog(&gs, "fmu-v5", None);
+    let t: Transform = "imu_sampled_hz=10".parse().unwrap();
+    let (recs, _) = t.apply(&rec.records).unwrap();
+    let c = degraded_support::run("eskf", &recs);
+    println!("{}", row("fmu-v5", "eskf", "imu_sampled_hz=10", &c, &[]));
+    let (r, p) = (c.roll_rms_deg.unwrap(), c.pitch_rms_deg.unwrap());
+    assert!(r <= 4.0 && p <= 4.0, "roll/pitch {r}/{p}° RMS");
+    let h = c.h_rms_m.unwrap();
+    assert!(h <= 2.0, "horizontal {h} m");
+    let (inside, what) = c.honesty.unwrap();
+    assert!(inside >= 0.9, "{what}: {:.0} % inside 3σ", inside * 100.0);
+}

@@ -16,6 +16,7 @@
 //! | [`Strip::BaroTemp`] | `baro` `t_c` empty |
 //! | [`Drop::Mag`], [`Drop::Baro`] | no `mag` rows; no `baro` / `baro_alt` rows |
 //! | `imu_hz` | IMU decimated to this rate (a whole number of input samples per output row, the nearest to the period): `imu` rows are averaged over each output interval (the mean rate over the interval that ends at the row's time, as a logger that down-samples without aliasing does), `dimu` increments are summed |
+//! | `imu_sampled_hz` | IMU decimated to this rate by **point sampling**: every row is the last `imu` sample of its interval as it is (an autopilot's telemetry stream — MAVLink `RAW_IMU`/`SCALED_IMU` at 10 Hz — whose rows alias the vibration and rotation between them); `dimu` increments are summed as with `imu_hz` |
 //! | `gyro_bias_dps`, `accel_bias_mps2` | a constant bias added to every IMU row (`dimu`: bias × `dt_s`) |
 //! | `gnss_delay_s` | each fix is time-stamped `delay` later (a logger that stamps arrival time, not time of validity); records are re-sorted |
 //! | `gnss_hz` | GNSS decimated to at most this rate |
@@ -132,6 +133,10 @@ pub struct Transform {
     pub drop: Vec<Drop>,
     /// Decimate the IMU to this rate, Hz (whole input samples per output row).
     pub imu_hz: Option<f64>,
+    /// With `imu_hz`: keep the last rate sample of each interval as it is instead of
+    /// the interval's mean (`imu_sampled_hz`: an autopilot's telemetry stream, whose
+    /// rows are point samples with the vibration and rotation between them aliased).
+    pub imu_point: bool,
     /// Constant gyro bias to add, body FRD, °/s.
     pub gyro_bias_dps: Option<[f64; 3]>,
     /// Constant accelerometer bias to add, body FRD, m/s².
@@ -234,7 +239,11 @@ impl Transform {
             p.push(format!("drop={}", n.join(",")));
         }
         if let Some(r) = self.imu_hz {
-            p.push(format!("imu_hz={r}"));
+            if self.imu_point {
+                p.push(format!("imu_sampled_hz={r}"));
+            } else {
+                p.push(format!("imu_hz={r}"));
+            }
         }
         let v3 = |v: [f64; 3]| {
             if v[0] == v[1] && v[1] == v[2] {
@@ -281,7 +290,7 @@ impl Transform {
             ..Default::default()
         };
         let mut out: Vec<ReplayRecord> = Vec::with_capacity(input.len());
-        let mut imu = ImuDecimator::new(self.imu_hz);
+        let mut imu = ImuDecimator::new(self.imu_hz, self.imu_point);
         let gnss_period_us = self.gnss_hz.map(|r| 1e6 / r);
         let mut gnss_next: Option<f64> = None;
         let mut gnss_last_dt: f64 = 0.0;
@@ -405,6 +414,7 @@ impl Transform {
 /// IMU decimation: window means of rate samples, sums of increments.
 struct ImuDecimator {
     period_us: Option<f64>,
+    point: bool,
     last_out_t: Option<u64>,
     last_in_t: Option<u64>,
     last_dt_us: f64,
@@ -416,9 +426,10 @@ struct ImuDecimator {
 }
 
 impl ImuDecimator {
-    fn new(hz: Option<f64>) -> Self {
+    fn new(hz: Option<f64>, point: bool) -> Self {
         Self {
             period_us: hz.map(|r| 1e6 / r),
+            point,
             last_out_t: None,
             last_in_t: None,
             last_dt_us: 0.0,
@@ -475,6 +486,8 @@ impl ImuDecimator {
         }
         let n = f64::from(self.n);
         let data = match s.data {
+            // A point sample: the row as it is.
+            ImuData::Rate { .. } if self.point => s.data,
             ImuData::Rate { .. } => ImuData::Rate {
                 gyro_rad_s: self.sum_g.map(|x| x / n),
                 accel_mps2: self.sum_a.map(|x| x / n),
@@ -521,12 +534,16 @@ impl std::str::FromStr for Transform {
             let (k, v) = part.split_once('=').ok_or_else(|| TransformError::Unknown {
                 what: "option",
                 name: part.to_string(),
-                known: "strip=, drop=, imu_hz=, gyro_bias_dps=, accel_bias_mps2=, gnss_delay_s=, gnss_hz=".into(),
+                known: "strip=, drop=, imu_hz=, imu_sampled_hz=, gyro_bias_dps=, accel_bias_mps2=, gnss_delay_s=, gnss_hz=".into(),
             })?;
             match k.trim() {
                 "strip" => t.strip.extend(parse_strip(v)?),
                 "drop" => t.drop.extend(parse_drop(v)?),
                 "imu_hz" => t.imu_hz = Some(num("imu_hz", v)?),
+                "imu_sampled_hz" => {
+                    t.imu_hz = Some(num("imu_sampled_hz", v)?);
+                    t.imu_point = true;
+                }
                 "gnss_hz" => t.gnss_hz = Some(num("gnss_hz", v)?),
                 "gnss_delay_s" => t.gnss_delay_s = Some(num("gnss_delay_s", v)?),
                 "gyro_bias_dps" => t.gyro_bias_dps = Some(parse_vec3("gyro_bias_dps", v)?),
@@ -535,7 +552,7 @@ impl std::str::FromStr for Transform {
                     what: "option",
                     name: other.to_string(),
                     known:
-                        "strip, drop, imu_hz, gyro_bias_dps, accel_bias_mps2, gnss_delay_s, gnss_hz"
+                        "strip, drop, imu_hz, imu_sampled_hz, gyro_bias_dps, accel_bias_mps2, gnss_delay_s, gnss_hz"
                             .into(),
                 }),
             }
@@ -862,6 +879,43 @@ mod tests {
             ..Default::default()
         };
         assert!(t.apply(&[]).is_err());
+    }
+
+    /// `imu_sampled_hz` keeps the last row of each interval as it is; `imu_hz` averages.
+    #[test]
+    fn point_sampling_keeps_rows_as_they_are() {
+        let rows: Vec<ReplayRecord> = (0..=10u64)
+            .map(|i| {
+                ReplayRecord::Imu(ImuSample {
+                    t_us: i * 10_000,
+                    data: ImuData::Rate {
+                        gyro_rad_s: [i as f64, 0.0, 0.0],
+                        accel_mps2: [0.0, 0.0, -9.8],
+                    },
+                    temp_c: None,
+                    clip: Default::default(),
+                })
+            })
+            .collect();
+        let gyro_x = |t: &str| -> Vec<f64> {
+            let t: Transform = t.parse().unwrap();
+            t.apply(&rows)
+                .unwrap()
+                .0
+                .iter()
+                .filter_map(|r| match r {
+                    ReplayRecord::Imu(ImuSample {
+                        data: ImuData::Rate { gyro_rad_s, .. },
+                        ..
+                    }) => Some(gyro_rad_s[0]),
+                    _ => None,
+                })
+                .collect()
+        };
+        assert_eq!(gyro_x("imu_sampled_hz=20"), [0.0, 5.0, 10.0]);
+        assert_eq!(gyro_x("imu_hz=20"), [0.0, 3.0, 8.0]);
+        let t: Transform = "imu_sampled_hz=20".parse().unwrap();
+        assert!(t.imu_point && t.describe() == "imu_sampled_hz=20");
     }
 
     #[test]

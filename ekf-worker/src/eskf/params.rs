@@ -158,6 +158,10 @@ pub struct EskfParams {
     /// `wind_rw`, observed by a zero-sideslip pseudo-measurement in flight (PX4 EKF2
     /// `fuseSideslip`). Off by default.
     pub wind: bool,
+    /// Measure the IMU's noise from its samples and use it where it exceeds
+    /// `gyro_noise` / `accel_noise` (EQUATIONS.md §10: aliased vibration of a
+    /// point-sampled telemetry stream).
+    pub imu_noise_auto: bool,
     /// Estimate the GNSS latency on line (`crate::latency`, EQUATIONS.md §16) and use the
     /// estimate instead of `gnss_delay_s` once it is observable and differs from the
     /// latency in use by 20 ms or more (clamped to 0…0.4 s).
@@ -241,6 +245,7 @@ impl Default for EskfParams {
             earth_rate: true,
             wind: false,
             gnss_delay_auto: true,
+            imu_noise_auto: true,
             mag_declination_auto: true,
             mag_strength_frac: 0.1,
             wind_rw: 0.05,
@@ -345,7 +350,7 @@ param_table! {
     sideslip_noise: 0.001, 1.0;
     sideslip_gate: 1.0, 100.0;
     wind_min_speed: 1.0, 100.0;
-    | use_gnss; use_baro; use_mag; earth_rate; wind; gnss_delay_auto; mag_declination_auto;
+    | use_gnss; use_baro; use_mag; earth_rate; wind; gnss_delay_auto; mag_declination_auto; imu_noise_auto;
 }
 
 #[cfg(test)]
@@ -375,6 +380,6 @@ mod tests {
         assert!(l
             .iter()
             .any(|(n, v)| n == "use_mag" && *v == ParamValue::Bool(false)));
-        assert_eq!(l.len(), 63);
+        assert_eq!(l.len(), 64);
     }
 }

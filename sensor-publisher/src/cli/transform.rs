@@ -28,8 +28,12 @@ pub struct Args {
     pub drop: Vec<String>,
     /// Decimate the IMU to at most this rate, Hz (rate rows are averaged over each
     /// output interval, increments summed).
-    #[arg(long)]
+    #[arg(long, conflicts_with = "imu_sampled_hz")]
     pub imu_hz: Option<f64>,
+    /// Decimate the IMU to at most this rate by point sampling, Hz: each output row is
+    /// the last rate row of its interval as it is (an autopilot's telemetry stream).
+    #[arg(long)]
+    pub imu_sampled_hz: Option<f64>,
     /// Add a constant gyro bias, °/s: X (all axes) or X,Y,Z (body FRD).
     #[arg(long, allow_hyphen_values = true)]
     pub gyro_bias_dps: Option<String>,
@@ -49,7 +53,8 @@ pub fn transform_of(a: &Args) -> anyhow::Result<Transform> {
     let t = Transform {
         strip: transform::parse_strip(&a.strip.join(","))?,
         drop: transform::parse_drop(&a.drop.join(","))?,
-        imu_hz: a.imu_hz,
+        imu_hz: a.imu_hz.or(a.imu_sampled_hz),
+        imu_point: a.imu_sampled_hz.is_some(),
         gyro_bias_dps: a
             .gyro_bias_dps
             .as_deref()
