@@ -206,6 +206,11 @@ const MAX_PITCH_RAD: f64 = 1.562_069_680_534_925_5;
 /// A time stamp this far behind the last one is a clock restart (re-initialise), µs.
 const CLOCK_RESTART_US: u64 = 1_000_000;
 
+/// Largest mean rate per axis at a rest start, rad/s (8.6 °/s: raw MEMS gyro biases).
+const REST_RATE_MAX_RAD_S: f64 = 0.15;
+/// Largest |f̄| − g at a rest start, m/s² (raw accelerometer bias and scale error).
+const REST_SPECIFIC_FORCE_TOL: f64 = 1.2;
+
 /// Accelerometer/gyro averages for the initial levelling.
 #[derive(Debug, Clone, Copy, Default)]
 struct Level {
@@ -772,10 +777,16 @@ impl ThesisEkf {
             .vel_ned_mps()
             .map(|v| Vector3::new(v[0], v[1], v[2]))
             .unwrap_or_else(Vector3::zeros);
-        // At rest: GNSS speed near zero, |f̄| ≈ g and a small mean rate. Engine vibration
-        // is zero-mean, so the spread of |f| is reported but not required to be small.
+        // At rest: GNSS speed near zero, |f̄| ≈ g and a mean rate a raw gyro's bias can
+        // explain. Engine vibration is zero-mean, so the spread of |f| is reported but not
+        // required to be small. The limits allow raw consumer MEMS (gyro biases to 5 °/s
+        // per axis, accelerometer bias and scale to 0.7 m/s² on |f|): with 0.05 rad/s on
+        // the rate's norm and 0.5 m/s² a unit with a +3 °/s bias (norm 0.09 rad/s) never
+        // started at rest, its bias stayed unestimated and its tilt drifted.
         let gnss_static = fix.vel_ned_mps().is_some() && v_ned.norm() < 0.5;
-        self.static_init = gnss_static && (fn_ - self.g).abs() < 0.5 && mw.norm() < 0.05;
+        self.static_init = gnss_static
+            && (fn_ - self.g).abs() < REST_SPECIFIC_FORCE_TOL
+            && mw.amax() < REST_RATE_MAX_RAD_S;
         self.level_f_std = f_std;
         let mut x = StateVec::zeros();
         x[I_ATT] = phi;

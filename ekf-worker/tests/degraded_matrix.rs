@@ -33,13 +33,8 @@ use sensor_publisher::transform::{self, Transform};
 /// cell; the test reports a listed cell that passes, so it can be removed.
 const PENDING: &[(&str, &str, &str, &str)] = &[
     ("auav-2016 (att)", "eskf", "imu-10hz", "att"),
-    ("cubeorange (rest)", "thesis", "gyro+3dps", "3σ"),
-    ("cubeorange (rest)", "thesis", "gyro+3dps", "att"),
     ("fmu-v5", "eskf", "imu-10hz", "att"),
     ("fmu-v5", "thesis", "gnss-1hz", "horiz"),
-    ("fmu-v5", "thesis", "gyro+3dps", "3σ"),
-    ("fmu-v5", "thesis", "gyro+3dps", "att"),
-    ("fmu-v5", "thesis", "gyro+3dps", "horiz"),
     ("fmu-v5", "thesis", "imu-10hz", "att"),
     ("px4-octo-2015", "eskf", "gnss+0.2s", "3σ"),
     ("px4-octo-2015", "eskf", "gnss-1hz", "3σ"),
@@ -52,26 +47,19 @@ const PENDING: &[(&str, &str, &str, &str)] = &[
     ("px4-octo-2015", "eskf", "no-mag", "3σ"),
     ("px4-octo-2015", "eskf", "no-nsv", "3σ"),
     ("px4-octo-2015", "eskf", "no-vd", "3σ"),
-    ("px4-octo-2015", "thesis", "gyro+3dps", "3σ"),
-    ("px4-octo-2015", "thesis", "gyro+3dps", "att"),
     ("px4-octo-2015", "thesis", "imu-10hz", "att"),
     ("sim car", "eskf", "gnss+0.2s", "horiz"),
     ("sim car", "thesis", "*", "3σ"),
     ("sim car", "thesis", "gnss+0.2s", "horiz"),
     ("sim car", "thesis", "gnss-1hz", "hdg"),
-    ("sim car", "thesis", "gyro+3dps", "att"),
-    ("sim car", "thesis", "gyro+3dps", "hdg"),
     ("sim circuit", "eskf", "gnss+0.2s", "horiz"),
     ("sim circuit", "thesis", "gnss+0.2s", "3σ"),
     ("sim circuit", "thesis", "gnss+0.2s", "horiz"),
-    ("sim circuit", "thesis", "gyro+3dps", "3σ"),
-    ("sim circuit", "thesis", "gyro+3dps", "att"),
     ("sim circuit", "thesis", "no-vd", "3σ"),
     ("sim circuit consumer", "eskf", "*", "3σ"),
     ("sim circuit consumer", "eskf", "gnss+0.2s", "horiz"),
     ("sim circuit consumer", "thesis", "*", "3σ"),
     ("sim circuit consumer", "thesis", "gnss+0.2s", "horiz"),
-    ("sim circuit consumer", "thesis", "gnss-1hz", "horiz"),
     ("sim fixed-wing", "eskf", "gnss+0.2s", "horiz"),
     ("sim fixed-wing", "eskf", "gnss-1hz", "att"),
     ("sim fixed-wing", "thesis", "*", "3σ"),
@@ -79,12 +67,8 @@ const PENDING: &[(&str, &str, &str, &str)] = &[
     ("sim fixed-wing", "thesis", "gnss+0.2s", "horiz"),
     ("sim fixed-wing", "thesis", "gnss-1hz", "horiz"),
     ("sim fixed-wing", "thesis", "gyro+3dps", "att"),
-    ("sitl-groundtruth", "thesis", "gyro+3dps", "att"),
     ("sitl-mission", "eskf", "gnss-1hz", "horiz"),
     ("sitl-mission", "eskf", "no-mag", "att"),
-    ("sitl-mission", "thesis", "gyro+3dps", "3σ"),
-    ("sitl-mission", "thesis", "gyro+3dps", "att"),
-    ("sitl-mission", "thesis", "gyro+3dps", "horiz"),
     // The `px4` variant (built with `--features px4`; CI runs it in `px4_sim` only). Most
     // of its cells fail "GNSS fused within 5 s": EKF2 waits for 10 s of good GNSS data
     // before it fuses (its own GPS health time), on every recording; the 10 Hz-IMU
@@ -456,6 +440,24 @@ fn point_sampled_telemetry_imu_at_10_hz() {
     assert!(r <= 4.0 && p <= 4.0, "roll/pitch {r}/{p}° RMS");
     let h = c.h_rms_m.unwrap();
     assert!(h <= 2.0, "horizontal {h} m");
+    let (inside, what) = c.honesty.unwrap();
+    assert!(inside >= 0.9, "{what}: {:.0} % inside 3σ", inside * 100.0);
+}
+
+/// The `thesis` filter starting at rest with a raw gyro: the PX4 SITL mission log with
+/// +3 °/s on every gyro axis (norm 0.09 rad/s). The rest test wanted a mean rate below
+/// 0.05 rad/s in norm, so the start was never at rest, the bias stayed unestimated and
+/// the tilt drifted: roll 6.44° RMS, 10 % inside 3σ.
+#[test]
+fn thesis_starts_at_rest_with_a_raw_gyro_bias() {
+    let dir = degraded_support::shared_data().expect("../shared/data");
+    let rec = degraded_support::ulog(&dir.join("px4-sitl-mission-events.ulg"), "sitl", None);
+    let t: Transform = "gyro_bias_dps=3".parse().unwrap();
+    let (recs, _) = t.apply(&rec.records).unwrap();
+    let c = degraded_support::run("thesis", &recs);
+    println!("{}", row("sitl-mission", "thesis", "gyro+3dps", &c, &[]));
+    let (r, p) = (c.roll_rms_deg.unwrap(), c.pitch_rms_deg.unwrap());
+    assert!(r <= 1.0 && p <= 1.0, "roll/pitch {r}/{p}° RMS");
     let (inside, what) = c.honesty.unwrap();
     assert!(inside >= 0.9, "{what}: {:.0} % inside 3σ", inside * 100.0);
 }
