@@ -154,7 +154,7 @@ impl Default for ThesisParams {
             gnss_corr_sd_ne: 1.4,
             gnss_corr_sd_d: 2.8,
             // As the `eskf`'s `att_floor_deg` and `imu_scale_sd` (EQUATIONS.md §17).
-            att_floor: 0.2f64.to_radians(),
+            att_floor: 1f64.to_radians(),
             imu_scale_sd: 0.01,
         }
     }
