@@ -432,16 +432,23 @@ fn point_sampled_telemetry_imu_at_10_hz() {
     let gs = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("../ground-station/tests/data/px4-fmu-v5-sample-small.ulg");
     let rec = degraded_support::ulog(&gs, "fmu-v5", None);
-    let t: Transform = "imu_sampled_hz=10".parse().unwrap();
-    let (recs, _) = t.apply(&rec.records).unwrap();
-    let c = degraded_support::run("eskf", &recs);
-    println!("{}", row("fmu-v5", "eskf", "imu_sampled_hz=10", &c, &[]));
-    let (r, p) = (c.roll_rms_deg.unwrap(), c.pitch_rms_deg.unwrap());
-    assert!(r <= 4.0 && p <= 4.0, "roll/pitch {r}/{p}° RMS");
+    let c = run_transformed(&rec, "eskf", "imu_sampled_hz=10", 4.0);
     let h = c.h_rms_m.unwrap();
     assert!(h <= 2.0, "horizontal {h} m");
+}
+
+/// Run `variant` on `rec` under `transform`, print its row, and assert roll and pitch
+/// RMS ≤ `att_deg` and ≥ 90 % of every valid quantity inside 3σ.
+fn run_transformed(rec: &Recording, variant: &str, transform: &str, att_deg: f64) -> Cell {
+    let t: Transform = transform.parse().unwrap();
+    let (recs, _) = t.apply(&rec.records).unwrap();
+    let c = degraded_support::run(variant, &recs);
+    println!("{}", row(&rec.name, variant, transform, &c, &[]));
+    let (r, p) = (c.roll_rms_deg.unwrap(), c.pitch_rms_deg.unwrap());
+    assert!(r <= att_deg && p <= att_deg, "roll/pitch {r}/{p}° RMS");
     let (inside, what) = c.honesty.unwrap();
     assert!(inside >= 0.9, "{what}: {:.0} % inside 3σ", inside * 100.0);
+    c
 }
 
 /// The `thesis` filter starting at rest with a raw gyro: the PX4 SITL mission log with
@@ -452,12 +459,5 @@ fn point_sampled_telemetry_imu_at_10_hz() {
 fn thesis_starts_at_rest_with_a_raw_gyro_bias() {
     let dir = degraded_support::shared_data().expect("../shared/data");
     let rec = degraded_support::ulog(&dir.join("px4-sitl-mission-events.ulg"), "sitl", None);
-    let t: Transform = "gyro_bias_dps=3".parse().unwrap();
-    let (recs, _) = t.apply(&rec.records).unwrap();
-    let c = degraded_support::run("thesis", &recs);
-    println!("{}", row("sitl-mission", "thesis", "gyro+3dps", &c, &[]));
-    let (r, p) = (c.roll_rms_deg.unwrap(), c.pitch_rms_deg.unwrap());
-    assert!(r <= 1.0 && p <= 1.0, "roll/pitch {r}/{p}° RMS");
-    let (inside, what) = c.honesty.unwrap();
-    assert!(inside >= 0.9, "{what}: {:.0} % inside 3σ", inside * 100.0);
+    run_transformed(&rec, "thesis", "gyro_bias_dps=3", 1.0);
 }
