@@ -3,7 +3,6 @@
 //! output corrections and periodic re-propagation) and reading the state allocate nothing
 //! once the filter runs.
 
-mod alloc_counter;
 mod eskf_support;
 
 use common::msg::SolutionStatus;
@@ -11,7 +10,7 @@ use ekf_worker::estimator::Estimator;
 use eskf_support::*;
 
 #[global_allocator]
-static GLOBAL: alloc_counter::Counting = alloc_counter::Counting;
+static GLOBAL: testkit::CountingAlloc = testkit::CountingAlloc;
 
 #[test]
 fn steps_and_fusions_do_not_allocate() {
@@ -22,7 +21,8 @@ fn steps_and_fusions_do_not_allocate() {
     assert_eq!(f.state().status, SolutionStatus::Valid);
     let steps0 = f.counters().filter_steps;
     let fused0 = f.counters().mag_3d;
-    alloc_counter::arm();
+    testkit::count_allocations_here();
+    let a0 = testkit::allocations();
     let mut fed = 0usize;
     let mut last = None;
     // 90 s: every aiding source, a straight leg and turns.
@@ -33,7 +33,7 @@ fn steps_and_fusions_do_not_allocate() {
             last = Some(f.state());
         }
     }
-    let n = alloc_counter::disarm();
+    let n = testkit::allocations() - a0;
     let steps = f.counters().filter_steps - steps0;
     let fused = f.counters().mag_3d - fused0;
     println!("{fed} events, {steps} filter steps, {fused} mag fusions: {n} allocations");

@@ -3,7 +3,6 @@
 //! (position, velocity and heading groups) and barometer samples, and reading the state,
 //! allocate nothing once the filter runs.
 
-mod alloc_counter;
 mod thesis_support;
 
 use common::msg::SolutionStatus;
@@ -12,7 +11,7 @@ use ekf_worker::thesis::ThesisEkf;
 use thesis_support::{Event, Plan};
 
 #[global_allocator]
-static GLOBAL: alloc_counter::Counting = alloc_counter::Counting;
+static GLOBAL: testkit::CountingAlloc = testkit::CountingAlloc;
 
 fn feed(f: &mut ThesisEkf, e: &Event) {
     match e {
@@ -37,7 +36,8 @@ fn steps_and_fusions_do_not_allocate() {
     }
     assert!(f.heading_aligned());
     assert_eq!(f.state().status, SolutionStatus::Valid);
-    alloc_counter::arm();
+    testkit::count_allocations_here();
+    let a0 = testkit::allocations();
     let (mut imu, mut gnss, mut baro) = (0usize, 0usize, 0usize);
     let mut last = None;
     // 90 s: every aiding source, straight legs and turns.
@@ -52,7 +52,7 @@ fn steps_and_fusions_do_not_allocate() {
             last = Some(f.state());
         }
     }
-    let n = alloc_counter::disarm();
+    let n = testkit::allocations() - a0;
     println!("{imu} IMU samples, {gnss} GNSS fixes, {baro} barometer samples: {n} allocations");
     assert!(
         imu > 17_000 && gnss > 400 && baro > 1_000,
