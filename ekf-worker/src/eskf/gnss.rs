@@ -371,6 +371,20 @@ impl Eskf {
     /// `gnss_yaw_course_s` of steady motion above `gnss_yaw_min_speed` without a
     /// converged bank (a straight run gives it nothing to see) — the course over
     /// ground, with a σ that covers a fixed-wing's crab angle.
+    /// The yaw estimator bank's heading and its 1σ (rad), when it is confident
+    /// (`gsf_yaw_max_sd_deg`) and the vehicle moves at `gsf_min_speed` or more: at rest
+    /// the bank has nothing to see, its weights follow the velocity drift of its
+    /// references' tilt errors (raw gyro biases), and a "converged" yaw there is noise
+    /// (EKF2 runs its yaw reset only in flight).
+    fn gsf_heading(&self, speed: f64) -> Option<(f64, f64)> {
+        if speed < self.params.gsf_min_speed {
+            return None;
+        }
+        let (yaw, var) = self.gsf.yaw()?;
+        let sd = var.sqrt();
+        (sd < self.params.gsf_yaw_max_sd_deg.to_radians()).then_some((yaw, sd))
+    }
+
     fn gnss_yaw_alignment(&mut self, m: &GnssMeas, v: &Vector3<f64>) -> bool {
         let speed = v.xy().norm();
         if speed >= self.params.gnss_yaw_min_speed {
@@ -378,28 +392,19 @@ impl Eskf {
         } else {
             self.moving_since = None;
         }
-        // At rest the bank has nothing to see: its weights follow the velocity drift of
-        // its references' tilt errors (raw gyro biases), and a "converged" yaw there is
-        // noise (EKF2 runs its yaw reset only in flight).
-        let gsf_yaw = self
-            .gsf
-            .yaw()
-            .filter(|_| speed >= self.params.gsf_min_speed);
-        if let Some((yaw, var)) = gsf_yaw {
-            if var.sqrt() < self.params.gsf_yaw_max_sd_deg.to_radians() {
-                if !self.static_aligned {
-                    // Levelled in motion (a turn tilts the mean specific force): the
-                    // bank's references have levelled with the centripetal part removed
-                    // since; take their tilt with a σ that covers their residual.
-                    if let Some((roll, pitch)) = self.gsf.tilt() {
-                        self.reset_tilt(roll, pitch, 3f64.to_radians());
-                    }
+        if let Some((yaw, sd)) = self.gsf_heading(speed) {
+            if !self.static_aligned {
+                // Levelled in motion (a turn tilts the mean specific force): the bank's
+                // references have levelled with the centripetal part removed since; take
+                // their tilt with a σ that covers their residual.
+                if let Some((roll, pitch)) = self.gsf.tilt() {
+                    self.reset_tilt(roll, pitch, 3f64.to_radians());
                 }
-                self.reset_yaw(yaw, var.sqrt().max(2f64.to_radians()));
-                self.yaw_source = YawSource::Gnss;
-                self.gsf_resets = self.gsf_resets.saturating_add(1);
-                return true;
             }
+            self.reset_yaw(yaw, sd.max(2f64.to_radians()));
+            self.yaw_source = YawSource::Gnss;
+            self.gsf_resets = self.gsf_resets.saturating_add(1);
+            return true;
         }
         let steady = self
             .moving_since
@@ -606,14 +611,10 @@ impl Eskf {
                     // A wrong heading is the usual cause of persistently rejected
                     // velocity without a magnetometer: take the yaw estimator's when it
                     // is confident and differs (PX4 EKF2 emergency yaw reset).
-                    let moving = v.xy().norm() >= self.params.gsf_min_speed;
-                    if self.yaw_source != YawSource::Mag && moving {
-                        if let Some((yaw, var)) = self.gsf.yaw() {
+                    if self.yaw_source != YawSource::Mag {
+                        if let Some((yaw, sd)) = self.gsf_heading(v.xy().norm()) {
                             let (_, _, y0) = super::euler_from_dcm(&r);
-                            let sd = var.sqrt();
-                            if sd < self.params.gsf_yaw_max_sd_deg.to_radians()
-                                && super::wrap_pi(yaw - y0).abs() > 3.0 * sd
-                            {
+                            if super::wrap_pi(yaw - y0).abs() > 3.0 * sd {
                                 self.reset_yaw(yaw, sd.max(2f64.to_radians()));
                                 self.gsf_resets = self.gsf_resets.saturating_add(1);
                             }

@@ -135,7 +135,6 @@ pub struct EskfParams {
     /// Magnetic declination, degrees (east positive). Setting it (or giving a value
     /// other than 0 at construction) overrides the model of `mag_declination_auto`.
     pub mag_declination_deg: f64,
-
     /// Relative field-strength deviation above which only heading is fused.
     pub mag_disturb_frac: f64,
     /// Relative field-strength deviation above which the magnetometer is not used.
