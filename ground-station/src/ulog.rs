@@ -142,6 +142,22 @@ struct Layout {
     timestamp: Option<(usize, Prim)>,
 }
 
+impl Layout {
+    /// The value of field `name` in data `d` laid out as this format, if it has one.
+    fn read(&self, d: &[u8], name: &str) -> Option<f64> {
+        self.fields.get(name).map(|(o, p)| p.read(&d[*o..]))
+    }
+}
+
+/// ZYX Euler angles (roll, pitch, yaw, rad) of a body→NED quaternion `[w, x, y, z]`
+/// (Titterton & Weston, 2004, §3.6).
+fn quat_euler([w, x, y, z]: [f64; 4]) -> (f64, f64, f64) {
+    let roll = (2.0 * (w * x + y * z)).atan2(1.0 - 2.0 * (x * x + y * y));
+    let pitch = (2.0 * (w * y - z * x)).clamp(-1.0, 1.0).asin();
+    let yaw = (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z));
+    (roll, pitch, yaw)
+}
+
 fn layout_of(
     name: &str,
     formats: &HashMap<String, String>,
@@ -286,7 +302,7 @@ struct AttitudeResets {
 
 impl AttitudeResets {
     fn observe(&mut self, l: &Layout, d: &[u8], out: &mut UlogImport) {
-        let g = |n: &str| l.fields.get(n).map(|(o, p)| p.read(&d[*o..]));
+        let g = |n: &str| l.read(d, n);
         let Some(c) = g("quat_reset_counter") else {
             return;
         };
@@ -295,19 +311,15 @@ impl AttitudeResets {
         if !changed {
             return;
         }
-        let q = [
+        let (Some(w), Some(x), Some(y), Some(z)) = (
             g("delta_q_reset[0]"),
             g("delta_q_reset[1]"),
             g("delta_q_reset[2]"),
             g("delta_q_reset[3]"),
-        ];
-        let (Some(w), Some(x), Some(y), Some(z)) = (q[0], q[1], q[2], q[3]) else {
+        ) else {
             return;
         };
-        // Yaw of the reset quaternion (ZYX, Titterton & Weston 2004 §3.6).
-        let dyaw = (2.0 * (w * z + x * y))
-            .atan2(1.0 - 2.0 * (y * y + z * z))
-            .to_degrees();
+        let dyaw = quat_euler([w, x, y, z]).2.to_degrees();
         if dyaw.is_finite() && dyaw.abs() > REFERENCE_YAW_RESET_DEG {
             let t = g("timestamp").unwrap_or(0.0) as u64;
             out.reference_yaw_resets.push((t, dyaw));
@@ -569,12 +581,13 @@ fn parse(b: &[u8], out: &mut UlogImport, from: &mut Vec<(u8, u8)>) -> Result<(),
                     )));
                 }
                 *out.counts.entry(sub.topic.clone()).or_default() += 1;
-                if sub.topic == "vehicle_attitude" {
+                let estimate_att = sub.topic == "vehicle_attitude";
+                if estimate_att {
                     att_resets.observe(&sub.layout, data, out);
                 }
                 if let Some(mut r) = decode(&sub.topic, &sub.layout, data) {
-                    if let (ReplayRecord::Truth(t), true) = (&mut r, att_resets.blank_yaw) {
-                        if sub.topic == "vehicle_attitude" {
+                    if let (ReplayRecord::Truth(t), true) = (&mut r, estimate_att) {
+                        if att_resets.blank_yaw {
                             t.yaw_deg = None;
                         }
                     }
@@ -602,7 +615,7 @@ fn decode_old_combined(
     d: &[u8],
     st: &mut OldCombined,
 ) -> Vec<(ReplayRecord, (u8, u8))> {
-    let g = |n: &str| l.fields.get(n).map(|(o, p)| p.read(&d[*o..]));
+    let g = |n: &str| l.read(d, n);
     let mut v = Vec::new();
     let Some(t) = g("timestamp") else {
         return v;
@@ -648,7 +661,7 @@ fn decode_old_combined(
 }
 
 fn decode(topic: &str, l: &Layout, d: &[u8]) -> Option<ReplayRecord> {
-    let g = |n: &str| l.fields.get(n).map(|(o, p)| p.read(&d[*o..]));
+    let g = |n: &str| l.read(d, n);
     let t_us = g("timestamp")? as u64;
     let v3 = |n: &str| {
         Some([
@@ -744,11 +757,7 @@ fn decode(topic: &str, l: &Layout, d: &[u8]) -> Option<ReplayRecord> {
         "vehicle_attitude" | "vehicle_attitude_groundtruth" => {
             let q = [g("q[0]")?, g("q[1]")?, g("q[2]")?, g("q[3]")?];
             finite(&q).then_some(())?;
-            let (w, x, y, z) = (q[0], q[1], q[2], q[3]);
-            // ZYX Euler angles of the body→NED quaternion (Titterton & Weston, 2004, §3.6).
-            let roll = (2.0 * (w * x + y * z)).atan2(1.0 - 2.0 * (x * x + y * y));
-            let pitch = (2.0 * (w * y - z * x)).clamp(-1.0, 1.0).asin();
-            let yaw = (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z));
+            let (roll, pitch, yaw) = quat_euler(q);
             Some(ReplayRecord::Truth(Truth {
                 t_us,
                 roll_deg: Some(roll.to_degrees()),
