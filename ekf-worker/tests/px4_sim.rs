@@ -228,7 +228,10 @@ fn px4_tracks_with_every_empty_gnss_field_of_the_replay_spec() {
         r.hacc_assumed_m.is_some() && r.sacc_assumed_mps.is_some(),
         "{r:?}"
     );
-    assert!(r.vd_unknown > 500 && c.gnss_no_velocity == 0, "{r:?} {c:?}");
+    assert!(
+        r.vd_unknown > 500 && r.nsv_unknown == r.vd_unknown && c.gnss_no_velocity == 0,
+        "{r:?} {c:?}"
+    );
     assert_valid_within_60_s(&st);
     // The climb to 250 m is in this window: a 0 m/s vertical velocity would show here.
     assert!(st.rms(st.pos_h2) < 5.0, "{}", st.report());
