@@ -990,6 +990,9 @@ pub async fn shutdown_signal() {
 
 #[cfg(test)]
 mod tests {
+    use super::*;
+    use crate::msg::{name, ImuData};
+
     /// `--shm` sets Zenoh's shared memory for every sample, travels on the command line,
     /// and is refused with a clear error by a build without the `shm` feature.
     #[test]
@@ -1015,9 +1018,6 @@ mod tests {
         }
         assert!(!BusArgs::default().to_cli().iter().any(|x| x == "--shm"));
     }
-
-    use super::*;
-    use crate::msg::{name, ImuData};
 
     fn imu(t: u64) -> ImuSample {
         ImuSample {
