@@ -109,8 +109,8 @@ pub fn init_process() -> Option<String> {
     }
 }
 use crate::msg::{
-    BaroSample, GnssFix, HealthState, Heartbeat, ImuSample, InvalidField, LinkStats, MagSample,
-    NavState, NodeRole, SelectedNav, Validate, VibrationMetrics,
+    BaroSample, GnssFix, HealthState, Heartbeat, ImuBatch, ImuSample, InvalidField, LinkStats,
+    MagSample, NavState, NodeRole, SelectedNav, Validate, VibrationMetrics,
 };
 use crate::wire::{self, Header, Message, WireError};
 
@@ -401,7 +401,7 @@ macro_rules! bus_msg_validate {
         }
     )*};
 }
-bus_msg_validate!(ImuSample, MagSample, BaroSample, GnssFix, NavState);
+bus_msg_validate!(ImuSample, ImuBatch, MagSample, BaroSample, GnssFix, NavState);
 
 impl BusMessage for SelectedNav {
     fn check(&self) -> Result<(), InvalidField> {

@@ -1,7 +1,7 @@
 //! The Zenoh key space of uavnav.
 //!
 //! ```text
-//! uavnav/<vehicle>/raw/imu | raw/mag | raw/baro | raw/gnss | raw/vibration   sensor streams
+//! uavnav/<vehicle>/raw/imu | raw/imu_batch | raw/mag | raw/baro | raw/gnss | raw/vibration   sensor streams
 //! uavnav/<vehicle>/status/<node>                                            link statistics, JSON
 //! uavnav/<vehicle>/health/<node>                                            Heartbeat
 //! uavnav/<vehicle>/alive/<node>                                             liveliness tokens
@@ -63,6 +63,8 @@ pub fn validate_name(s: &str) -> Result<(), NameError> {
 pub enum RawTopic {
     /// IMU.
     Imu,
+    /// IMU samples in batches ([`crate::msg::ImuBatch`]; `sensor-publisher --imu-batch`).
+    ImuBatch,
     /// Magnetometer.
     Mag,
     /// Barometer.
@@ -78,6 +80,7 @@ impl RawTopic {
     pub fn as_str(self) -> &'static str {
         match self {
             Self::Imu => "imu",
+            Self::ImuBatch => "imu_batch",
             Self::Mag => "mag",
             Self::Baro => "baro",
             Self::Gnss => "gnss",

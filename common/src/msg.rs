@@ -183,6 +183,45 @@ impl Validate for ImuSample {
     }
 }
 
+/// Most samples one [`ImuBatch`] carries.
+pub const IMU_BATCH_MAX: usize = 32;
+
+/// Consecutive IMU samples in one message (topic `raw/imu_batch`): the optional batching
+/// of `sensor-publisher --imu-batch N`. It trades latency for wake-ups: the oldest sample
+/// waits `(N − 1)` sample periods for the batch to fill, and every stage downstream is
+/// woken once per batch instead of once per sample. Samples are in time order (strictly
+/// increasing `t_us`), 1 to [`IMU_BATCH_MAX`] of them. Samples on `raw/imu` and batches
+/// on `raw/imu_batch` are the same stream in two forms; a publisher sends one of them.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct ImuBatch {
+    /// The samples, oldest first.
+    pub samples: heapless::Vec<ImuSample, IMU_BATCH_MAX>,
+}
+
+impl ImuBatch {
+    /// The newest sample.
+    pub fn last(&self) -> Option<&ImuSample> {
+        self.samples.last()
+    }
+}
+
+impl Validate for ImuBatch {
+    fn validate(&self) -> Result<(), InvalidField> {
+        if self.samples.is_empty() {
+            return Err(InvalidField { field: "samples" });
+        }
+        let mut prev: Option<u64> = None;
+        for s in &self.samples {
+            s.validate()?;
+            if prev.is_some_and(|p| s.t_us <= p) {
+                return Err(InvalidField { field: "t_us" });
+            }
+            prev = Some(s.t_us);
+        }
+        Ok(())
+    }
+}
+
 // ---------------------------------------------------------------------------------------
 // Magnetometer, barometer
 // ---------------------------------------------------------------------------------------

@@ -22,7 +22,8 @@ use serde::{de::DeserializeOwned, Serialize};
 pub mod schema;
 
 use crate::msg::{
-    BaroSample, GnssFix, Heartbeat, ImuSample, MagSample, NavState, SelectedNav, VibrationMetrics,
+    BaroSample, GnssFix, Heartbeat, ImuBatch, ImuSample, MagSample, NavState, SelectedNav,
+    VibrationMetrics, IMU_BATCH_MAX,
 };
 
 /// Schema version of every message in [`crate::msg`]. Bump on any incompatible change.
@@ -54,6 +55,8 @@ pub enum MsgKind {
     Vibration = 8,
     /// A JSON-encoded command, query or reply (std only, see `keys`).
     Json = 9,
+    /// [`ImuBatch`].
+    ImuBatch = 10,
 }
 
 impl MsgKind {
@@ -69,12 +72,13 @@ impl MsgKind {
             7 => Self::Heartbeat,
             8 => Self::Vibration,
             9 => Self::Json,
+            10 => Self::ImuBatch,
             _ => return None,
         })
     }
 
     /// Every kind, in header-byte order.
-    pub const ALL: [MsgKind; 9] = [
+    pub const ALL: [MsgKind; 10] = [
         Self::Imu,
         Self::Mag,
         Self::Baro,
@@ -84,6 +88,7 @@ impl MsgKind {
         Self::Heartbeat,
         Self::Vibration,
         Self::Json,
+        Self::ImuBatch,
     ];
 
     /// The name of the message type (`NavState`), as in the published schema's `$defs`
@@ -99,6 +104,7 @@ impl MsgKind {
             Self::Heartbeat => "Heartbeat",
             Self::Vibration => "VibrationMetrics",
             Self::Json => "Json",
+            Self::ImuBatch => "ImuBatch",
         }
     }
 }
@@ -137,6 +143,11 @@ pub fn parse_postcard_encoding(enc: &str) -> Option<(&str, u16)> {
 pub trait Message: Serialize + DeserializeOwned {
     /// Its kind byte.
     const KIND: MsgKind;
+    /// Initial capacity of [`encode`]'s vector: the largest envelope of this type, so that
+    /// encoding takes one allocation. The default fits the largest `NavState` (every
+    /// option set, 32-byte names: 526 bytes) and a `SelectedNav` a few bytes more.
+    #[cfg(feature = "std")]
+    const ENCODE_CAPACITY: usize = 576;
 }
 
 impl Message for ImuSample {
@@ -162,6 +173,12 @@ impl Message for Heartbeat {
 }
 impl Message for VibrationMetrics {
     const KIND: MsgKind = MsgKind::Vibration;
+}
+impl Message for ImuBatch {
+    const KIND: MsgKind = MsgKind::ImuBatch;
+    // 32 samples of at most 77 bytes each (a `Delta` with temperature) and the length.
+    #[cfg(feature = "std")]
+    const ENCODE_CAPACITY: usize = HEADER_LEN + 1 + IMU_BATCH_MAX * 77;
 }
 
 /// Errors of encoding or decoding an envelope.
@@ -262,8 +279,8 @@ pub fn encode_into<'a, T: Message>(
 #[cfg(feature = "std")]
 pub fn encode<T: Message>(msg: &T, seq: u32) -> Vec<u8> {
     // One allocation per message (every published sample goes through here): the header
-    // and the body go into one vector sized for the largest message (`NavState`).
-    let mut v = Vec::with_capacity(ENCODE_CAPACITY);
+    // and the body go into one vector sized for the largest message of the type.
+    let mut v = Vec::with_capacity(T::ENCODE_CAPACITY);
     v.resize(HEADER_LEN, 0);
     // write_header cannot fail on a HEADER_LEN buffer.
     let _ = write_header(T::KIND, seq, &mut v);
@@ -277,11 +294,6 @@ pub fn encode<T: Message>(msg: &T, seq: u32) -> Vec<u8> {
         }
     }
 }
-
-/// Initial capacity of [`encode`]'s vector: the largest `NavState` (every option set,
-/// 32-byte names) takes 526 bytes, a `SelectedNav` a few more.
-#[cfg(feature = "std")]
-const ENCODE_CAPACITY: usize = 576;
 
 /// Decode a payload that must carry a `T`.
 pub fn decode<T: Message>(bytes: &[u8]) -> Result<(Header, T), WireError> {
@@ -462,15 +474,45 @@ mod tests {
             ..Default::default()
         };
         let b = encode(&n, u32::MAX);
-        assert!(b.len() <= ENCODE_CAPACITY, "{} bytes", b.len());
+        assert!(b.len() <= NavState::ENCODE_CAPACITY, "{} bytes", b.len());
         assert_eq!(decode::<NavState>(&b).unwrap().1, n);
         let s = SelectedNav {
             nav: n,
             ..Default::default()
         };
         let b = encode(&s, 1);
-        assert!(b.len() <= ENCODE_CAPACITY, "{} bytes", b.len());
+        assert!(b.len() <= SelectedNav::ENCODE_CAPACITY, "{} bytes", b.len());
         assert_eq!(decode::<SelectedNav>(&b).unwrap().1, s);
+    }
+
+    #[test]
+    fn largest_imu_batch_fits_its_encode_capacity() {
+        let big = ImuSample {
+            t_us: u64::MAX,
+            data: ImuData::Delta {
+                dt_s: 0.001,
+                dtheta_rad: [1e-3; 3],
+                dvel_mps: [1e-2; 3],
+            },
+            temp_c: Some(25.0),
+            clip: crate::msg::ClipFlags(0xff),
+        };
+        let mut b = ImuBatch::default();
+        for i in 0..IMU_BATCH_MAX {
+            let mut s = big;
+            s.t_us -= (IMU_BATCH_MAX - i) as u64;
+            b.samples.push(s).unwrap();
+        }
+        let e = encode(&b, u32::MAX);
+        assert!(e.len() <= ImuBatch::ENCODE_CAPACITY, "{} bytes", e.len());
+        assert!(
+            e.len() + 64 > ImuBatch::ENCODE_CAPACITY,
+            "{} bytes: too generous",
+            e.len()
+        );
+        assert_eq!(decode::<ImuBatch>(&e).unwrap().1, b);
+        // One sample more does not fit the type.
+        assert!(b.samples.push(big).is_err());
     }
 
     #[test]

@@ -263,8 +263,24 @@ fn a_decoder_that_reads_only_the_file_decodes_every_message() {
                     clip: ClipFlags(ClipFlags::ACCEL_Z | ClipFlags::GYRO_X),
                 },
             );
+            // A batch of both forms (a sequence of structs with a nested enum).
+            let mut b = ImuBatch::default();
+            for i in 0..3u64 {
+                b.samples
+                    .push(ImuSample {
+                        t_us: 1_000 + 5_000 * i,
+                        data,
+                        temp_c,
+                        clip: ClipFlags(0),
+                    })
+                    .unwrap();
+            }
+            check(&doc, &b);
         }
     }
+    let batch = &doc["$defs"]["ImuBatch"]["properties"]["samples"];
+    assert_eq!(batch["maxItems"], IMU_BATCH_MAX);
+    assert_eq!(batch["minItems"], 1);
     check(
         &doc,
         &MagSample {

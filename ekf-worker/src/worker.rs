@@ -1,8 +1,9 @@
 //! The pipeline worker: one estimator on the Zenoh bus (feature `zenoh`).
 //!
-//! [`run_worker`] subscribes to `raw/imu`, `raw/gnss`, `raw/baro` and `raw/mag`, feeds an
-//! [`Estimator`] in arrival order, and publishes its [`NavState`] on `nav/<id>` after every
-//! IMU sample (or at `rate_hz` of sensor time). It declares the liveliness token
+//! [`run_worker`] subscribes to `raw/imu`, `raw/imu_batch`, `raw/gnss`, `raw/baro` and
+//! `raw/mag`, feeds an [`Estimator`] in arrival order, and publishes its [`NavState`] on
+//! `nav/<id>` after every IMU sample, or after every batch of samples (one solution per
+//! batch: its newest sample's), or at `rate_hz` of sensor time. It declares the liveliness token
 //! `alive/<id>` and publishes a [`common::msg::Heartbeat`] on `health/<id>` (50 Hz by
 //! default) so the selector notices a dead (token gone, ~ms) or frozen (heartbeat
 //! missing, ≤ 100 ms) worker.
@@ -34,7 +35,9 @@ use std::time::{Duration, Instant};
 
 use common::bus::{self, Bus, BusError, NodeCounters, Qos, Received};
 use common::keys::{validate_name, RawTopic};
-use common::msg::{BaroSample, GnssFix, HealthState, ImuSample, MagSample, NavState, NodeRole};
+use common::msg::{
+    BaroSample, GnssFix, HealthState, ImuBatch, ImuSample, MagSample, NavState, NodeRole,
+};
 use common::wire::{SeqEvent, SeqTracker};
 use serde::Serialize;
 use zenoh::query::Query;
@@ -92,7 +95,8 @@ impl WorkerConfig {
 pub struct StreamStats {
     /// Samples accepted by the bus (schema, validation).
     pub received: u64,
-    /// Samples lost according to sequence numbers.
+    /// Samples lost according to sequence numbers (of IMU batches: the batches lost times
+    /// the length of the batch that showed the gap).
     pub lost: u64,
     /// Duplicates and out-of-order samples (ignored).
     pub ignored: u64,
@@ -283,7 +287,7 @@ pub async fn run_worker(bus: &Bus, cfg: WorkerConfig) -> Result<WorkerHandle, Wo
         last_imu: None,
         next_out_us: None,
         latest: None,
-        trackers: [SeqTracker::default(); 4],
+        trackers: [SeqTracker::default(); 5],
         stats: [StreamStats::default(); 4],
         bad: Default::default(),
         nav_published: 0,
@@ -306,6 +310,22 @@ pub async fn run_worker(bus: &Bus, cfg: WorkerConfig) -> Result<WorkerHandle, Wo
         }};
     }
     sub!(ImuSample, RawTopic::Imu, Imu, IMU);
+    {
+        // Not through `Input`: a batch is handled in place (it is 3 KB).
+        let cc = core.clone();
+        let c = counters.clone();
+        let (s, stats) = bus
+            .subscribe::<ImuBatch, _>(
+                &keys.raw(RawTopic::ImuBatch),
+                move |r: Received<ImuBatch>| {
+                    c.msgs_in.fetch_add(1, Ordering::Relaxed);
+                    lock(&cc).handle_imu_batch(r.header.seq, &r.msg);
+                },
+            )
+            .await?;
+        keep.push(Box::new(s));
+        lock(&core).bad[IMU_BATCH] = stats;
+    }
     sub!(GnssFix, RawTopic::Gnss, Gnss, GNSS);
     sub!(BaroSample, RawTopic::Baro, Baro, BARO);
     sub!(MagSample, RawTopic::Mag, Mag, MAG);
@@ -350,6 +370,9 @@ const IMU: usize = 0;
 const GNSS: usize = 1;
 const BARO: usize = 2;
 const MAG: usize = 3;
+/// The sequence tracker and bad-payload counter of `raw/imu_batch` (its samples are
+/// counted in `IMU`'s stream statistics).
+const IMU_BATCH: usize = 4;
 
 struct Core {
     cfg: WorkerConfig,
@@ -362,9 +385,9 @@ struct Core {
     last_imu: Option<Instant>,
     next_out_us: Option<u64>,
     latest: Option<NavState>,
-    trackers: [SeqTracker; 4],
+    trackers: [SeqTracker; 5],
     stats: [StreamStats; 4],
-    bad: [Arc<bus::RejectStats>; 4],
+    bad: [Arc<bus::RejectStats>; 5],
     nav_published: u64,
     last_refusal_log: Option<Instant>,
     /// `cfg.id` as the solution's `estimator_id` (built once, not per sample).
@@ -463,6 +486,33 @@ impl Core {
         }
     }
 
+    /// Feed a batch's samples in order; one solution after the batch (its newest
+    /// sample's), so the stages downstream wake once per batch.
+    fn handle_imu_batch(&mut self, seq: u32, b: &ImuBatch) {
+        let n = b.samples.len() as u64;
+        let ev = self.trackers[IMU_BATCH].observe(seq);
+        let st = &mut self.stats[IMU];
+        st.received += n;
+        if let SeqEvent::Lost(k) = ev {
+            st.lost += u64::from(k) * n;
+        }
+        if !SeqTracker::accept(ev) {
+            st.ignored += n;
+            return;
+        }
+        self.last_imu = Some(Instant::now());
+        let mut newest = None;
+        for s in &b.samples {
+            match self.est.feed_imu(s) {
+                Ok(()) => newest = Some(s.t_us),
+                Err(e) => self.refused(IMU, e),
+            }
+        }
+        if let Some(t) = newest {
+            self.maybe_publish(t);
+        }
+    }
+
     fn maybe_publish(&mut self, t_us: u64) {
         if let Some(r) = self.cfg.rate_hz {
             let p = (1e6 / r).max(1.0) as u64;
@@ -493,9 +543,10 @@ impl Core {
 
     fn status(&self) -> WorkerStatus {
         let mut s = self.stats;
-        for (k, b) in self.bad.iter().enumerate() {
+        for (k, b) in self.bad.iter().take(s.len()).enumerate() {
             s[k].bad_payloads = b.rejected();
         }
+        s[IMU].bad_payloads += self.bad[IMU_BATCH].rejected();
         WorkerStatus {
             id: self.cfg.id.clone(),
             variant: self.cfg.variant.clone(),

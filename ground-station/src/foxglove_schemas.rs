@@ -25,8 +25,8 @@ use std::sync::OnceLock;
 
 use common::geo::LocalNed;
 use common::msg::{
-    BaroSample, GnssFix, HealthState, Heartbeat, ImuSample, MagSample, NavState, SelectedNav,
-    SolutionStatus, VibrationMetrics,
+    BaroSample, GnssFix, HealthState, Heartbeat, ImuBatch, ImuSample, MagSample, NavState,
+    SelectedNav, SolutionStatus, VibrationMetrics,
 };
 use common::wire::{self, schema, MsgKind, WireError};
 use serde_json::{json, Value};
@@ -301,6 +301,7 @@ impl Translator {
                 MsgKind::Heartbeat => "uavnav.Heartbeat",
                 MsgKind::Vibration => "uavnav.VibrationMetrics",
                 MsgKind::Json => JSON_OBJECT,
+                MsgKind::ImuBatch => "uavnav.ImuBatch",
             }
         };
         let us = |t_us: u64| t_us.saturating_mul(1000);
@@ -309,6 +310,21 @@ impl Translator {
             MsgKind::Imu => {
                 let (h, m, j) = Self::json_of::<ImuSample>(data)?;
                 out.push(own(sname(kind), j, h.seq, us(m.t_us)));
+            }
+            MsgKind::ImuBatch => {
+                let (h, b, j) = Self::json_of::<ImuBatch>(data)?;
+                let newest = b.last().map_or(publish_time_ns, |s| us(s.t_us));
+                out.push(own(sname(kind), j, h.seq, newest));
+                // Each sample on its own as well (`<topic>/samples`), so that a plot of
+                // the IMU reads the same whether the stream was batched or not.
+                for s in &b.samples {
+                    out.push(self.derived(
+                        format!("{topic}/samples"),
+                        "uavnav.ImuSample",
+                        serde_json::to_value(s).unwrap_or(Value::Null),
+                        us(s.t_us),
+                    ));
+                }
             }
             MsgKind::Mag => {
                 let (h, m, j) = Self::json_of::<MagSample>(data)?;
@@ -547,6 +563,7 @@ pub fn envelope_from_json(kind: MsgKind, json: &[u8], sequence: u32) -> Result<V
         MsgKind::Heartbeat => enc::<Heartbeat>(json, sequence),
         MsgKind::Vibration => enc::<VibrationMetrics>(json, sequence),
         MsgKind::Json => Err("no envelope for JSON".into()),
+        MsgKind::ImuBatch => enc::<ImuBatch>(json, sequence),
     }
 }
 
@@ -650,6 +667,43 @@ mod tests {
         assert_eq!(ev["level"], 3);
         let out = t.translate(topic, &wire::encode(&s, 9), 3, 3).unwrap();
         assert!(out.iter().all(|m| m.schema_name != "foxglove.Log"));
+    }
+
+    #[test]
+    fn an_imu_batch_is_recorded_whole_and_sample_by_sample() {
+        let mut b = ImuBatch::default();
+        for i in 0..3u64 {
+            b.samples
+                .push(ImuSample {
+                    t_us: 1_000_000 + 2_000 * i,
+                    data: common::msg::ImuData::Rate {
+                        gyro_rad_s: [0.01 * i as f64, 0.0, 0.0],
+                        accel_mps2: [0.0, 0.0, -9.8],
+                    },
+                    temp_c: None,
+                    clip: Default::default(),
+                })
+                .unwrap();
+        }
+        let topic = "uavnav/ul-01/raw/imu_batch";
+        let out = Translator::new()
+            .translate(topic, &wire::encode(&b, 4), 2_000_000_000, 9)
+            .unwrap();
+        assert_eq!(out.len(), 4);
+        assert_eq!(
+            (out[0].schema_name, out[0].sequence, out[0].publish_time_ns),
+            ("uavnav.ImuBatch", 4, 1_004_000_000)
+        );
+        let again = envelope_from_json(MsgKind::ImuBatch, &out[0].json, 4).unwrap();
+        assert_eq!(again, wire::encode(&b, 4));
+        for (i, m) in out[1..].iter().enumerate() {
+            assert_eq!(m.topic, "uavnav/ul-01/raw/imu_batch/samples");
+            assert_eq!(m.schema_name, "uavnav.ImuSample");
+            assert!(m.derived);
+            let s: ImuSample = serde_json::from_slice(&m.json).unwrap();
+            assert_eq!(s, b.samples[i]);
+            assert_eq!(m.publish_time_ns, s.t_us * 1000);
+        }
     }
 
     #[test]

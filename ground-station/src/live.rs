@@ -253,6 +253,7 @@ pub async fn watch(
     }
     use common::keys::RawTopic;
     count_raw!(common::msg::ImuSample, RawTopic::Imu, "imu");
+    count_raw!(common::msg::ImuBatch, RawTopic::ImuBatch, "imu_batch");
     count_raw!(common::msg::MagSample, RawTopic::Mag, "mag");
     count_raw!(common::msg::BaroSample, RawTopic::Baro, "baro");
     count_raw!(

@@ -24,7 +24,8 @@ use std::time::{Duration, Instant};
 use common::bus::{Bus, RejectStats};
 use common::keys::RawTopic;
 use common::msg::{
-    BaroSample, GnssFix, Heartbeat, ImuSample, MagSample, NavState, SelectedNav, VibrationMetrics,
+    BaroSample, GnssFix, Heartbeat, ImuBatch, ImuSample, MagSample, NavState, SelectedNav,
+    VibrationMetrics,
 };
 use common::replay::{ReplayRecord, ReplayWriter};
 use serde_json::{json, Value};
@@ -205,6 +206,27 @@ impl LiveUnit {
                     c.write(ReplayRecord::Imu(m.msg), 0);
                 }
                 g.imu = Some(m.msg);
+            })
+            .await?;
+        subs.push(Box::new(s));
+        rejects.push(r);
+
+        // The same stream in batches (`sensor-publisher --imu-batch`): every sample counts
+        // towards the rate and goes into a capture, as if it had come alone.
+        let st = state.clone();
+        let (s, r) = bus
+            .subscribe::<ImuBatch, _>(&k.raw(RawTopic::ImuBatch), move |m| {
+                let mut g = lock(&st);
+                for s in &m.msg.samples {
+                    g.rates[0].hit(m.at);
+                    if let Some(c) = g.capture.as_mut() {
+                        c.tracker.push_imu(s);
+                        c.write(ReplayRecord::Imu(*s), 0);
+                    }
+                }
+                if let Some(s) = m.msg.last() {
+                    g.imu = Some(*s);
+                }
             })
             .await?;
         subs.push(Box::new(s));

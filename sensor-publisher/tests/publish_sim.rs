@@ -103,3 +103,102 @@ fn publishes_a_simulated_run_and_its_status() {
     );
     assert_eq!(st["source"], "sim:static");
 }
+
+#[test]
+fn imu_batches_keep_every_sample_in_time_order() {
+    let support::Hub {
+        rt,
+        bus,
+        endpoint: hub,
+    } = support::hub("pubbatch");
+    let k = bus.keys().clone();
+    let batches = Arc::new(Mutex::new(Vec::<Vec<u64>>::new()));
+    let b2 = batches.clone();
+    let (_s1, rej) = rt
+        .block_on(
+            bus.subscribe::<common::msg::ImuBatch, _>(&k.raw(RawTopic::ImuBatch), move |r| {
+                b2.lock()
+                    .unwrap()
+                    .push(r.msg.samples.iter().map(|s| s.t_us).collect());
+            }),
+        )
+        .unwrap();
+    let single = Arc::new(AtomicU64::new(0));
+    let s2 = single.clone();
+    let (_s2, _) = rt
+        .block_on(
+            bus.subscribe::<ImuSample, _>(&k.raw(RawTopic::Imu), move |_| {
+                s2.fetch_add(1, Ordering::Relaxed);
+            }),
+        )
+        .unwrap();
+    // Other sensors' sample times: a batch must not straddle any of them.
+    let others = Arc::new(Mutex::new(Vec::<u64>::new()));
+    let mut subs = Vec::new();
+    macro_rules! times {
+        ($t:ty, $topic:expr) => {{
+            let o = others.clone();
+            subs.push(
+                rt.block_on(bus.subscribe::<$t, _>(&k.raw($topic), move |r| {
+                    o.lock().unwrap().push(r.msg.t_us);
+                }))
+                .unwrap()
+                .0,
+            );
+        }};
+    }
+    times!(GnssFix, RawTopic::Gnss);
+    times!(common::msg::MagSample, RawTopic::Mag);
+    times!(common::msg::BaroSample, RawTopic::Baro);
+    let out = Command::new(env!("CARGO_BIN_EXE_sensor-publisher"))
+        .args([
+            "--source",
+            "sim:static",
+            "--duration",
+            "2",
+            "--imu-rate",
+            "1000",
+        ])
+        .args(["--fast", "--imu-batch", "8", "--no-truth"])
+        .args(["--start-delay-ms", "1500", "--vehicle", "pubbatch"])
+        .args(["--connect", &hub])
+        .stdin(Stdio::null())
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    std::thread::sleep(Duration::from_millis(300));
+    let b = batches.lock().unwrap().clone();
+    let all: Vec<u64> = b.iter().flatten().copied().collect();
+    let others = others.lock().unwrap().clone();
+    eprintln!(
+        "{} samples in {} batches, {} other samples",
+        all.len(),
+        b.len(),
+        others.len()
+    );
+    assert_eq!(single.load(Ordering::Relaxed), 0, "samples also on raw/imu");
+    assert_eq!(rej.rejected(), 0);
+    assert!(all.len() >= 2000, "{} samples", all.len());
+    assert!(all.windows(2).all(|w| w[1] > w[0]), "time not increasing");
+    assert!(b.iter().all(|x| (1..=8).contains(&x.len())));
+    // A batch is full, or ended by another sensor's sample before the next IMU sample
+    // (mag at 100 Hz: 8 + 2 samples per 10 ms here), or is the source's last.
+    for w in b.windows(2) {
+        let (last, next) = (w[0][w[0].len() - 1], w[1][0]);
+        assert!(
+            w[0].len() == 8 || others.iter().any(|t| last <= *t && *t < next),
+            "a batch of {} ended at {last} µs for no reason",
+            w[0].len()
+        );
+    }
+    for t in &others {
+        assert!(
+            !b.iter().any(|x| x[0] < *t && *t < x[x.len() - 1]),
+            "a batch straddles another sensor's sample at {t} µs"
+        );
+    }
+}

@@ -31,8 +31,9 @@ use serde_reflection::{
 
 use super::{postcard_encoding, MsgKind, HEADER_LEN, MAGIC, SCHEMA_VERSION};
 use crate::msg::{
-    BaroReference, BaroSample, FixType, GnssFix, HealthState, Heartbeat, ImuData, ImuSample,
-    MagSample, NavState, NodeRole, SelectReason, SelectedNav, SolutionStatus, VibrationMetrics,
+    BaroReference, BaroSample, FixType, GnssFix, HealthState, Heartbeat, ImuBatch, ImuData,
+    ImuSample, MagSample, NavState, NodeRole, SelectReason, SelectedNav, SolutionStatus,
+    VibrationMetrics,
 };
 
 /// Errors of schema generation (a type serde-reflection cannot trace).
@@ -46,8 +47,9 @@ pub fn file_name() -> String {
 }
 
 /// The message kinds carried as envelopes, with the key patterns they travel on.
-pub const TOPICS: [(MsgKind, &[&str]); 8] = [
+pub const TOPICS: [(MsgKind, &[&str]); 9] = [
     (MsgKind::Imu, &["uavnav/{vehicle}/raw/imu"]),
+    (MsgKind::ImuBatch, &["uavnav/{vehicle}/raw/imu_batch"]),
     (MsgKind::Mag, &["uavnav/{vehicle}/raw/mag"]),
     (MsgKind::Baro, &["uavnav/{vehicle}/raw/baro"]),
     (MsgKind::Gnss, &["uavnav/{vehicle}/raw/gnss"]),
@@ -87,6 +89,7 @@ pub fn registry() -> Result<Registry, SchemaError> {
     );
     trace!(
         ImuSample,
+        ImuBatch,
         MagSample,
         BaroSample,
         GnssFix,
@@ -235,6 +238,15 @@ pub fn document() -> Result<Value, SchemaError> {
     let mut defs = Map::new();
     for (name, c) in &reg {
         defs.insert(name.clone(), container_schema(name, c)?);
+    }
+    // A bounded sequence (`heapless::Vec`) traces as an unbounded one: give its bounds.
+    if let Some(s) = defs
+        .get_mut("ImuBatch")
+        .and_then(|d| d.pointer_mut("/properties/samples"))
+        .and_then(Value::as_object_mut)
+    {
+        s.insert("minItems".into(), json!(1));
+        s.insert("maxItems".into(), json!(crate::msg::IMU_BATCH_MAX));
     }
     let mut messages = Map::new();
     for (kind, keys) in TOPICS {

@@ -20,17 +20,21 @@
 //! (every link a Zenoh Unix-socket link, `unixsock-stream/…`, instead of TCP loopback),
 //! `-zrt` (Zenoh's own default runtime layout, `ZENOH_RUNTIME=()`, instead of
 //! `common::bus::init_process`'s single thread), `-shm` (every sample through Zenoh shared
-//! memory, `--shm`; a build with `--features uavnav-deploy/shm`). Every pipeline runs from the start (on its
+//! memory, `--shm`; a build with `--features uavnav-deploy/shm`), `-batchN` (the IMU
+//! published N samples at a time on `raw/imu_batch`, as `sensor-publisher --imu-batch N`
+//! does: a batch goes out when full or before another sensor's sample; one solution per
+//! batch). Every pipeline runs from the start (on its
 //! own vehicle name and hub session, so they never see each other) but only one is fed at a
 //! time: the measurement is `--windows` windows per pipeline, round robin, each after a
 //! `--settle` pause, so every pipeline sees the same machine load over the run.
 //!
 //! Per window and pipeline: latency raw IMU publish → `nav/selected` receipt at the bench
-//! (p50/p90/p99/max), raw IMU publish → the candump line of the CANaerospace frame that
+//! (p50/p90/p99/max; of a batch: from its publication, i.e. its newest sample, and the
+//! age of its oldest sample at receipt, which adds the wait for the batch to fill), raw IMU publish → the candump line of the CANaerospace frame that
 //! carries that solution (304 body roll rate: the bench's gyro signal is a sawtooth, so
 //! every solution's roll rate is distinct and a frame is matched to its solution by value),
-//! CPU per process (`/proc/<pid>/task/*/schedstat`), context switches per IMU message,
-//! allocations per IMU message (the bench and the null stages count theirs), machine busy
+//! CPU per process (`/proc/<pid>/task/*/schedstat`), context switches per IMU sample,
+//! allocations per IMU sample (the bench and the null stages count theirs), machine busy
 //! and steal. The summary gives medians of the windows and the ratios to the `null`
 //! pipeline.
 //!
@@ -52,7 +56,10 @@ use clap::Parser;
 use common::bus::{Bus, BusArgs, Qos, TypedPublisher};
 use common::canaerospace::{ids, Message};
 use common::keys::RawTopic;
-use common::msg::{BaroSample, FixType, GnssFix, ImuData, ImuSample, MagSample, SelectedNav};
+use common::msg::{
+    BaroSample, FixType, GnssFix, ImuBatch, ImuData, ImuSample, MagSample, SelectedNav,
+    IMU_BATCH_MAX,
+};
 use uavnav_deploy::bench::{
     allocations, machine_ticks, median, proc_counters, quantile, AllocCounts, CountingAlloc,
     ProcCounters,
@@ -81,8 +88,8 @@ struct Args {
     settle: f64,
     /// Pipelines to run beside `real`, comma-separated: `null`, `real`/`null` with the
     /// suffixes `-unix` (Unix-socket links), `-zrt` (Zenoh's default runtime layout) and
-    /// `-shm` (Zenoh shared memory; built with `--features uavnav-deploy/shm`),
-    /// e.g. `null,null-unix,real-unix`.
+    /// `-shm` (Zenoh shared memory; built with `--features uavnav-deploy/shm`) and
+    /// `-batchN` (IMU in batches of N, 2–32), e.g. `null,null-unix,real-unix,null-batch10`.
     #[arg(long, value_delimiter = ',')]
     compare: Vec<String>,
     /// Estimator variants, one worker each.
@@ -110,6 +117,8 @@ struct Spec {
     unix: bool,
     zenoh_default_runtime: bool,
     shm: bool,
+    /// IMU samples per message (1: one by one on `raw/imu`).
+    batch: usize,
 }
 
 impl Spec {
@@ -126,13 +135,25 @@ impl Spec {
             unix: false,
             zenoh_default_runtime: false,
             shm: false,
+            batch: 1,
         };
         for p in parts {
             match p {
                 "unix" => spec.unix = true,
                 "zrt" => spec.zenoh_default_runtime = true,
                 "shm" => spec.shm = true,
-                other => bail!("pipeline `{s}`: unknown option `{other}` (unix, zrt, shm)"),
+                b if b.starts_with("batch") => {
+                    spec.batch = b["batch".len()..]
+                        .parse()
+                        .ok()
+                        .filter(|n| (2..=IMU_BATCH_MAX).contains(n))
+                        .with_context(|| {
+                            format!("pipeline `{s}`: `{b}`: batchN with N in 2..={IMU_BATCH_MAX}")
+                        })?;
+                }
+                other => {
+                    bail!("pipeline `{s}`: unknown option `{other}` (unix, zrt, shm, batchN)")
+                }
             }
         }
         Ok(spec)
@@ -146,6 +167,10 @@ struct Recorder {
     measuring: AtomicBool,
     received: AtomicU64,
     nav_us: Mutex<Vec<f64>>,
+    /// Age of the oldest IMU sample in each received solution (= `nav_us` unbatched).
+    age_us: Mutex<Vec<f64>>,
+    /// Recent batches: (newest sample's stamp, oldest sample's stamp), µs.
+    batches: Mutex<VecDeque<(u64, u64)>>,
     can_us: Mutex<Vec<f64>>,
     can_unmatched: AtomicU64,
     can_lines: AtomicU64,
@@ -159,6 +184,9 @@ fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
 
 struct Pubs {
     imu: TypedPublisher<ImuSample>,
+    imu_batch: TypedPublisher<ImuBatch>,
+    /// IMU samples per message (1: `imu`, else `imu_batch`).
+    batch: usize,
     gnss: TypedPublisher<GnssFix>,
     baro: TypedPublisher<BaroSample>,
     mag: TypedPublisher<MagSample>,
@@ -209,16 +237,21 @@ struct Window {
     pipeline: String,
     index: usize,
     wall_s: f64,
+    /// IMU samples published.
     published: u64,
+    /// IMU messages published (samples, or batches).
+    published_msgs: u64,
     received: usize,
     nav_us: [f64; 4],
+    /// Age of the oldest IMU sample in a solution at its receipt (p50/p90/p99/max), µs.
+    age_us: [f64; 4],
     can_frames: usize,
     can_unmatched: u64,
     can_us: [f64; 4],
     busy_pct: f64,
     steal_pct: f64,
-    /// Per process: (name, CPU % of one core, context switches per IMU message,
-    /// allocations per IMU message or NaN when the process does not count them).
+    /// Per process: (name, CPU % of one core, context switches per IMU sample,
+    /// allocations per IMU sample or NaN when the process does not count them).
     procs: Vec<(String, f64, f64, f64)>,
 }
 
@@ -331,6 +364,8 @@ fn start_pipeline(
     let k = bus.keys().clone();
     let pubs = Arc::new(Pubs {
         imu: rt.block_on(bus.publisher(&k.raw(RawTopic::Imu), Qos::SENSOR))?,
+        imu_batch: rt.block_on(bus.publisher(&k.raw(RawTopic::ImuBatch), Qos::SENSOR))?,
+        batch: spec.batch,
         gnss: rt.block_on(bus.publisher(&k.raw(RawTopic::Gnss), Qos::SENSOR))?,
         baro: rt.block_on(bus.publisher(&k.raw(RawTopic::Baro), Qos::SENSOR))?,
         mag: rt.block_on(bus.publisher(&k.raw(RawTopic::Mag), Qos::SENSOR))?,
@@ -349,9 +384,17 @@ fn start_pipeline(
                 q.push_back((r.msg.nav.rate_body_rad_s[0].to_degrees() as f32, t_us));
             }
             if r2.measuring.load(Ordering::Relaxed) {
-                let sent = t0 + Duration::from_micros(t_us);
-                let d = r.at.saturating_duration_since(sent).as_secs_f64() * 1e6;
-                lock(&r2.nav_us).push(d);
+                let age = |t: u64| {
+                    let sent = t0 + Duration::from_micros(t);
+                    r.at.saturating_duration_since(sent).as_secs_f64() * 1e6
+                };
+                let oldest = lock(&r2.batches)
+                    .iter()
+                    .rev()
+                    .find(|(last, _)| *last == t_us)
+                    .map_or(t_us, |(_, first)| *first);
+                lock(&r2.nav_us).push(age(t_us));
+                lock(&r2.age_us).push(age(oldest));
             }
         }),
     )?;
@@ -526,11 +569,38 @@ fn find(cmd: &str) -> anyhow::Result<PathBuf> {
     })
 }
 
+/// What the feeder counts per pipeline: IMU samples and IMU messages published.
+#[derive(Default)]
+struct Fed {
+    samples: AtomicU64,
+    msgs: AtomicU64,
+}
+
+/// Publish the batch kept for pipeline `p` (if any) and note its span for the recorder.
+fn flush_batch(p: &Pubs, rec: &Recorder, fed: &Fed, pending: &mut ImuBatch) {
+    let (Some(first), Some(last)) = (pending.samples.first(), pending.samples.last()) else {
+        return;
+    };
+    {
+        let mut q = lock(&rec.batches);
+        if q.len() >= 4096 {
+            q.pop_front();
+        }
+        q.push_back((last.t_us, first.t_us));
+    }
+    if p.imu_batch.put(pending).is_ok() {
+        fed.samples
+            .fetch_add(pending.samples.len() as u64, Ordering::Relaxed);
+        fed.msgs.fetch_add(1, Ordering::Relaxed);
+    }
+    pending.samples.clear();
+}
+
 /// The feeder: IMU at `rate` to the pipeline `active` points at (none: `usize::MAX`).
 fn feeder(
-    pubs: Vec<Arc<Pubs>>,
+    pubs: Vec<(Arc<Pubs>, Arc<Recorder>)>,
     active: Arc<AtomicUsize>,
-    published: Arc<Vec<AtomicU64>>,
+    fed: Arc<Vec<Fed>>,
     stop: Arc<AtomicBool>,
     rate: f64,
     t0: Instant,
@@ -539,6 +609,9 @@ fn feeder(
     let mut next = Instant::now();
     let mut n: u64 = 0;
     let every = |n: u64, hz: f64| n % ((rate / hz).round().max(1.0) as u64) == 0;
+    // The batch being filled and the pipeline it is for.
+    let mut pending = ImuBatch::default();
+    let mut pending_for = usize::MAX;
     while !stop.load(Ordering::Relaxed) {
         let now = Instant::now();
         if next > now {
@@ -549,8 +622,21 @@ fn feeder(
         next += period;
         n += 1;
         let i = active.load(Ordering::Relaxed);
-        let Some(p) = pubs.get(i) else { continue };
+        if pending_for != i {
+            if let Some((p, r)) = pubs.get(pending_for) {
+                flush_batch(p, r, &fed[pending_for], &mut pending);
+            }
+            pending.samples.clear();
+            pending_for = i;
+        }
+        let Some((p, rec)) = pubs.get(i) else {
+            continue;
+        };
         let t_us = t0.elapsed().as_micros() as u64;
+        // A batch goes out before another sensor's sample, as sensor-publisher's does.
+        if every(n, 5.0) || every(n, 25.0) || every(n, 50.0) {
+            flush_batch(p, rec, &fed[i], &mut pending);
+        }
         if every(n, 5.0) {
             let _ = p.gnss.put(&GnssFix {
                 t_us,
@@ -588,7 +674,7 @@ fn feeder(
         // Roll rate: a zero-mean sawtooth of ±0.05 rad/s over 5000 samples, so that
         // successive solutions (and the CAN frames carrying them) differ.
         let roll = ROLL_STEP_RAD_S * ((n % 5000) as f64 - 2499.5);
-        let _ = p.imu.put(&ImuSample {
+        let sample = ImuSample {
             t_us,
             data: ImuData::Rate {
                 gyro_rad_s: [roll, 0.0, 0.0],
@@ -596,8 +682,19 @@ fn feeder(
             },
             temp_c: Some(25.0),
             clip: Default::default(),
-        });
-        published[i].fetch_add(1, Ordering::Relaxed);
+        };
+        if p.batch <= 1 {
+            if p.imu.put(&sample).is_ok() {
+                fed[i].samples.fetch_add(1, Ordering::Relaxed);
+                fed[i].msgs.fetch_add(1, Ordering::Relaxed);
+            }
+        } else {
+            // Cannot fail: the batch goes out as soon as it holds `batch` ≤ capacity.
+            let _ = pending.samples.push(sample);
+            if pending.samples.len() >= p.batch {
+                flush_batch(p, rec, &fed[i], &mut pending);
+            }
+        }
     }
 }
 
@@ -717,9 +814,12 @@ struct Snapshot {
     me_allocs: AllocCounts,
     machine: Option<(u64, u64, u64)>,
     published: u64,
+    published_msgs: u64,
 }
 
-fn snapshot(rt: &tokio::runtime::Runtime, p: &Pipeline, published: u64) -> Snapshot {
+fn snapshot(rt: &tokio::runtime::Runtime, p: &Pipeline, fed: &Fed) -> Snapshot {
+    let published = fed.samples.load(Ordering::Relaxed);
+    let published_msgs = fed.msgs.load(Ordering::Relaxed);
     let allocs = p
         .procs
         .iter()
@@ -741,6 +841,7 @@ fn snapshot(rt: &tokio::runtime::Runtime, p: &Pipeline, published: u64) -> Snaps
         me_allocs: allocations(),
         machine: machine_ticks(),
         published,
+        published_msgs,
     }
 }
 
@@ -792,14 +893,17 @@ fn window(p: &Pipeline, index: usize, s0: &Snapshot, s1: &Snapshot) -> Window {
         _ => (f64::NAN, f64::NAN),
     };
     let mut nav = std::mem::take(&mut *lock(&p.rec.nav_us));
+    let mut age = std::mem::take(&mut *lock(&p.rec.age_us));
     let mut can = std::mem::take(&mut *lock(&p.rec.can_us));
     Window {
         pipeline: p.spec.label.clone(),
         index,
         wall_s: wall,
         published: n,
+        published_msgs: s1.published_msgs.saturating_sub(s0.published_msgs),
         received: nav.len(),
         nav_us: stats4(&mut nav),
+        age_us: stats4(&mut age),
         can_frames: can.len(),
         can_unmatched: p.rec.can_unmatched.swap(0, Ordering::Relaxed),
         can_us: stats4(&mut can),
@@ -856,14 +960,16 @@ fn main() -> anyhow::Result<()> {
         pipes.push(start_pipeline(&rt, s, &a, &dir, t0, unix_t0_us, &exe)?);
     }
     let active = Arc::new(AtomicUsize::new(usize::MAX));
-    let published: Arc<Vec<AtomicU64>> =
-        Arc::new(pipes.iter().map(|_| AtomicU64::new(0)).collect());
+    let fed: Arc<Vec<Fed>> = Arc::new(pipes.iter().map(|_| Fed::default()).collect());
     let stop = Arc::new(AtomicBool::new(false));
     let feed = {
         let (pubs, ac, pc, st) = (
-            pipes.iter().map(|p| p.pubs.clone()).collect(),
+            pipes
+                .iter()
+                .map(|p| (p.pubs.clone(), p.rec.clone()))
+                .collect(),
             active.clone(),
-            published.clone(),
+            fed.clone(),
             stop.clone(),
         );
         let rate = a.rate;
@@ -911,14 +1017,15 @@ fn main() -> anyhow::Result<()> {
         for (i, p) in pipes.iter().enumerate() {
             active.store(i, Ordering::Relaxed);
             std::thread::sleep(Duration::from_secs_f64(a.settle));
-            let s0 = snapshot(&rt, p, published[i].load(Ordering::Relaxed));
+            let s0 = snapshot(&rt, p, &fed[i]);
             lock(&p.rec.nav_us).clear();
+            lock(&p.rec.age_us).clear();
             lock(&p.rec.can_us).clear();
             p.rec.can_unmatched.store(0, Ordering::Relaxed);
             p.rec.measuring.store(true, Ordering::Relaxed);
             std::thread::sleep(Duration::from_secs_f64(win));
             p.rec.measuring.store(false, Ordering::Relaxed);
-            let s1 = snapshot(&rt, p, published[i].load(Ordering::Relaxed));
+            let s1 = snapshot(&rt, p, &fed[i]);
             let r = window(p, w, &s0, &s1);
             eprintln!(
                 "window {}/{} {:<14} nav p50 {:>6.0} p99 {:>6.0} µs  CAN p50 {:>6.0} µs  received {:.2} %  busy {:.0} %  steal {:.1} %",
@@ -928,7 +1035,7 @@ fn main() -> anyhow::Result<()> {
                 r.nav_us[0],
                 r.nav_us[2],
                 r.can_us[0],
-                100.0 * r.received as f64 / r.published.max(1) as f64,
+                100.0 * r.received as f64 / r.published_msgs.max(1) as f64,
                 r.busy_pct,
                 r.steal_pct
             );
@@ -942,9 +1049,9 @@ fn main() -> anyhow::Result<()> {
                 for (i, p) in pipes.iter().enumerate() {
                     active.store(i, Ordering::Relaxed);
                     std::thread::sleep(Duration::from_secs_f64(a.settle));
-                    let n0 = published[i].load(Ordering::Relaxed);
+                    let n0 = fed[i].samples.load(Ordering::Relaxed);
                     let counts = probes.count(&p.procs, a.alloc_window);
-                    let n = published[i].load(Ordering::Relaxed) - n0;
+                    let n = fed[i].samples.load(Ordering::Relaxed) - n0;
                     for (name, c) in counts {
                         perf_allocs.push((
                             p.spec.label.clone(),
@@ -961,7 +1068,7 @@ fn main() -> anyhow::Result<()> {
     let mut summary = report(&a, layout.as_deref(), &pipes, &windows);
     if !perf_allocs.is_empty() {
         println!(
-            "heap allocations per IMU message counted by perf (libc malloc/calloc/realloc/posix_memalign uprobes, {:.0} s per pipeline):",
+            "heap allocations per IMU sample counted by perf (libc malloc/calloc/realloc/posix_memalign uprobes, {:.0} s per pipeline):",
             a.alloc_window
         );
         let labels: Vec<&str> = pipes.iter().map(|p| p.spec.label.as_str()).collect();
@@ -1026,13 +1133,15 @@ fn report(
     );
     println!("medians of the windows:");
     println!(
-        "{:<14} {:>8} {:>7} {:>7} {:>7} {:>7} │ {:>7} {:>7} {:>7} │ {:>6} {:>6}",
+        "{:<14} {:>8} {:>7} {:>7} {:>7} {:>7} │ {:>7} {:>7} │ {:>7} {:>7} {:>7} │ {:>6} {:>6}",
         "pipeline",
         "recv %",
         "p50",
         "p90",
         "p99",
         "max",
+        "age p50",
+        "age p99",
         "CAN p50",
         "CAN p99",
         "CAN max",
@@ -1043,17 +1152,20 @@ fn report(
     for l in &labels {
         let q = |k: usize| med(l, &|w| w.nav_us[k]);
         let c = |k: usize| med(l, &|w| w.can_us[k]);
+        let g = |k: usize| med(l, &|w| w.age_us[k]);
         let recv = med(l, &|w| {
-            100.0 * w.received as f64 / w.published.max(1) as f64
+            100.0 * w.received as f64 / w.published_msgs.max(1) as f64
         });
         println!(
-            "{:<14} {:>8.2} {:>7.0} {:>7.0} {:>7.0} {:>7.0} │ {:>7.0} {:>7.0} {:>7.0} │ {:>6.1} {:>6.1}",
+            "{:<14} {:>8.2} {:>7.0} {:>7.0} {:>7.0} {:>7.0} │ {:>7.0} {:>7.0} │ {:>7.0} {:>7.0} {:>7.0} │ {:>6.1} {:>6.1}",
             l,
             recv,
             q(0),
             q(1),
             q(2),
             q(3),
+            g(0),
+            g(2),
             c(0),
             c(2),
             c(3),
@@ -1065,13 +1177,14 @@ fn report(
             serde_json::json!({
                 "received_pct": recv,
                 "nav_us": {"p50": q(0), "p90": q(1), "p99": q(2), "max": q(3)},
+                "oldest_sample_age_us": {"p50": g(0), "p90": g(1), "p99": g(2), "max": g(3)},
                 "can_us": {"p50": c(0), "p90": c(1), "p99": c(2), "max": c(3)},
                 "busy_pct": med(l, &|w| w.busy_pct),
                 "steal_pct": med(l, &|w| w.steal_pct),
             }),
         );
     }
-    println!("(latency µs: raw/imu publish → nav/selected at the bench; → candump line of the CAN frame carrying that solution)");
+    println!("(latency µs: raw IMU publish → nav/selected at the bench; age: of the solution's oldest IMU sample then (a batch's wait to fill added; = p50/p99 unbatched); → candump line of the CAN frame carrying that solution)");
     let names: Vec<String> = windows
         .first()
         .map(|w| w.procs.iter().map(|p| p.0.clone()).collect())
@@ -1090,10 +1203,10 @@ fn report(
     };
     for (k, title) in [
         (0, "CPU, % of one core"),
-        (1, "context switches per IMU message"),
+        (1, "context switches per IMU sample"),
         (
             2,
-            "heap allocations per IMU message (counted by the bench and the null stages)",
+            "heap allocations per IMU sample (counted by the bench and the null stages)",
         ),
     ] {
         println!("{title}:");
@@ -1132,9 +1245,10 @@ fn report(
         for l in labels.iter().filter(|l| **l != "null") {
             let r = |f: &dyn Fn(&Window) -> f64| med(l, f) / med("null", f);
             let (p50, p99) = (r(&|w| w.nav_us[0]), r(&|w| w.nav_us[2]));
+            let (a50, a99) = (r(&|w| w.age_us[0]), r(&|w| w.age_us[2]));
             let (c50, c99) = (r(&|w| w.can_us[0]), r(&|w| w.can_us[2]));
             print!(
-                "{l:<14} latency p50 {p50:.2} p99 {p99:.2} · CAN p50 {c50:.2} p99 {c99:.2} · CPU"
+                "{l:<14} latency p50 {p50:.2} p99 {p99:.2} · age p50 {a50:.2} p99 {a99:.2} · CAN p50 {c50:.2} p99 {c99:.2} · CPU"
             );
             let mut cpu = serde_json::Map::new();
             for n in &names {
@@ -1145,7 +1259,7 @@ fn report(
             println!();
             rj.insert(
                 l.to_string(),
-                serde_json::json!({"nav_p50": p50, "nav_p99": p99, "can_p50": c50, "can_p99": c99, "cpu": cpu}),
+                serde_json::json!({"nav_p50": p50, "nav_p99": p99, "age_p50": a50, "age_p99": a99, "can_p50": c50, "can_p99": c99, "cpu": cpu}),
             );
         }
         js.insert("ratios_to_null".into(), serde_json::Value::Object(rj));
@@ -1165,5 +1279,11 @@ mod tests {
         assert!(s.null && s.shm && !s.unix);
         assert!(!Spec::parse("real").unwrap().null);
         assert!(Spec::parse("fast").is_err());
+        let s = Spec::parse("real-unix-batch10").unwrap();
+        assert!(!s.null && s.unix && s.batch == 10);
+        assert_eq!(Spec::parse("null").unwrap().batch, 1);
+        for bad in ["null-batch1", "null-batch33", "null-batch", "null-batchx"] {
+            assert!(Spec::parse(bad).is_err(), "{bad}");
+        }
     }
 }

@@ -9,7 +9,7 @@
 //!
 //! | stage | real counterpart | subscribes | publishes / writes |
 //! |---|---|---|---|
-//! | `worker --id ID` | `ekf-worker run` | `raw/imu` `raw/gnss` `raw/baro` `raw/mag` | `nav/ID` per IMU sample (the IMU's rates and specific force as the solution's), `health/ID` 50 Hz, `alive/ID` |
+//! | `worker --id ID` | `ekf-worker run` | `raw/imu` `raw/imu_batch` `raw/gnss` `raw/baro` `raw/mag` | `nav/ID` per IMU sample or batch (the newest sample's rates and specific force as the solution's), `health/ID` 50 Hz, `alive/ID` |
 //! | `select --prefer ID` | `ekf-worker select` | `nav/*`, `health/*`, `alive/*` | `nav/selected` per `nav/ID` sample, `health/selector` 20 Hz, `alive/selector` |
 //! | `gateway` | `can-gateway --candump -` | `nav/selected` `raw/gnss` `raw/baro` | one CANaerospace frame (304, body roll rate) per `nav/selected` sample as a candump line on stdout, `health/can-gateway` 20 Hz |
 //! | `console --port TTY` | `rs232-console --nmea 10` | what `LiveUnit` subscribes to (`nav/selected`, `nav/*`, `health/*`, `alive/*`, `raw/*`) | six NMEA-sized lines every 100 ms on TTY, `health/rs232-console` 5 Hz |
@@ -36,8 +36,8 @@ use common::bus::{Bus, BusArgs, NodeCounters, Qos};
 use common::canaerospace::{ids, CanasId, Message, Value};
 use common::keys::RawTopic;
 use common::msg::{
-    name, BaroSample, GnssFix, HealthState, Heartbeat, ImuData, ImuSample, MagSample, NavFlags,
-    NavState, NodeRole, SelectedNav, SolutionStatus, VibrationMetrics,
+    name, BaroSample, GnssFix, HealthState, Heartbeat, ImuBatch, ImuData, ImuSample, MagSample,
+    NavFlags, NavState, NodeRole, SelectedNav, SolutionStatus, VibrationMetrics,
 };
 use uavnav_deploy::bench::{allocations, CountingAlloc};
 
@@ -162,11 +162,25 @@ async fn worker(bus: Bus, id: String, variant: String) -> anyhow::Result<Vec<Box
     );
     let counters = Arc::new(NodeCounters::default());
     let c = counters.clone();
+    let (o, i, v) = (out.clone(), idn.clone(), vn.clone());
     let (s, _) = bus
         .subscribe::<ImuSample, _>(&k.raw(RawTopic::Imu), move |r| {
             c.msgs_in.fetch_add(1, Ordering::Relaxed);
-            if out.put(&null_nav(&r.msg, &idn, &vn)).is_ok() {
+            if o.put(&null_nav(&r.msg, &i, &v)).is_ok() {
                 c.msgs_out.fetch_add(1, Ordering::Relaxed);
+            }
+        })
+        .await?;
+    keep.push(Box::new(s));
+    // A batch gives one solution, its newest sample's, as `ekf-worker run` does.
+    let c = counters.clone();
+    let (s, _) = bus
+        .subscribe::<ImuBatch, _>(&k.raw(RawTopic::ImuBatch), move |r| {
+            c.msgs_in.fetch_add(1, Ordering::Relaxed);
+            if let Some(last) = r.msg.last() {
+                if out.put(&null_nav(last, &idn, &vn)).is_ok() {
+                    c.msgs_out.fetch_add(1, Ordering::Relaxed);
+                }
             }
         })
         .await?;
@@ -356,6 +370,13 @@ async fn console(
     }
     keep_latest!(SelectedNav, k.nav_selected(), selected);
     keep_latest!(ImuSample, k.raw(RawTopic::Imu), imu);
+    let s2 = st.clone();
+    let (s, _) = bus
+        .subscribe::<ImuBatch, _>(&k.raw(RawTopic::ImuBatch), move |r| {
+            lock(&s2).imu = r.msg.last().copied();
+        })
+        .await?;
+    keep.push(Box::new(s));
     keep_latest!(MagSample, k.raw(RawTopic::Mag), mag);
     keep_latest!(BaroSample, k.raw(RawTopic::Baro), baro);
     keep_latest!(GnssFix, k.raw(RawTopic::Gnss), gnss);

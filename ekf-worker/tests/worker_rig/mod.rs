@@ -10,7 +10,9 @@ use std::time::{Duration, Instant};
 
 use common::bus::{Bus, BusArgs, Qos};
 use common::keys::RawTopic;
-use common::msg::{BaroSample, FixType, GnssFix, ImuData, ImuSample, MagSample, SelectedNav};
+use common::msg::{
+    BaroSample, FixType, GnssFix, ImuBatch, ImuData, ImuSample, MagSample, SelectedNav,
+};
 
 /// One `nav/selected` sample as received.
 #[derive(Debug, Clone)]
@@ -42,6 +44,12 @@ impl Rig {
     /// Hub session, `nav/selected` recorder, and a sensor feed (IMU at `imu_hz`, GNSS
     /// 5 Hz, baro 25 Hz, mag 50 Hz, a level aircraft at rest).
     pub fn new(vehicle: &str, imu_hz: f64) -> Rig {
+        Self::batched(vehicle, imu_hz, 1)
+    }
+
+    /// As [`Rig::new`], the IMU samples published `batch` at a time on `raw/imu_batch`
+    /// (`batch` 1: one by one on `raw/imu`).
+    pub fn batched(vehicle: &str, imu_hz: f64, batch: usize) -> Rig {
         let rt = tokio::runtime::Builder::new_multi_thread()
             .worker_threads(2)
             .enable_all()
@@ -70,7 +78,7 @@ impl Rig {
             )
             .unwrap();
         let stop = Arc::new(AtomicBool::new(false));
-        let feeder = Some(Self::feeder(&rt, &bus, imu_hz, stop.clone()));
+        let feeder = Some(Self::feeder(&rt, &bus, imu_hz, batch, stop.clone()));
         Rig {
             rt,
             bus,
@@ -89,11 +97,15 @@ impl Rig {
         rt: &tokio::runtime::Runtime,
         bus: &Bus,
         imu_hz: f64,
+        batch: usize,
         stop: Arc<AtomicBool>,
     ) -> JoinHandle<()> {
         let k = bus.keys().clone();
         let imu = rt
             .block_on(bus.publisher::<ImuSample>(&k.raw(RawTopic::Imu), Qos::SENSOR))
+            .unwrap();
+        let imu_batch = rt
+            .block_on(bus.publisher::<ImuBatch>(&k.raw(RawTopic::ImuBatch), Qos::SENSOR))
             .unwrap();
         let gnss = rt
             .block_on(bus.publisher::<GnssFix>(&k.raw(RawTopic::Gnss), Qos::SENSOR))
@@ -109,6 +121,7 @@ impl Rig {
             let period = Duration::from_secs_f64(1.0 / imu_hz);
             let mut next = t0;
             let mut k: u64 = 0;
+            let mut pending = ImuBatch::default();
             while !stop.load(Ordering::Relaxed) {
                 let now = Instant::now();
                 if next > now {
@@ -117,7 +130,7 @@ impl Rig {
                 next += period;
                 k += 1;
                 let t_us = t0.elapsed().as_micros() as u64;
-                let _ = imu.put(&ImuSample {
+                let sample = ImuSample {
                     t_us,
                     data: ImuData::Rate {
                         gyro_rad_s: [0.0, 0.0, 0.0],
@@ -125,7 +138,16 @@ impl Rig {
                     },
                     temp_c: Some(25.0),
                     clip: Default::default(),
-                });
+                };
+                if batch <= 1 {
+                    let _ = imu.put(&sample);
+                } else {
+                    let _ = pending.samples.push(sample);
+                    if pending.samples.len() >= batch {
+                        let _ = imu_batch.put(&pending);
+                        pending.samples.clear();
+                    }
+                }
                 let every = |hz: f64| k % ((imu_hz / hz).round().max(1.0) as u64) == 0;
                 if every(50.0) {
                     let _ = mag.put(&MagSample {

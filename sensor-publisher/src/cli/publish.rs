@@ -1,6 +1,7 @@
 //! `sensor-publisher --source SPEC …`: publish raw sensor streams on Zenoh.
 //!
-//! Keys (`uavnav/<vehicle>/…`): `raw/imu`, `raw/mag`, `raw/baro`, `raw/gnss`,
+//! Keys (`uavnav/<vehicle>/…`): `raw/imu` (or `raw/imu_batch` with `--imu-batch N`),
+//! `raw/mag`, `raw/baro`, `raw/gnss`,
 //! `raw/vibration` (wire envelopes, QoS real-time / express / drop), `sim/truth` (JSON
 //! ground truth of simulator and replay runs), `status/<node>` (JSON link and stream
 //! statistics, 1 Hz), `health/<node>` (heartbeat), `alive/<node>` (liveliness).
@@ -16,10 +17,13 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
-use common::bus::{reply_error, reply_json, Bus, BusArgs, NodeCounters, Qos};
+use common::bus::{
+    reply_error, reply_json, Bus, BusArgs, BusError, NodeCounters, Qos, TypedPublisher,
+};
 use common::keys::RawTopic;
 use common::msg::{
-    BaroSample, GnssFix, HealthState, ImuSample, MagSample, NodeRole, VibrationMetrics,
+    BaroSample, GnssFix, HealthState, ImuBatch, ImuSample, MagSample, NodeRole, VibrationMetrics,
+    IMU_BATCH_MAX,
 };
 use sensor_publisher::calib::file::{CalibrationFile, Corrector};
 use sensor_publisher::sources::{self, Event, Next, Pacer, SimOptions, SourceSpec};
@@ -68,8 +72,74 @@ pub struct Args {
     /// sample before publishing; replaceable at run time via `cmd/<NODE>/calibration`.
     #[arg(long, value_name = "FILE")]
     calibration: Option<PathBuf>,
+    /// Publish the IMU N samples at a time on `raw/imu_batch` instead of one by one on
+    /// `raw/imu` (2–32; 1: unbatched). Fewer messages and wake-ups downstream; the oldest
+    /// sample of a batch waits N − 1 sample periods. A batch is sent early when another
+    /// sensor's sample is due (so the streams stay in time order) or the source idles.
+    #[arg(long, value_name = "N", default_value_t = 1,
+          value_parser = clap::value_parser!(u8).range(1..=IMU_BATCH_MAX as i64))]
+    imu_batch: u8,
     #[command(flatten)]
     bus: BusArgs,
+}
+
+/// Where IMU samples go: one message each on `raw/imu`, or gathered into `raw/imu_batch`.
+enum ImuOut {
+    Single(TypedPublisher<ImuSample>),
+    Batch {
+        publisher: TypedPublisher<ImuBatch>,
+        n: usize,
+        pending: Box<ImuBatch>,
+    },
+}
+
+impl ImuOut {
+    /// Publish `s`, or keep it for the batch. Returns the samples published (a batch's
+    /// worth when it filled).
+    fn put(&mut self, s: &ImuSample) -> Result<u64, BusError> {
+        match self {
+            Self::Single(p) => p.put(s).map(|_| 1),
+            Self::Batch {
+                publisher,
+                n,
+                pending,
+            } => {
+                let mut sent = 0;
+                // Time must increase within a batch: an older or repeated sample (a
+                // replay's glitch) starts a new batch rather than making this one invalid.
+                if pending.last().is_some_and(|l| s.t_us <= l.t_us) {
+                    sent += send_batch(publisher, pending)?;
+                }
+                // Cannot fail: a batch goes out as soon as it holds n ≤ capacity samples.
+                let _ = pending.samples.push(*s);
+                if pending.samples.len() >= *n {
+                    sent += send_batch(publisher, pending)?;
+                }
+                Ok(sent)
+            }
+        }
+    }
+
+    /// Publish the samples kept so far (none: nothing sent). Returns how many.
+    fn flush(&mut self) -> Result<u64, BusError> {
+        match self {
+            Self::Single(_) => Ok(0),
+            Self::Batch {
+                publisher, pending, ..
+            } => send_batch(publisher, pending),
+        }
+    }
+}
+
+/// Publish `pending` (if not empty) and empty it; the samples sent.
+fn send_batch(p: &TypedPublisher<ImuBatch>, pending: &mut ImuBatch) -> Result<u64, BusError> {
+    if pending.samples.is_empty() {
+        return Ok(0);
+    }
+    let k = pending.samples.len() as u64;
+    let r = p.put(pending);
+    pending.samples.clear();
+    r.map(|_| k)
 }
 
 #[derive(Debug, Default, Clone, Copy, Serialize)]
@@ -273,7 +343,15 @@ pub fn main(a: Args) -> anyhow::Result<()> {
     rt.block_on(async move {
         let bus = Bus::open(&a.bus).await.context("cannot open the Zenoh session")?;
         let k = bus.keys().clone();
-        let imu = bus.publisher::<ImuSample>(&k.raw(RawTopic::Imu), Qos::SENSOR).await?;
+        let mut imu = if a.imu_batch > 1 {
+            ImuOut::Batch {
+                publisher: bus.publisher::<ImuBatch>(&k.raw(RawTopic::ImuBatch), Qos::SENSOR).await?,
+                n: usize::from(a.imu_batch),
+                pending: Box::default(),
+            }
+        } else {
+            ImuOut::Single(bus.publisher::<ImuSample>(&k.raw(RawTopic::Imu), Qos::SENSOR).await?)
+        };
         let mag = bus.publisher::<MagSample>(&k.raw(RawTopic::Mag), Qos::SENSOR).await?;
         let baro = bus.publisher::<BaroSample>(&k.raw(RawTopic::Baro), Qos::SENSOR).await?;
         let gnss = bus.publisher::<GnssFix>(&k.raw(RawTopic::Gnss), Qos::SENSOR).await?;
@@ -340,6 +418,23 @@ pub fn main(a: Args) -> anyhow::Result<()> {
                         None
                     }
                 };
+                // A batch never waits for an idle or ended source, and goes out before any
+                // other sensor's sample (the streams stay in time order for the workers).
+                let other_sensor = ev.as_ref().is_some_and(|t| {
+                    matches!(
+                        t.ev,
+                        Event::Mag(_) | Event::Baro(_) | Event::Gnss(_) | Event::Vibration(_)
+                    )
+                });
+                if ev.is_none() || other_sensor {
+                    match imu.flush() {
+                        Ok(k) => n.imu += k,
+                        Err(e) => {
+                            n.errors += 1;
+                            tracing::debug!("publish failed: {e}");
+                        }
+                    }
+                }
                 if let Some(t) = ev {
                     if !live {
                         pacer.wait(t.t_us);
@@ -357,7 +452,7 @@ pub fn main(a: Args) -> anyhow::Result<()> {
                             }
                             None => imu.put(s),
                         }
-                        .map(|_| n.imu += 1),
+                        .map(|k| n.imu += k),
                         Event::Mag(s) => match &cal {
                             Some(c) => {
                                 corrected.mag += 1;
