@@ -76,6 +76,16 @@ pub enum RawTopic {
 }
 
 impl RawTopic {
+    /// Every raw stream.
+    pub const ALL: [RawTopic; 6] = [
+        Self::Imu,
+        Self::ImuBatch,
+        Self::Mag,
+        Self::Baro,
+        Self::Gnss,
+        Self::Vibration,
+    ];
+
     /// Last key segment.
     pub fn as_str(self) -> &'static str {
         match self {

@@ -23,7 +23,7 @@ pub fn name(s: &str) -> Option<Name> {
 
 /// Error returned by [`Validate::validate`]: the name of the first offending field.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
-#[error("field `{field}` is not finite or out of its physical range")]
+#[error("field `{field}` is not finite, out of its physical range or out of order")]
 pub struct InvalidField {
     /// Name of the offending field.
     pub field: &'static str,
@@ -208,13 +208,17 @@ impl ImuBatch {
 impl Validate for ImuBatch {
     fn validate(&self) -> Result<(), InvalidField> {
         if self.samples.is_empty() {
-            return Err(InvalidField { field: "samples" });
+            return Err(InvalidField {
+                field: "samples (empty)",
+            });
         }
         let mut prev: Option<u64> = None;
         for s in &self.samples {
             s.validate()?;
             if prev.is_some_and(|p| s.t_us <= p) {
-                return Err(InvalidField { field: "t_us" });
+                return Err(InvalidField {
+                    field: "samples[].t_us (not increasing)",
+                });
             }
             prev = Some(s.t_us);
         }
@@ -873,6 +877,32 @@ pub struct VibrationMetrics {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn imu_batch_validate_wants_samples_in_time_order_and_valid() {
+        let s = |t_us, g: f64| ImuSample {
+            t_us,
+            data: ImuData::Rate {
+                gyro_rad_s: [g, 0.0, 0.0],
+                accel_mps2: [0.0, 0.0, -9.81],
+            },
+            temp_c: None,
+            clip: ClipFlags::default(),
+        };
+        let mut b = ImuBatch::default();
+        assert_eq!(b.validate().unwrap_err().field, "samples (empty)");
+        b.samples.extend([s(10, 0.0), s(20, 0.0)]);
+        assert!(b.validate().is_ok());
+        assert_eq!(b.last().map(|x| x.t_us), Some(20));
+        b.samples.push(s(20, 0.0)).unwrap();
+        assert_eq!(
+            b.validate().unwrap_err().field,
+            "samples[].t_us (not increasing)"
+        );
+        b.samples.pop();
+        b.samples.push(s(30, f64::NAN)).unwrap();
+        assert_eq!(b.validate().unwrap_err().field, "gyro_rad_s");
+    }
 
     #[test]
     fn imu_validate_rejects_nan_and_absurd() {

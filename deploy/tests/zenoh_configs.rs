@@ -172,8 +172,8 @@ fn radio_lists_agree() {
     // covered (for the default node names of the shipped units and launch files).
     let k = common::keys::Keys::new("ul-01").unwrap();
     let mut keys = vec![k.nav_selected(), k.sim_truth()];
-    for t in ["imu", "mag", "baro", "gnss", "vibration"] {
-        keys.push(format!("uavnav/ul-01/raw/{t}"));
+    for t in common::keys::RawTopic::ALL {
+        keys.push(k.raw(t));
     }
     for id in ["thesis", "eskf", "px4"] {
         keys.push(k.nav(id));
@@ -433,6 +433,7 @@ fn nav_selected_goes_first_on_the_radio() {
     assert_eq!(last_for("uavnav/ul-01/health/eskf"), "data_low");
     for k in [
         "uavnav/ul-01/raw/imu",
+        "uavnav/ul-01/raw/imu_batch",
         "uavnav/ul-01/nav/eskf",
         "uavnav/ul-01/sim/truth",
     ] {

@@ -132,12 +132,12 @@ fn imu_batches_keep_every_sample_in_time_order() {
             }),
         )
         .unwrap();
-    // Other sensors' sample times: a batch must not straddle any of them.
-    let others = Arc::new(Mutex::new(Vec::<u64>::new()));
+    // GNSS fixes: each may end a batch early.
+    let fixes = Arc::new(Mutex::new(Vec::<u64>::new()));
     let mut subs = Vec::new();
     macro_rules! times {
         ($t:ty, $topic:expr) => {{
-            let o = others.clone();
+            let o = fixes.clone();
             subs.push(
                 rt.block_on(bus.subscribe::<$t, _>(&k.raw($topic), move |r| {
                     o.lock().unwrap().push(r.msg.t_us);
@@ -148,8 +148,6 @@ fn imu_batches_keep_every_sample_in_time_order() {
         }};
     }
     times!(GnssFix, RawTopic::Gnss);
-    times!(common::msg::MagSample, RawTopic::Mag);
-    times!(common::msg::BaroSample, RawTopic::Baro);
     let out = Command::new(env!("CARGO_BIN_EXE_sensor-publisher"))
         .args([
             "--source",
@@ -173,32 +171,24 @@ fn imu_batches_keep_every_sample_in_time_order() {
     std::thread::sleep(Duration::from_millis(300));
     let b = batches.lock().unwrap().clone();
     let all: Vec<u64> = b.iter().flatten().copied().collect();
-    let others = others.lock().unwrap().clone();
+    let fixes = fixes.lock().unwrap().clone();
     eprintln!(
-        "{} samples in {} batches, {} other samples",
+        "{} samples in {} batches, {} fixes",
         all.len(),
         b.len(),
-        others.len()
+        fixes.len()
     );
     assert_eq!(single.load(Ordering::Relaxed), 0, "samples also on raw/imu");
     assert_eq!(rej.rejected(), 0);
     assert!(all.len() >= 2000, "{} samples", all.len());
     assert!(all.windows(2).all(|w| w[1] > w[0]), "time not increasing");
     assert!(b.iter().all(|x| (1..=8).contains(&x.len())));
-    // A batch is full, or ended by another sensor's sample before the next IMU sample
-    // (mag at 100 Hz: 8 + 2 samples per 10 ms here), or is the source's last.
-    for w in b.windows(2) {
-        let (last, next) = (w[0][w[0].len() - 1], w[1][0]);
-        assert!(
-            w[0].len() == 8 || others.iter().any(|t| last <= *t && *t < next),
-            "a batch of {} ended at {last} µs for no reason",
-            w[0].len()
-        );
-    }
-    for t in &others {
-        assert!(
-            !b.iter().any(|x| x[0] < *t && *t < x[x.len() - 1]),
-            "a batch straddles another sensor's sample at {t} µs"
-        );
-    }
+    // A batch is full, or sent early because a GNSS fix was due (or is the source's
+    // last): at most one short batch per fix.
+    let short = b[..b.len() - 1].iter().filter(|x| x.len() < 8).count();
+    assert!(
+        short <= fixes.len(),
+        "{short} short batches, {} fixes",
+        fixes.len()
+    );
 }

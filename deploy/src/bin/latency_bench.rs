@@ -22,8 +22,7 @@
 //! `common::bus::init_process`'s single thread), `-shm` (every sample through Zenoh shared
 //! memory, `--shm`; a build with `--features uavnav-deploy/shm`), `-batchN` (the IMU
 //! published N samples at a time on `raw/imu_batch`, as `sensor-publisher --imu-batch N`
-//! does: a batch goes out when full or before another sensor's sample; one solution per
-//! batch). Every pipeline runs from the start (on its
+//! does: a batch goes out when full or before a GNSS fix; one solution per batch). Every pipeline runs from the start (on its
 //! own vehicle name and hub session, so they never see each other) but only one is fed at a
 //! time: the measurement is `--windows` windows per pipeline, round robin, each after a
 //! `--settle` pause, so every pipeline sees the same machine load over the run.
@@ -612,6 +611,7 @@ fn feeder(
     // The batch being filled and the pipeline it is for.
     let mut pending = ImuBatch::default();
     let mut pending_for = usize::MAX;
+    let mut last_imu_us = 0u64;
     while !stop.load(Ordering::Relaxed) {
         let now = Instant::now();
         if next > now {
@@ -633,8 +633,8 @@ fn feeder(
             continue;
         };
         let t_us = t0.elapsed().as_micros() as u64;
-        // A batch goes out before another sensor's sample, as sensor-publisher's does.
-        if every(n, 5.0) || every(n, 25.0) || every(n, 50.0) {
+        // A batch goes out before a GNSS fix, as sensor-publisher's does.
+        if every(n, 5.0) {
             flush_batch(p, rec, &fed[i], &mut pending);
         }
         if every(n, 5.0) {
@@ -670,7 +670,10 @@ fn feeder(
                 field_ut: [20.0, 0.5, 44.0],
             });
         }
-        let t_us = t0.elapsed().as_micros() as u64;
+        // Strictly increasing, also when the feeder catches up after a stall (a batched
+        // sample is only stored, so several can fall in one microsecond).
+        let t_us = (t0.elapsed().as_micros() as u64).max(last_imu_us + 1);
+        last_imu_us = t_us;
         // Roll rate: a zero-mean sawtooth of ±0.05 rad/s over 5000 samples, so that
         // successive solutions (and the CAN frames carrying them) differ.
         let roll = ROLL_STEP_RAD_S * ((n % 5000) as f64 - 2499.5);

@@ -74,8 +74,9 @@ pub struct Args {
     calibration: Option<PathBuf>,
     /// Publish the IMU N samples at a time on `raw/imu_batch` instead of one by one on
     /// `raw/imu` (2–32; 1: unbatched). Fewer messages and wake-ups downstream; the oldest
-    /// sample of a batch waits N − 1 sample periods. A batch is sent early when another
-    /// sensor's sample is due (so the streams stay in time order) or the source idles.
+    /// sample of a batch waits N − 1 sample periods. A batch is sent early before a GNSS
+    /// fix (so the estimators have the IMU up to the fix's time when it arrives) and when
+    /// the source idles or ends.
     #[arg(long, value_name = "N", default_value_t = 1,
           value_parser = clap::value_parser!(u8).range(1..=IMU_BATCH_MAX as i64))]
     imu_batch: u8,
@@ -418,15 +419,13 @@ pub fn main(a: Args) -> anyhow::Result<()> {
                         None
                     }
                 };
-                // A batch never waits for an idle or ended source, and goes out before any
-                // other sensor's sample (the streams stay in time order for the workers).
-                let other_sensor = ev.as_ref().is_some_and(|t| {
-                    matches!(
-                        t.ev,
-                        Event::Mag(_) | Event::Baro(_) | Event::Gnss(_) | Event::Vibration(_)
-                    )
-                });
-                if ev.is_none() || other_sensor {
+                // A batch never waits for an idle or ended source, and goes out before a
+                // GNSS fix: the workers then have the IMU up to the fix's time when it
+                // arrives. Magnetometer and barometer samples may lead the batch by < N
+                // IMU periods: the estimators fuse them on a delayed horizon at their own
+                // time (`eskf`, `px4`) or at the newest IMU time (`thesis`).
+                let fix_due = ev.as_ref().is_some_and(|t| matches!(t.ev, Event::Gnss(_)));
+                if ev.is_none() || fix_due {
                     match imu.flush() {
                         Ok(k) => n.imu += k,
                         Err(e) => {
