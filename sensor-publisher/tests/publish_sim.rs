@@ -148,6 +148,35 @@ fn imu_batches_keep_every_sample_in_time_order() {
         }};
     }
     times!(GnssFix, RawTopic::Gnss);
+    // An outside reader too: Python's eclipse-zenoh and the published schema file alone
+    // (`examples/python/decode_nav.py`), no uavnav code.
+    let py_ok = Command::new("python3")
+        .args(["-c", "import zenoh"])
+        .stderr(Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success());
+    assert!(
+        py_ok || std::env::var_os("UAVNAV_REQUIRE_PY").is_none(),
+        "python3 with eclipse-zenoh not importable but UAVNAV_REQUIRE_PY is set"
+    );
+    let py = py_ok.then(|| {
+        let script = concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../examples/python/decode_nav.py"
+        );
+        Command::new("python3")
+            .args([script, "--mode", "peer", "--connect", &hub])
+            .args(["--key", "uavnav/pubbatch/raw/imu_batch", "--count", "3"])
+            .args(["--timeout", "30"])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap()
+    });
+    if py.is_none() {
+        eprintln!("SKIPPED the Python reader: python3 with eclipse-zenoh not available");
+    }
+    std::thread::sleep(Duration::from_millis(1000));
     let out = Command::new(env!("CARGO_BIN_EXE_sensor-publisher"))
         .args([
             "--source",
@@ -158,7 +187,7 @@ fn imu_batches_keep_every_sample_in_time_order() {
             "1000",
         ])
         .args(["--fast", "--imu-batch", "8", "--no-truth"])
-        .args(["--start-delay-ms", "1500", "--vehicle", "pubbatch"])
+        .args(["--start-delay-ms", "2500", "--vehicle", "pubbatch"])
         .args(["--connect", &hub])
         .stdin(Stdio::null())
         .output()
@@ -191,4 +220,34 @@ fn imu_batches_keep_every_sample_in_time_order() {
         "{short} short batches, {} fixes",
         fixes.len()
     );
+    if let Some(py) = py {
+        let o = py.wait_with_output().unwrap();
+        let (out, err) = (
+            String::from_utf8_lossy(&o.stdout),
+            String::from_utf8_lossy(&o.stderr),
+        );
+        assert!(o.status.success(), "decode_nav.py failed:\n{out}\n{err}");
+        let lines: Vec<serde_json::Value> = out
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect();
+        assert_eq!(lines.len(), 3, "{out}");
+        for l in &lines {
+            assert_eq!(l["type"], "ImuBatch", "{l}");
+            assert_eq!(
+                l["encoding"],
+                "application/x-uavnav-postcard;kind=ImuBatch;v=1"
+            );
+            // The batch Python decoded is one the Rust subscriber saw, sample for sample.
+            let t: Vec<u64> = l["msg"]["samples"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|s| s["t_us"].as_u64().unwrap())
+                .collect();
+            assert!(b.contains(&t), "{t:?} not among the batches received");
+            let f = &l["msg"]["samples"][0]["data"]["Rate"]["accel_mps2"];
+            assert!(f[2].as_f64().unwrap() < -9.0, "{l}");
+        }
+    }
 }
