@@ -92,6 +92,11 @@ use crate::estimator::{Estimator, GnssReport, InputError, ParamError, ParamValue
 
 /// EKF2 clock at the first IMU sample, µs.
 const CLOCK_START_US: u64 = 10_000_000;
+/// EKF2's prediction period (`EKF2_PREDICT_US`, 10 ms): IMU increments longer than this
+/// are fed in parts.
+const EKF2_PREDICT_S: f64 = 0.010;
+/// Most parts one IMU increment is fed in (0.5 s, the IMU gap that re-initialises).
+const MAX_IMU_PARTS: usize = 50;
 /// A jump back of the IMU clock larger than this is a restarted sensor clock, µs.
 const CLOCK_RESTART_US: u64 = 1_000_000;
 /// Window of the "in the last second" flags, µs.
@@ -112,8 +117,10 @@ unsafe impl Send for Handle {}
 
 /// Parameters of the `px4` variant. Field names are the parameter names of
 /// [`Estimator::set_param`]; each maps to the EKF2 parameter named in its doc. Defaults
-/// are those of the EKF2 library (`EKF/common.h`) except three: `gnss_delay_s` is 0
-/// (our GNSS time stamps are times of validity), and GNSS height is fused and is the
+/// are those of the EKF2 library (`EKF/common.h`) except four: `gnss_delay_s` is 0
+/// (our GNSS time stamps are times of validity), `gnss_health_time_s` is 2 s, not 10 s
+/// (the fixes must still pass every quality check for that long; position is then valid
+/// within 5 s of the first usable fix, as for the other variants), and GNSS height is fused and is the
 /// height reference (`EKF2_GPS_CTRL` = 7, `EKF2_HGT_REF` = GNSS, the defaults of PX4's
 /// `ekf2` module parameters; the library's own are horizontal position and velocity only,
 /// with the barometer as reference, which leaves EKF2's altitude in the barometer's
@@ -148,6 +155,9 @@ pub struct Px4Params {
     pub gnss_max_vacc: f64,
     /// Maximum speed accuracy, m/s (`EKF2_REQ_SACC`).
     pub gnss_max_sacc: f64,
+    /// How long the fixes must pass the quality checks before EKF2 starts to use them, s
+    /// (`EKF2_REQ_GPS_H`; PX4's default 10 s).
+    pub gnss_health_time_s: f64,
     /// GNSS antenna position in body FRD, x, m (`EKF2_GPS_POS_X`).
     pub antenna_x: f64,
     /// GNSS antenna position, y, m (`EKF2_GPS_POS_Y`).
@@ -211,6 +221,7 @@ impl Default for Px4Params {
             gnss_max_hacc: 5.0,
             gnss_max_vacc: 8.0,
             gnss_max_sacc: 1.0,
+            gnss_health_time_s: 2.0,
             antenna_x: 0.0,
             antenna_y: 0.0,
             antenna_z: 0.0,
@@ -288,6 +299,7 @@ px4_param_table! {
     gnss_max_hacc: 2.0, 100.0;
     gnss_max_vacc: 2.0, 100.0;
     gnss_max_sacc: 0.5, 10.0;
+    gnss_health_time_s: 0.1, 100.0;
     antenna_x: -10.0, 10.0;
     antenna_y: -10.0, 10.0;
     antenna_z: -10.0, 10.0;
@@ -419,6 +431,8 @@ pub struct Px4Ekf {
     /// EKF2's last GNSS position/velocity fusion times seen (µs, EKF2 clock): a new one
     /// means a fix was fused.
     gnss_fuse_seen: (u64, u64),
+    /// Sensor time of the first valid 3D fix fed, µs (for `first_use_after_s`).
+    first_3d_fix_t: Option<u64>,
 }
 
 impl core::fmt::Debug for Px4Ekf {
@@ -515,6 +529,7 @@ impl Px4Ekf {
             counters: Px4Counters::default(),
             gnss: GnssReport::default(),
             gnss_fuse_seen: (0, 0),
+            first_3d_fix_t: None,
         }
     }
 
@@ -540,6 +555,13 @@ impl Px4Ekf {
         let (p0, v0) = self.gnss_fuse_seen;
         if (t.0 > p0 && t.0 > 0) || (t.1 > v0 && t.1 > 0) {
             self.gnss.used = self.gnss.used.saturating_add(1);
+            if self.gnss.first_use_after_s.is_none() {
+                // EKF2's fusion time back on the sensor clock (the inverse of `ekf_time`).
+                let fused = (t.0.max(t.1) + self.base_us).saturating_sub(CLOCK_START_US);
+                if let Some(t0) = self.first_3d_fix_t {
+                    self.gnss.first_use_after_s = Some(fused.saturating_sub(t0) as f64 * 1e-6);
+                }
+            }
         }
         self.gnss_fuse_seen = t;
     }
@@ -633,6 +655,7 @@ impl Px4Ekf {
             m.set_no_aid_timeout_us((p.dead_reckon_timeout_s * 1e6).round() as i32);
         }
         ekf.set_is_fixed_wing(p.fixed_wing);
+        ekf.set_min_required_gps_health_time((p.gnss_health_time_s * 1e6).round() as u32);
         ekf.update_parameters();
     }
 
@@ -1015,11 +1038,29 @@ impl Estimator for Px4Ekf {
             imu.clip.0 & ClipFlags::ACCEL_Y != 0,
             imu.clip.0 & ClipFlags::ACCEL_Z != 0,
         ];
-        let sample = PxImu::with_clipping(t_ekf, f3(dth), f3(dv), dt as f32, dt as f32, clip);
+        // EKF2 clamps an IMU interval to twice its 10 ms prediction period
+        // (`EstimatorInterface::setIMUData`): a telemetry-rate IMU's 100 ms increment would
+        // be integrated as 20 ms. Longer increments go in as equal parts of at most 10 ms
+        // (constant rate and specific force over the interval, which is what the
+        // trapezoid above assumed between two samples), at their own times.
+        let parts = ((dt / EKF2_PREDICT_S).ceil() as usize).clamp(1, MAX_IMU_PARTS);
+        let k = parts as f64;
+        let (dth_k, dv_k, dt_k) = (dth.map(|x| x / k), dv.map(|x| x / k), dt / k);
         if let Some(h) = self.ekf.as_mut() {
-            h.0.set_imu_data(&sample);
-            if h.0.update() {
-                self.counters.updates += 1;
+            for i in 1..=parts {
+                let back_us = ((parts - i) as f64 * dt_k * 1e6).round() as u64;
+                let sample = PxImu::with_clipping(
+                    t_ekf.saturating_sub(back_us),
+                    f3(dth_k),
+                    f3(dv_k),
+                    dt_k as f32,
+                    dt_k as f32,
+                    clip,
+                );
+                h.0.set_imu_data(&sample);
+                if h.0.update() {
+                    self.counters.updates += 1;
+                }
             }
         }
         if !self.state_finite() {
@@ -1038,6 +1079,9 @@ impl Estimator for Px4Ekf {
             self.gnss.refused.invalid = self.gnss.refused.invalid.saturating_add(1);
             self.counters.gnss_rejected += 1;
             return self.reject(InputError::Invalid(e.field));
+        }
+        if fix.fix.is_3d() && self.first_3d_fix_t.is_none() {
+            self.first_3d_fix_t = Some(fix.t_us);
         }
         let t = match self.aiding_time(fix.t_us, self.last_gnss_t) {
             Ok(Some(t)) => t,
@@ -1295,7 +1339,7 @@ mod tests {
             f.set_param("nope", ParamValue::F64(1.0)),
             Err(ParamError::Unknown(..))
         ));
-        assert_eq!(f.params().len(), 34);
+        assert_eq!(f.params().len(), 35);
     }
 
     #[test]

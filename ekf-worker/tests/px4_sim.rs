@@ -11,7 +11,7 @@
 
 mod eskf_support;
 
-use common::msg::{GnssFix, ImuData, NavFlags, NavState, SolutionStatus, Validate};
+use common::msg::{GnssFix, ImuData, ImuSample, NavFlags, NavState, SolutionStatus, Validate};
 use ekf_worker::estimator::{Estimator, InputError, ParamValue};
 use ekf_worker::px4::{Px4Counters, Px4Ekf};
 use eskf_support::sim::{wrap_deg, Cal};
@@ -90,6 +90,17 @@ fn run_with(
     window: (f64, f64),
     fix_map: impl Fn(&mut GnssFix),
 ) -> (Stats, Px4Counters) {
+    run_mapped(cfg, from_s, window, fix_map, |x| Some(*x))
+}
+
+/// [`run_with`], every IMU sample passed through `imu_map` (`None`: not fed).
+fn run_mapped(
+    cfg: ScenarioConfig,
+    from_s: f64,
+    window: (f64, f64),
+    fix_map: impl Fn(&mut GnssFix),
+    mut imu_map: impl FnMut(&ImuSample) -> Option<ImuSample>,
+) -> (Stats, Px4Counters) {
     let s = sim::Simulation::new(cfg).unwrap();
     let cal = Cal::of(&s);
     let mut f = filter_for(&cal);
@@ -97,7 +108,11 @@ fn run_with(
     for mut ev in s {
         cal.apply(&mut ev);
         match &ev {
-            SimEvent::Imu(x) => f.feed_imu(x).unwrap(),
+            SimEvent::Imu(x) => {
+                if let Some(x) = imu_map(x) {
+                    f.feed_imu(&x).unwrap()
+                }
+            }
             SimEvent::Mag(x) => f.feed_mag(x).unwrap(),
             SimEvent::Baro(x) => f.feed_baro(x).unwrap(),
             SimEvent::Gnss { fix, .. } => {
@@ -358,4 +373,60 @@ fn px4_rejects_and_counts_bad_input() {
     assert!(s.flags.has(NavFlags::REINITIALISED));
     assert!(s.status < SolutionStatus::Degraded);
     assert!(s.validate().is_ok());
+}
+
+#[test]
+fn px4_fuses_gnss_within_5_s_and_runs_on_a_10_hz_imu() {
+    // An autopilot's telemetry-rate IMU (10 Hz rates): EKF2 clamps an IMU interval to
+    // twice its 10 ms prediction period, so the variant feeds each 100 ms increment in
+    // ten parts; before that it never fused a fix. And EKF2's own 10 s GPS health time
+    // is 2 s here: position within 5 s of the first usable fix, as for the other variants.
+    // The thesis unit's 200 Hz rates integrated to 100 ms increments, as an autopilot's
+    // integrated IMU stream sends them.
+    let mut acc: Option<(u64, f64, [f64; 3], [f64; 3])> = None;
+    let mut last_t: Option<u64> = None;
+    let to_10_hz = |x: &ImuSample| -> Option<ImuSample> {
+        let (w, a) = x.rate_and_force();
+        let dt = last_t.map_or(0.005, |l| (x.t_us - l) as f64 * 1e-6);
+        last_t = Some(x.t_us);
+        let (t0, sdt, th, v) = acc.get_or_insert((x.t_us, 0.0, [0.0; 3], [0.0; 3]));
+        *sdt += dt;
+        for i in 0..3 {
+            th[i] += w[i] * dt;
+            v[i] += a[i] * dt;
+        }
+        if x.t_us - *t0 < 95_000 {
+            return None;
+        }
+        let out = ImuSample {
+            t_us: x.t_us,
+            data: ImuData::Delta {
+                dt_s: *sdt,
+                dtheta_rad: *th,
+                dvel_mps: *v,
+            },
+            temp_c: x.temp_c,
+            clip: x.clip,
+        };
+        acc = None;
+        Some(out)
+    };
+    let (st, c) = run_mapped(circuit(1, 120.0), 40.0, (0.0, 0.0), |_| {}, to_10_hz);
+    eprintln!("px4 circuit seed 1, IMU 10 Hz: {} ({c:?})", st.report());
+    let r = &st.gnss;
+    assert!(r.used > 300, "{r:?}");
+    assert!(
+        r.first_use_after_s.is_some_and(|t| t <= 5.0),
+        "first fix fused {:?} s after the first usable one",
+        r.first_use_after_s
+    );
+    assert_valid_within_60_s(&st);
+    assert!(st.n > 500, "{}", st.report());
+    // Measured: roll/pitch 0.4/0.6°, 1.2 m.
+    assert!(
+        st.rms(st.roll2) < 2.0 && st.rms(st.pitch2) < 2.0,
+        "{}",
+        st.report()
+    );
+    assert!(st.rms(st.pos_h2) < 5.0, "{}", st.report());
 }
