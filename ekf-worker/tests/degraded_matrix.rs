@@ -396,6 +396,29 @@ fn point_sampled_telemetry_imu_at_10_hz() {
     assert!(h <= 2.0, "horizontal {h} m");
 }
 
+/// The held-out fixed-wing's inputs on consumer MEMS: autopilot telemetry point-sampled
+/// at 10 Hz, no magnetometer, no accuracies, no vertical velocity (120 s). It read 29.5 m,
+/// roll/pitch 6.6/5.8°, heading 13.9° and 55 % of the yaw epochs inside 3σ — because the
+/// simulator's consumer grade replaced the autopilot's 5 Hz filter by the parts' 98/218 Hz,
+/// so the 100 Hz motor vibration aliased onto the 10 Hz rows as a slow false acceleration
+/// that the accelerometer bias chased. With the filter kept: 0.78 m, 2.17/1.20° (the raw
+/// 0.5 m/s² y bias tilts the start by 2.9° until the turns make it observable), 0.78°.
+#[test]
+fn consumer_fixed_wing_telemetry_at_10_hz_without_magnetometer() {
+    use sensor_publisher::sim::{ScenarioKind, SensorGrade};
+    let rec = degraded_support::simulated(
+        "fixed-wing consumer",
+        ScenarioKind::FixedWing,
+        SensorGrade::Consumer,
+        7,
+        120.0,
+    );
+    let c = run_transformed(&rec, "eskf", "strip=acc,vd;drop=mag;imu_sampled_hz=10", 2.5);
+    let (h, hdg) = (c.h_rms_m.unwrap(), c.heading_rms_deg.unwrap());
+    assert!(h <= 5.0, "horizontal {h} m");
+    assert!(hdg <= 5.0, "heading {hdg}° RMS");
+}
+
 /// Run `variant` on `rec` under `transform`, print its row, and assert roll and pitch
 /// RMS ≤ `att_deg` and ≥ 90 % of every valid quantity inside 3σ.
 fn run_transformed(rec: &Recording, variant: &str, transform: &str, att_deg: f64) -> Cell {

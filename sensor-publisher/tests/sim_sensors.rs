@@ -387,3 +387,19 @@ fn bad_configurations_are_refused_with_the_field_named() {
     c.sensors.accel.scale = [0.0, 1.0, 1.0];
     assert!(Simulation::new(c).is_err());
 }
+
+#[test]
+fn a_sensor_grade_keeps_the_autopilots_filter() {
+    // The fixed-wing's IMU stream is an autopilot's 10 Hz telemetry of 5 Hz-filtered
+    // sensors; switching the parts to consumer MEMS (98/218 Hz) must not remove that
+    // filter (the 100 Hz motor vibration would then alias to a slow false acceleration).
+    use sim::{ScenarioConfig, ScenarioKind, SensorGrade};
+    let fw =
+        ScenarioConfig::new(ScenarioKind::FixedWing, 1).with_sensor_grade(SensorGrade::Consumer);
+    assert_eq!(fw.sensors.gyro.bandwidth_hz, 5.0);
+    assert_eq!(fw.sensors.accel.bandwidth_hz, 5.0);
+    // Elsewhere the part's own bandwidth.
+    let car = ScenarioConfig::new(ScenarioKind::Car, 1).with_sensor_grade(SensorGrade::Consumer);
+    assert_eq!(car.sensors.gyro.bandwidth_hz, 98.0);
+    assert_eq!(car.sensors.accel.bandwidth_hz, 218.0);
+}

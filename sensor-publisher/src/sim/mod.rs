@@ -394,9 +394,11 @@ impl ScenarioConfig {
         self
     }
     /// Switch the inertial and magnetic sensors to `grade` (keeping the scenario's
-    /// vibration, barometer and GNSS), see [`SensorConfig::consumer_mems`].
+    /// vibration, barometer and GNSS, and the low-pass filter of an autopilot whose
+    /// telemetry the IMU stream is), see [`SensorConfig::consumer_mems`].
     pub fn with_sensor_grade(mut self, grade: SensorGrade) -> Self {
         self.sensors = self.sensors.with_grade(grade);
+        scenarios::apply_autopilot_filter(self.kind, &mut self.sensors);
         self.sensor_grade = grade;
         self
     }

@@ -415,6 +415,22 @@ pub(crate) fn build(
     )
 }
 
+/// The low-pass filter of the autopilot whose telemetry a scenario's IMU stream is, Hz
+/// (`None`: the sensor's own bandwidth only). The fixed-wing's autopilot filters its
+/// sensors before the 10 Hz telemetry samples them.
+pub(crate) fn autopilot_lowpass_hz(kind: ScenarioKind) -> Option<f64> {
+    (kind == ScenarioKind::FixedWing).then_some(5.0)
+}
+
+/// Limit the inertial sensors' bandwidth to the scenario's autopilot filter (kept when the
+/// sensor grade changes: the filter sits after the part).
+pub(crate) fn apply_autopilot_filter(kind: ScenarioKind, s: &mut SensorConfig) {
+    if let Some(f) = autopilot_lowpass_hz(kind) {
+        s.gyro.bandwidth_hz = s.gyro.bandwidth_hz.min(f);
+        s.accel.bandwidth_hz = s.accel.bandwidth_hz.min(f);
+    }
+}
+
 /// Sensor defaults of a scenario's vehicle.
 pub(crate) fn sensors_for(kind: ScenarioKind) -> SensorConfig {
     let mut s = SensorConfig::default();
@@ -436,9 +452,9 @@ pub(crate) fn sensors_for(kind: ScenarioKind) -> SensorConfig {
     }
     if kind == ScenarioKind::FixedWing {
         s.vibration = VibrationConfig::electric();
-        // The autopilot low-passes its sensors before the telemetry samples them.
-        s.gyro.bandwidth_hz = 5.0;
-        s.accel.bandwidth_hz = 5.0;
+    }
+    apply_autopilot_filter(kind, &mut s);
+    if kind == ScenarioKind::FixedWing {
         s.gnss_report = super::GnssReport {
             accuracies: false,
             vel_d: false,
