@@ -15,7 +15,14 @@
 //!   rotation term `½ Δθ × Δv` (Savage 1998, *Strapdown inertial navigation integration
 //!   algorithm design*, part 1, the same integration the `eskf` uses). Missing increments
 //!   (an interval longer than 1.5 sample periods) are bridged by holding the last rates.
-//!   Clip flags go to EKF2's per-axis `delta_vel_clipping`.
+//!   Clip flags go to EKF2's per-axis `delta_vel_clipping`. EKF2 clamps an IMU interval
+//!   to twice its 10 ms prediction period (`EstimatorInterface::setIMUData`), so an
+//!   increment longer than 10 ms — a telemetry-rate IMU's 100 ms — goes in as equal parts
+//!   of at most 10 ms at their own times (constant rate and specific force over the
+//!   interval); fed whole, a 10 Hz stream never reached a fused fix.
+//! - **GNSS health time**: EKF2 uses fixes only after they have passed its quality checks
+//!   for `EKF2_REQ_GPS_H` (PX4: 10 s); here `gnss_health_time_s`, 2 s, so that position is
+//!   valid within 5 s of the first usable fix, as for the other variants.
 //! - **GNSS**: latitude/longitude (degrees), height above the WGS-84 ellipsoid (EKF2's
 //!   `gnssSample::alt` is WGS-84), NED velocity (from ground speed and course with zero
 //!   vertical speed when the receiver gives no NED velocity; a fix with neither is not
