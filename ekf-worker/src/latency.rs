@@ -306,7 +306,7 @@ impl LatencyFit {
         }
     }
 
-    /// The best-fitting latency once the last [`STABLE_WINDOWS`] windows agreed on it
+    /// The best-fitting latency once the last five windows (`STABLE_WINDOWS`) agreed on it
     /// within 10 ms — the figure to act on, on line.
     pub fn estimate(&self) -> Option<f64> {
         (self.streak + 1 >= STABLE_WINDOWS).then_some(self.last_best?)

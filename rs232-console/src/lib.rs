@@ -6,7 +6,7 @@
 //! line, with a service mode guarding every command that changes the unit, and an NMEA
 //! 0183 output mode of the fused solution.
 //!
-//! Layers: [`line`] (bounded line assembly from raw bytes), [`command`] (parsing),
+//! Layers: [`mod@line`] (bounded line assembly from raw bytes), [`command`] (parsing),
 //! [`session`] (the console state machine over a [`unit::Unit`]), [`nmea_out`]
 //! (sentences), [`nmea_stream`] (epoch timing), [`utc`] (leap seconds), [`coverage`] (calibration capture coverage), [`port`] (the serial port
 //! loop that survives unplugging), and, with feature `zenoh`, [`live`] (the unit as seen

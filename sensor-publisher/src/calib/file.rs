@@ -472,8 +472,8 @@ pub const FIRMWARE_TABLE_LEN: usize = 8 + 4 * 39 + 4;
 impl CalibrationFile {
     /// The binary table the sensor-board firmware receives over IBL (`firmware::calib`
     /// format 1: `"UCAL"`, format u16 = 1, `version` u16, 39 little-endian f32 — accel
-    /// α_yx α_zx α_zy, S_a[3], b_a[3] m/s² | gyro S_g[3], α_g β_g γ_g, M_g[9], b_g[3] rad/s |
-    /// mag h[3] µT, W[9] — then the CRC-32/ISO-HDLC of the preceding bytes). Missing
+    /// α_yx α_zx α_zy, `S_a[3]`, `b_a[3]` m/s² | gyro `S_g[3]`, α_g β_g γ_g, `M_g[9]`, `b_g[3]` rad/s |
+    /// mag `h[3]` µT, `W[9]` — then the CRC-32/ISO-HDLC of the preceding bytes). Missing
     /// sections are sent as the identity calibration. Upload it with the IBL
     /// calibration frames (`CalBegin`, `CalChunk`…, `CalCommit`).
     pub fn firmware_table(&self, version: u16) -> Result<Vec<u8>> {

@@ -10,7 +10,7 @@
 //!   intervals, after Tedaldi, Pretto & Menegatti, ICRA 2014 / imu_tk);
 //! - [`mag`]: magnetometer hard- and soft-iron ellipsoid fit with coverage tracking and
 //!   acceptance checks;
-//! - [`file`]: the versioned TOML calibration file, applied to [`common::msg::ImuSample`]
+//! - [`mod@file`]: the versioned TOML calibration file, applied to [`common::msg::ImuSample`]
 //!   and [`common::msg::MagSample`];
 //! - [`capture`]: reading sensor streams for calibration from replay CSV files;
 //! - [`lm`]: a small dense Levenberg–Marquardt solver; [`plot`]: SVG plots.

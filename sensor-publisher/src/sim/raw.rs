@@ -25,8 +25,8 @@
 //! # Honeywell HSC I²C read (4 bytes)
 //!
 //! byte 0 = status (bits 7:6: `00` normal, `01` command mode, `10` stale data,
-//! `11` diagnostic) | bridge counts [13:8]; byte 1 = bridge counts [7:0]; byte 2 =
-//! temperature counts [10:3]; byte 3 bits 7:5 = temperature counts [2:0], bits 4:0 = 0.
+//! `11` diagnostic) | bridge counts `[13:8]`; byte 1 = bridge counts `[7:0]`; byte 2 =
+//! temperature counts `[10:3]`; byte 3 bits 7:5 = temperature counts `[2:0]`, bits 4:0 = 0.
 //! Transfer function (10 %–90 % calibration, "A"): `counts = 0.8·16383·(P − Pmin)/(Pmax
 //! − Pmin) + 0.1·16383`; temperature `T = counts/2047·200 − 50` °C.
 //!
