@@ -125,16 +125,7 @@ fn run(h: &Hub, vehicle: &str, extra: &[&str]) -> (ImuRun, MagRun, serde_json::V
                 .await
         })
         .unwrap();
-    let out = publisher(h, vehicle, &["--duration", "3", "--fast"])
-        .args(extra)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    std::thread::sleep(Duration::from_millis(300));
+    support::run_to_end(publisher(h, vehicle, &["--duration", "3", "--fast"]).args(extra));
     let st = status.lock().unwrap().clone().expect("no status/sensors");
     let i = imu.lock().unwrap().clone();
     let m = mag.lock().unwrap().clone();

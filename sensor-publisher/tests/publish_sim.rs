@@ -6,20 +6,28 @@
 mod support;
 
 use std::process::{Command, Stdio};
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::Ordering;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use common::keys::RawTopic;
 use common::msg::{GnssFix, ImuSample};
 
+/// `sensor-publisher --source sim:static` for `duration` s at `imu_rate` Hz, connected to
+/// `hub` as `vehicle`, publishing after `delay_ms`.
+fn static_sim(hub: &str, vehicle: &str, duration: &str, imu_rate: &str, delay_ms: &str) -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_sensor-publisher"));
+    c.args(["--source", "sim:static", "--duration", duration])
+        .args(["--imu-rate", imu_rate, "--start-delay-ms", delay_ms])
+        .args(["--vehicle", vehicle, "--connect", hub])
+        .stdin(Stdio::null());
+    c
+}
+
 #[test]
 fn publishes_a_simulated_run_and_its_status() {
-    let support::Hub {
-        rt,
-        bus,
-        endpoint: hub,
-    } = support::hub("pubtest");
+    let h = support::hub("pubtest");
+    let (rt, bus, hub) = (&h.rt, &h.bus, h.endpoint.clone());
     let k = bus.keys().clone();
     let imu_t = Arc::new(Mutex::new(Vec::new()));
     let t2 = imu_t.clone();
@@ -30,15 +38,7 @@ fn publishes_a_simulated_run_and_its_status() {
             }),
         )
         .unwrap();
-    let gnss_n = Arc::new(AtomicU64::new(0));
-    let g2 = gnss_n.clone();
-    let (_s2, _) = rt
-        .block_on(
-            bus.subscribe::<GnssFix, _>(&k.raw(RawTopic::Gnss), move |_| {
-                g2.fetch_add(1, Ordering::Relaxed);
-            }),
-        )
-        .unwrap();
+    let (gnss_n, _s2) = h.count::<GnssFix>(&k.raw(RawTopic::Gnss));
     let status = Arc::new(Mutex::new(None::<serde_json::Value>));
     let s2 = status.clone();
     let _s3 = rt
@@ -55,34 +55,8 @@ fn publishes_a_simulated_run_and_its_status() {
         .unwrap();
 
     let t0 = Instant::now();
-    let out = Command::new(env!("CARGO_BIN_EXE_sensor-publisher"))
-        .args([
-            "--source",
-            "sim:static",
-            "--duration",
-            "4",
-            "--imu-rate",
-            "200",
-            "--fast",
-        ])
-        .args([
-            "--start-delay-ms",
-            "1500",
-            "--vehicle",
-            "pubtest",
-            "--connect",
-            &hub,
-        ])
-        .stdin(Stdio::null())
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    support::run_to_end(static_sim(&hub, "pubtest", "4", "200", "1500").arg("--fast"));
     assert!(t0.elapsed() < Duration::from_secs(60));
-    std::thread::sleep(Duration::from_millis(300));
 
     let v = imu_t.lock().unwrap().clone();
     // 4 s at 200 Hz, published as fast as possible; the subscriber was connected before
@@ -106,11 +80,8 @@ fn publishes_a_simulated_run_and_its_status() {
 
 #[test]
 fn imu_batches_keep_every_sample_in_time_order() {
-    let support::Hub {
-        rt,
-        bus,
-        endpoint: hub,
-    } = support::hub("pubbatch");
+    let h = support::hub("pubbatch");
+    let (rt, bus, hub) = (&h.rt, &h.bus, h.endpoint.clone());
     let k = bus.keys().clone();
     let batches = Arc::new(Mutex::new(Vec::<Vec<u64>>::new()));
     let b2 = batches.clone();
@@ -123,15 +94,7 @@ fn imu_batches_keep_every_sample_in_time_order() {
             }),
         )
         .unwrap();
-    let single = Arc::new(AtomicU64::new(0));
-    let s2 = single.clone();
-    let (_s2, _) = rt
-        .block_on(
-            bus.subscribe::<ImuSample, _>(&k.raw(RawTopic::Imu), move |_| {
-                s2.fetch_add(1, Ordering::Relaxed);
-            }),
-        )
-        .unwrap();
+    let (single, _s2) = h.count::<ImuSample>(&k.raw(RawTopic::Imu));
     // GNSS fixes: each may end a batch early.
     let fixes = Arc::new(Mutex::new(Vec::<u64>::new()));
     let mut subs = Vec::new();
@@ -177,27 +140,12 @@ fn imu_batches_keep_every_sample_in_time_order() {
         eprintln!("SKIPPED the Python reader: python3 with eclipse-zenoh not available");
     }
     std::thread::sleep(Duration::from_millis(1000));
-    let out = Command::new(env!("CARGO_BIN_EXE_sensor-publisher"))
-        .args([
-            "--source",
-            "sim:static",
-            "--duration",
-            "2",
-            "--imu-rate",
-            "1000",
-        ])
-        .args(["--fast", "--imu-batch", "8", "--no-truth"])
-        .args(["--start-delay-ms", "2500", "--vehicle", "pubbatch"])
-        .args(["--connect", &hub])
-        .stdin(Stdio::null())
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    std::thread::sleep(Duration::from_millis(300));
+    support::run_to_end(static_sim(&hub, "pubbatch", "2", "1000", "2500").args([
+        "--fast",
+        "--imu-batch",
+        "8",
+        "--no-truth",
+    ]));
     let b = batches.lock().unwrap().clone();
     let all: Vec<u64> = b.iter().flatten().copied().collect();
     let fixes = fixes.lock().unwrap().clone();

@@ -2,7 +2,12 @@
 //! that the binary under test connects to.
 #![allow(dead_code)]
 
-use common::bus::{Bus, BusArgs};
+use std::process::{Command, Output};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+
+use common::bus::{Bus, BusArgs, BusMessage};
 
 /// The test's own Zenoh session and the endpoint it listens on.
 pub struct Hub {
@@ -32,4 +37,33 @@ pub fn hub(vehicle: &str) -> Hub {
         }))
         .unwrap();
     Hub { rt, bus, endpoint }
+}
+
+impl Hub {
+    /// Count the messages of type `T` on `key`; the subscription lasts as long as the
+    /// returned handle.
+    pub fn count<T: BusMessage>(&self, key: &str) -> (Arc<AtomicU64>, Box<dyn Send>) {
+        let n = Arc::new(AtomicU64::new(0));
+        let n2 = n.clone();
+        let (s, _) = self
+            .rt
+            .block_on(self.bus.subscribe::<T, _>(key, move |_| {
+                n2.fetch_add(1, Ordering::Relaxed);
+            }))
+            .unwrap();
+        (n, Box::new(s))
+    }
+}
+
+/// Run `cmd` to its end, panic with its stderr if it failed, and give its last samples
+/// 300 ms to reach the subscribers.
+pub fn run_to_end(cmd: &mut Command) -> Output {
+    let out = cmd.output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    std::thread::sleep(Duration::from_millis(300));
+    out
 }
