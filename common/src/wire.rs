@@ -23,7 +23,7 @@ pub mod schema;
 
 use crate::msg::{
     BaroSample, GnssFix, Heartbeat, ImuBatch, ImuSample, MagSample, NavState, SelectedNav,
-    VibrationMetrics, IMU_BATCH_MAX,
+    VibrationMetrics,
 };
 
 /// Schema version of every message in [`crate::msg`]. Bump on any incompatible change.
@@ -178,7 +178,7 @@ impl Message for ImuBatch {
     const KIND: MsgKind = MsgKind::ImuBatch;
     // 32 samples of at most 77 bytes each (a `Delta` with temperature) and the length.
     #[cfg(feature = "std")]
-    const ENCODE_CAPACITY: usize = HEADER_LEN + 1 + IMU_BATCH_MAX * 77;
+    const ENCODE_CAPACITY: usize = HEADER_LEN + 1 + crate::msg::IMU_BATCH_MAX * 77;
 }
 
 /// Errors of encoding or decoding an envelope.
