@@ -423,16 +423,23 @@ impl Core {
     }
 
     fn track(&mut self, k: usize, seq: u32) -> bool {
-        let ev = self.trackers[k].observe(seq);
-        let s = &mut self.stats[k];
-        s.received += 1;
-        if let SeqEvent::Lost(n) = ev {
-            s.lost += u64::from(n);
+        self.track_samples(k, k, seq, 1)
+    }
+
+    /// Observe message `seq` on sequence tracker `tracker`, a message of `n` samples of
+    /// stream `stream` (a batch: lost messages count as `n` samples each); false if it is
+    /// a duplicate or out of order.
+    fn track_samples(&mut self, tracker: usize, stream: usize, seq: u32, n: u64) -> bool {
+        let ev = self.trackers[tracker].observe(seq);
+        let s = &mut self.stats[stream];
+        s.received += n;
+        if let SeqEvent::Lost(k) = ev {
+            s.lost += u64::from(k) * n;
         }
         if SeqTracker::accept(ev) {
             true
         } else {
-            s.ignored += 1;
+            s.ignored += n;
             false
         }
     }
@@ -489,15 +496,7 @@ impl Core {
     /// Feed a batch's samples in order; one solution after the batch (its newest
     /// sample's), so the stages downstream wake once per batch.
     fn handle_imu_batch(&mut self, seq: u32, b: &ImuBatch) {
-        let n = b.samples.len() as u64;
-        let ev = self.trackers[IMU_BATCH].observe(seq);
-        let st = &mut self.stats[IMU];
-        st.received += n;
-        if let SeqEvent::Lost(k) = ev {
-            st.lost += u64::from(k) * n;
-        }
-        if !SeqTracker::accept(ev) {
-            st.ignored += n;
+        if !self.track_samples(IMU_BATCH, IMU, seq, b.samples.len() as u64) {
             return;
         }
         self.last_imu = Some(Instant::now());
