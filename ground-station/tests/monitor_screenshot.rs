@@ -127,6 +127,25 @@ fn dom(chromium: &str, url: &str, dir: &Path) -> String {
     d
 }
 
+/// The DOM of the monitor page once it drew a pushed state. On a loaded machine Chromium
+/// may take the DOM before the first state arrived over the event stream (the page then
+/// has its frame but no streams table, so neither "STALE" nor "Valid"): take it again, at
+/// most four times, until the streams table is there.
+fn drawn_dom(chromium: &str, url: &str, dir: &Path) -> String {
+    let mut d = dom(chromium, url, dir);
+    for _ in 0..3 {
+        if d.contains("data-key=\"raw/imu\"") {
+            break;
+        }
+        d = dom(chromium, url, dir);
+    }
+    assert!(
+        d.contains("data-key=\"raw/imu\""),
+        "the page never drew a state: {d}"
+    );
+    d
+}
+
 fn nav(id: &str, variant: &str, i: u32) -> NavState {
     let a = f64::from(i) * 0.05;
     NavState {
@@ -474,15 +493,7 @@ fn monitor_live_rates_then_stale_after_kill() {
         std::thread::sleep(Duration::from_millis(200));
     }
     let url = format!("http://{http}/");
-    // On a loaded machine Chromium may take the DOM before the first pushed state was
-    // drawn: take it again (at most three times) until the streams table is there.
-    let mut live = dom(&chromium, &url, dir.path());
-    for _ in 0..2 {
-        if live.contains("data-key=\"raw/imu\"") {
-            break;
-        }
-        live = dom(&chromium, &url, dir.path());
-    }
+    let live = drawn_dom(&chromium, &url, dir.path());
     let snap = get_state(&http).unwrap();
     screenshot(&chromium, &url, &shots.join("monitor-live.png"), dir.path());
     // The publisher kept its schedule (else the "true" rate is not the nominal one).
@@ -551,7 +562,7 @@ fn monitor_live_rates_then_stale_after_kill() {
     feeder.kill().unwrap();
     let _ = feeder.wait();
     std::thread::sleep(Duration::from_secs(10));
-    let dead = dom(&chromium, &url, dir.path());
+    let dead = drawn_dom(&chromium, &url, dir.path());
     screenshot(
         &chromium,
         &url,
@@ -565,7 +576,7 @@ fn monitor_live_rates_then_stale_after_kill() {
     );
     assert!(
         dead.contains("STALE"),
-        "no STALE after every publisher was killed"
+        "no STALE after every publisher was killed: {dead}"
     );
     assert!(dead.contains("GONE"), "nodes not gone");
     for key in ["raw/imu", "nav/eskf-a", "nav/selected"] {
