@@ -371,21 +371,124 @@ enum YawSource {
 struct AlignStats {
     n: u32,
     t0: u64,
+    /// The newest sample's time.
+    t1: u64,
     sf: Vector3<f64>,
     sf2: Vector3<f64>,
     sw: Vector3<f64>,
     sw2: Vector3<f64>,
+    /// Samples and specific-force sum of the window's first half (`align_time_s` / 2):
+    /// whether the specific force turned between the halves tells a rotation from a
+    /// gyro bias ([`Eskf::try_align`]).
+    n_first: u32,
+    sf_first: Vector3<f64>,
+    /// The first and the newest GNSS velocity received while the window filled
+    /// (time of validity µs, north and east m/s, speed accuracy m/s): a receiver
+    /// reporting motion tells straight steady driving or flight, which looks like rest to
+    /// the IMU, from rest (`AlignStats::gnss_motion`).
+    gnss_first: Option<(u64, [f64; 2], f64)>,
+    gnss_last: Option<(u64, [f64; 2], f64)>,
 }
+
+/// What the receiver said about the motion during the alignment window.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum AlignMotion {
+    /// No GNSS velocity, or slower than the receiver can tell from rest.
+    Unknown,
+    /// Moving. `accel`: horizontal acceleration, m/s², and `turn`: course rate, rad/s,
+    /// from the velocities of the window's first and newest fix (`None`: one fix only).
+    Moving {
+        accel: Option<f64>,
+        turn: Option<f64>,
+    },
+}
+
+/// Largest course rate at which motion counts as straight for the alignment, rad/s
+/// (1 °/s): the gyro bias is taken from the mean rate in motion only if the vehicle
+/// does not turn.
+const ALIGN_STRAIGHT_TURN: f64 = 0.0175;
 
 impl Default for AlignStats {
     fn default() -> Self {
         Self {
             n: 0,
             t0: 0,
+            t1: 0,
             sf: Vector3::zeros(),
             sf2: Vector3::zeros(),
             sw: Vector3::zeros(),
             sw2: Vector3::zeros(),
+            n_first: 0,
+            sf_first: Vector3::zeros(),
+            gnss_first: None,
+            gnss_last: None,
+        }
+    }
+}
+
+impl AlignStats {
+    /// Whether the mean rate's part about horizontal axes, `w_tilt` (rad/s), is a gyro
+    /// bias rather than a rotation: a rotation turns the specific force (gravity, at
+    /// rest or in steady motion) by `|w_tilt|` times the time between the window's
+    /// halves; a bias leaves it where it was. True when that turn would be well above the
+    /// noise of the halves' means (6σ, from the specific-force variance `var_f`) and the
+    /// measured turn is less than a third of it (Groves 2013 §5.6.2: levelling needs the
+    /// specific force to be gravity; the gyro bias is the mean rate only at rest).
+    fn rate_is_bias(&self, w_tilt: &Vector3<f64>, var_f: f64) -> bool {
+        let n2 = self.n.saturating_sub(self.n_first);
+        if self.n_first < 2 || n2 < 2 {
+            return false;
+        }
+        let f1 = self.sf_first / f64::from(self.n_first);
+        let f2 = (self.sf - self.sf_first) / f64::from(n2);
+        let g = 0.5 * (f1.norm() + f2.norm());
+        if g < 1.0 {
+            return false;
+        }
+        let turned = f1.angle(&f2);
+        let span_s = self.t1.saturating_sub(self.t0) as f64 * 1e-6;
+        let expected = w_tilt.norm() * 0.5 * span_s;
+        let sd =
+            (var_f.max(0.0) * (1.0 / f64::from(self.n_first) + 1.0 / f64::from(n2))).sqrt() / g;
+        expected > 6.0 * sd && turned < expected / 3.0
+    }
+
+    /// A GNSS velocity received during the window (time of validity).
+    fn add_gnss(&mut self, t_us: u64, vel_ne: [f64; 2], sacc: f64) {
+        if self.n == 0 {
+            return;
+        }
+        self.gnss_first.get_or_insert((t_us, vel_ne, sacc));
+        self.gnss_last = Some((t_us, vel_ne, sacc));
+    }
+
+    /// The motion the receiver reported during the window. Moving: the newest speed
+    /// above `2 + 3 σ_s` m/s (as the static assumption ends after alignment).
+    fn gnss_motion(&self) -> AlignMotion {
+        let Some((t1, v1, s1)) = self.gnss_last else {
+            return AlignMotion::Unknown;
+        };
+        let moving = |v: [f64; 2], s: f64| v[0].hypot(v[1]) > 2.0 + 3.0 * s;
+        if !moving(v1, s1) {
+            return AlignMotion::Unknown;
+        }
+        let one = AlignMotion::Moving {
+            accel: None,
+            turn: None,
+        };
+        let Some((t0, v0, s0)) = self.gnss_first else {
+            return one;
+        };
+        let dt = t1.saturating_sub(t0) as f64 * 1e-6;
+        if dt < 0.25 || !moving(v0, s0) {
+            return one;
+        }
+        // The velocity difference's noise (two fixes) is in the acceleration.
+        let accel = ((v1[0] - v0[0]).hypot(v1[1] - v0[1]) + 2.0 * s0.hypot(s1)) / dt;
+        let turn = (wrap_pi(v1[1].atan2(v1[0]) - v0[1].atan2(v0[0])) / dt).abs();
+        AlignMotion::Moving {
+            accel: Some(accel),
+            turn: Some(turn),
         }
     }
 }
@@ -949,11 +1052,31 @@ impl Eskf {
         // per axis (7.5 °/s by default: consumer MEMS reach 5 °/s), steady to 0.03 rad/s;
         // the specific force is gravity to the raw accelerometer's bias and scale error
         // (4 × the bias prior σ: 1.2 m/s² by default, consumer parts are 0.5 m/s² per
-        // axis and 3 % off in scale).
-        let stationary = (fnorm - G0).abs() < 4.0 * self.params.accel_bias_init_sd
+        // axis and 3 % off in scale). A larger rate about a horizontal axis is still a
+        // bias if the specific force did not turn with it (`rate_is_bias`): a raw part's
+        // 5 °/s with a few more from temperature or a knock must not leave the filter
+        // levelling on the move with the bias unknown while the vehicle stands still.
+        let lim = 2.5 * self.params.gyro_bias_init_sd;
+        let up = mf / fnorm.max(1e-9);
+        let w_vert = mw.dot(&up);
+        let w_tilt = mw - up * w_vert;
+        let imu_still = (fnorm - G0).abs() < 4.0 * self.params.accel_bias_init_sd
             && vf < VIBRATION_VAR
-            && mw.amax() < 2.5 * self.params.gyro_bias_init_sd
-            && vw < 0.03 * 0.03;
+            && vw < 0.03 * 0.03
+            && w_vert.abs() < lim
+            && (mw.amax() < lim || a.rate_is_bias(&w_tilt, vf));
+        // Straight motion is rest to the IMU's rates: the gyro bias is the mean rate
+        // while the receiver shows no turn. Not rest for the velocity (the receiver's,
+        // no zero-velocity update) nor for the levelling: the mean specific force holds
+        // the acceleration (a car joining a highway at 1.5 m/s² tilts it by 9°), which
+        // goes into the tilt's σ.
+        let motion = a.gnss_motion();
+        let stationary = imu_still
+            && match motion {
+                AlignMotion::Unknown => true,
+                AlignMotion::Moving { turn, .. } => turn.is_some_and(|t| t < ALIGN_STRAIGHT_TURN),
+            };
+        let at_rest = stationary && motion == AlignMotion::Unknown;
         let roll = (-mf.y).atan2(-mf.z);
         let pitch = mf.x.atan2((mf.y * mf.y + mf.z * mf.z).sqrt());
         let mut yaw = 0.0;
@@ -990,9 +1113,21 @@ impl Eskf {
         if let Some(mc) = mag_used {
             self.x.mn = self.x.q * mc;
         }
-        let tilt_sd = if stationary { 1.5_f64 } else { 5.0 }.to_radians();
+        // Tilt σ: the levelling's 1.5° at rest; in motion the horizontal acceleration
+        // the receiver saw (or, not known, the most the specific force's magnitude
+        // allows, |f|² = g² + a²) tilts the mean specific force by atan(a / g).
+        let accel_tilt = |acc: f64| (acc / G0).atan();
+        let tilt_sd = match motion {
+            AlignMotion::Unknown if stationary => 1.5_f64.to_radians(),
+            AlignMotion::Unknown => 5.0_f64.to_radians(),
+            AlignMotion::Moving { accel, .. } => {
+                let a_max = accel.unwrap_or_else(|| (fnorm * fnorm - G0 * G0).max(0.0).sqrt());
+                let floor = if imu_still { 1.5_f64 } else { 5.0 };
+                floor.to_radians().hypot(accel_tilt(a_max))
+            }
+        };
         let yaw_sd = if yaw_ok { 8.0_f64.to_radians() } else { 1.0 };
-        let vel_sd = if stationary { 0.3 } else { 10.0 };
+        let vel_sd = if at_rest { 0.3 } else { 10.0 };
         // At rest the mean rate is the bias (less the Earth rate) to the rate noise over
         // the averaging time; in motion the bias is unknown within the raw sensor's
         // range (`gyro_bias_init_sd`).
@@ -1006,7 +1141,7 @@ impl Eskf {
             // No heading: the yaw estimator bank starts from this tilt.
             self.gsf.init_ahrs(&self.x.q);
         }
-        self.static_aligned = stationary;
+        self.static_aligned = at_rest;
         self.yaw_source = if yaw_ok {
             YawSource::Mag
         } else {
@@ -1770,10 +1905,15 @@ impl Estimator for Eskf {
                 a.t0 = t;
             }
             a.n += 1;
+            a.t1 = t;
             a.sf += f;
             a.sf2 += f.component_mul(&f);
             a.sw += w;
             a.sw2 += w.component_mul(&w);
+            if (t.saturating_sub(a.t0) as f64) * 1e-6 < 0.5 * self.params.align_time_s {
+                a.n_first += 1;
+                a.sf_first += f;
+            }
             self.try_align(t);
             return Ok(());
         }

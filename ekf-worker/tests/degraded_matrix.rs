@@ -284,11 +284,13 @@ fn degraded_input_matrix_full_table() {
 /// rate's norm and 0.5 m/s² on |f| − g), so the biases went unestimated and the tilt
 /// drifted 3 °/s; and the yaw estimator bank's heading was taken at rest, where its
 /// weights follow its references' tilt drift: heading vouched for 130° off, 101° RMS
-/// over the run.
+/// over the run. Then the same with +3, −2, +4 °/s more (5.9, −5.6, 7.8 °/s: a raw part
+/// warmed up, or knocked): a rate above 2.5 × the bias prior σ on a horizontal axis was
+/// taken for a rotation, so the car levelled "in motion" with the bias unknown and the
+/// tilt ran off at 6 °/s while it stood still (roll 31° RMS, heading 106°, 1 % inside
+/// 3σ). It is a bias when the specific force did not turn with it.
 #[test]
 fn consumer_car_without_magnetometer_levels_at_rest_and_finds_heading_in_motion() {
-    use common::msg::NavFlags;
-    use common::replay::ReplayRecord;
     use sensor_publisher::sim::{ScenarioKind, SensorGrade};
     let rec = degraded_support::simulated(
         "car consumer",
@@ -297,7 +299,18 @@ fn consumer_car_without_magnetometer_levels_at_rest_and_finds_heading_in_motion(
         7,
         60.0,
     );
-    let t: Transform = "drop=mag".parse().unwrap();
+    for (transform, extra_dps) in [
+        ("drop=mag", [0.0; 3]),
+        ("drop=mag;gyro_bias_dps=3,-2,4", [3.0, -2.0, 4.0]),
+    ] {
+        consumer_car_at_rest_then_driving(&rec, transform, extra_dps);
+    }
+}
+
+fn consumer_car_at_rest_then_driving(rec: &Recording, transform: &str, extra_dps: [f64; 3]) {
+    use common::msg::NavFlags;
+    use common::replay::ReplayRecord;
+    let t: Transform = transform.parse().unwrap();
     let (recs, _) = t.apply(&rec.records).unwrap();
     let mut e = ekf_worker::registry::create("eskf", "car").unwrap();
     let mut at_rest = None;
@@ -323,10 +336,11 @@ fn consumer_car_without_magnetometer_levels_at_rest_and_finds_heading_in_motion(
         tr.yaw_deg.unwrap()
     );
     let bg_dps = s.gyro_bias_rad_s.map(f64::to_degrees);
-    for (i, (b, truth)) in bg_dps.iter().zip([2.9, -3.6, 4.0]).enumerate() {
+    for (i, (b, raw)) in bg_dps.iter().zip([2.9, -3.6, 4.0]).enumerate() {
+        let truth = raw + extra_dps[i];
         assert!(
             (b - truth).abs() < 0.5,
-            "gyro bias axis {i}: {b} °/s estimated at rest, raw {truth} °/s"
+            "{transform}: gyro bias axis {i}: {b} °/s estimated at rest, raw {truth} °/s"
         );
     }
     for (est, truth, sd, name) in [
@@ -341,13 +355,92 @@ fn consumer_car_without_magnetometer_levels_at_rest_and_finds_heading_in_motion(
         let err = degraded_support::wrap_deg(est - truth);
         assert!(
             s.flags.has(NavFlags::ATTITUDE_VALID) && err.abs() <= 3.0 * sd.to_degrees(),
-            "{name} at rest {err}° off, σ {}°",
+            "{transform}: {name} at rest {err}° off, σ {}°",
             sd.to_degrees()
         );
     }
     let c = degraded_support::run("eskf", &recs);
+    println!("{}", row(&rec.name, "eskf", transform, &c, &[]));
     let hdg = c.heading_rms_deg.unwrap();
-    assert!(hdg <= 3.0, "heading {hdg}° RMS from 20 s in motion");
+    assert!(
+        hdg <= 3.0,
+        "{transform}: heading {hdg}° RMS from 20 s in motion"
+    );
+    let (inside, what) = c.honesty.unwrap();
+    assert!(
+        inside >= 0.9,
+        "{transform}: {what} {:.0} % inside 3σ",
+        inside * 100.0
+    );
+    assert!(c.gnss_s.unwrap() <= 5.0);
+}
+
+/// The held-out car's receiver on the consumer car, the recording cut to start while it
+/// accelerates from 12 to 14 m/s (15 s in): straight driving looks like rest to the IMU,
+/// so the alignment levelled on the mean specific force, which held the acceleration,
+/// and vouched for the tilt at rest's 1.5°: pitch 13–17° off while flagged valid for the
+/// 14 s until a heading was found (pitch 8.0° RMS; roll and pitch inside 3σ in 87 % of
+/// their valid epochs). Now the receiver's motion during the window keeps the gyro
+/// bias from the mean rate (no turn) but puts the acceleration into the tilt's σ and
+/// applies no zero velocity: 99.8 % inside 3σ, pitch 2.2° RMS. The heading found in
+/// motion afterwards (4.5° RMS, yaw 79 %
+/// inside 3σ) is not yet right and not asserted here.
+#[test]
+fn consumer_car_starting_in_motion_levels_with_an_honest_tilt() {
+    use common::msg::NavFlags;
+    use common::replay::ReplayRecord;
+    use sensor_publisher::sim::{ScenarioKind, SensorGrade};
+    let rec = degraded_support::simulated(
+        "car consumer",
+        ScenarioKind::Car,
+        SensorGrade::Consumer,
+        7,
+        75.0,
+    );
+    let t: Transform = "strip=acc,vd,nsv;drop=mag,baro;gnss_delay_s=0.2"
+        .parse()
+        .unwrap();
+    let (mut recs, _) = t.apply(&rec.records).unwrap();
+    let t0 = recs[0].t_us() + 15_000_000;
+    recs.retain(|r| r.t_us() >= t0);
+    let mut e = ekf_worker::registry::create("eskf", "car").unwrap();
+    let (mut valid, mut inside) = (0u32, 0u32);
+    for r in &recs {
+        match r {
+            ReplayRecord::Imu(x) => drop(e.feed_imu(x)),
+            ReplayRecord::Gnss(x) => drop(e.feed_gnss(x)),
+            ReplayRecord::Truth(tr) => {
+                let s = e.state();
+                if !s.flags.has(NavFlags::ATTITUDE_VALID) {
+                    continue;
+                }
+                for (est, truth, sd) in [
+                    (s.roll_deg, tr.roll_deg.unwrap(), s.sigma.att_rad[0]),
+                    (s.pitch_deg, tr.pitch_deg.unwrap(), s.sigma.att_rad[1]),
+                ] {
+                    valid += 1;
+                    let err = degraded_support::wrap_deg(est - truth);
+                    inside += u32::from(err.abs() <= 3.0 * sd.to_degrees());
+                }
+            }
+            _ => {}
+        }
+    }
+    let frac = f64::from(inside) / f64::from(valid.max(1));
+    println!("roll/pitch inside 3σ: {inside} of {valid} valid epochs");
+    assert!(valid > 500, "{valid} valid roll/pitch epochs");
+    assert!(
+        frac >= 0.9,
+        "roll/pitch inside 3σ in {:.0} % of the valid epochs",
+        frac * 100.0
+    );
+    let c = degraded_support::run("eskf", &recs);
+    println!(
+        "{}",
+        row("car consumer, from 15 s", "eskf", "held-out", &c, &[])
+    );
+    let (r, p) = (c.roll_rms_deg.unwrap(), c.pitch_rms_deg.unwrap());
+    assert!(r <= 2.5 && p <= 2.5, "roll/pitch {r}/{p}° RMS");
     assert!(c.gnss_s.unwrap() <= 5.0);
 }
 

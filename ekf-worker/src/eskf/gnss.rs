@@ -221,6 +221,14 @@ impl Eskf {
         if quality.is_ok() {
             self.gnss_good_since.get_or_insert(t);
             self.first_good_gnss_t.get_or_insert(t);
+            // Motion seen while the alignment window fills (settled or not: only the
+            // velocity's size and turn are used, EQUATIONS.md §5).
+            if !self.aligned {
+                if let (Some(n), Some(e)) = (fix.vel_n_mps, fix.vel_e_mps) {
+                    let sacc = fix.sacc_mps.unwrap_or(default_accuracy(fix.fix).2);
+                    self.align.add_gnss(t, [n, e], sacc);
+                }
+            }
         } else {
             self.gnss_good_since = None;
             self.counters.gnss_quality += 1;
