@@ -59,6 +59,10 @@ impl Eskf {
         let dq = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), delta);
         self.x.q = dq * self.x.q;
         self.x.mn = dq * self.x.mn;
+        // The tilt error is NED-resolved (global error, `inject`): a body-fixed tilt
+        // error — the levelling's share of the accelerometer bias, `δθ = M R δb_a / g`
+        // (EQUATIONS.md §7) — turns with the heading, and so do its covariances.
+        fuse::transform_block3(&mut self.p, TH, &dq.to_rotation_matrix().into_inner());
         self.resets.attitude = self.resets.attitude.wrapping_add(1);
         self.dirty = true;
         dq
@@ -234,6 +238,33 @@ impl Eskf {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The tilt error is NED-resolved: turning the heading by 90° turns the tilt's
+    /// covariances with it, so a tilt known about north and unknown about east (and
+    /// correlated with the accelerometer bias) is known about east afterwards.
+    #[test]
+    fn a_heading_turn_turns_the_tilt_covariance() {
+        use super::super::fuse::BA;
+        let mut e = super::super::new("t");
+        e.p[(TH, TH)] = 1e-4;
+        e.p[(TH + 1, TH + 1)] = 4e-2;
+        e.p[(TH, TH + 1)] = 0.0;
+        e.p[(TH + 1, TH)] = 0.0;
+        e.p[(TH + 1, BA)] = 1e-3;
+        e.p[(BA, TH + 1)] = 1e-3;
+        e.turn_yaw(core::f64::consts::FRAC_PI_2);
+        let close = |a: f64, b: f64| (a - b).abs() < 1e-12;
+        assert!(close(e.p[(TH, TH)], 4e-2), "{}", e.p[(TH, TH)]);
+        assert!(
+            close(e.p[(TH + 1, TH + 1)], 1e-4),
+            "{}",
+            e.p[(TH + 1, TH + 1)]
+        );
+        // Rz(90°) maps east onto −north.
+        assert!(close(e.p[(TH, BA)], -1e-3), "{}", e.p[(TH, BA)]);
+        assert!(close(e.p[(BA, TH)], -1e-3));
+        assert!(close(e.p[(TH + 1, BA)], 0.0));
+    }
 
     #[test]
     fn heading_of_level_and_tilted_field() {

@@ -78,10 +78,23 @@ pub(crate) struct YawGsf {
     vel_started: bool,
     /// Horizontal ground speed used for the centripetal correction, m/s.
     speed_h: f64,
+    /// Rate of change of the GNSS ground speed, low-passed ([`ALONG_TRACK_TAU_S`]), m/s²:
+    /// the along-track acceleration, taken along body x like the speed.
+    accel_along: f64,
     last_vel_t_us: u64,
     /// GNSS velocity updates since the start.
     updates: u32,
 }
+
+/// Time constant of the along-track acceleration from GNSS speed differences, s (10 Hz
+/// fixes with 0.1 m/s speed noise differ by 1.4 m/s² RMS fix to fix; 0.5 s brings it
+/// to ~0.3 m/s²).
+const ALONG_TRACK_TAU_S: f64 = 0.5;
+/// Longest interval between two fixes whose speed difference is taken for the
+/// along-track acceleration, s (1 Hz receivers included).
+const ALONG_TRACK_MAX_DT_S: f64 = 1.5;
+/// Largest along-track acceleration used, m/s² (beyond: a speed jump, not driving).
+const ALONG_TRACK_MAX: f64 = 8.0;
 
 impl YawGsf {
     /// Start the attitude references from the main filter's attitude (tilt); the
@@ -122,11 +135,15 @@ impl YawGsf {
             // Centripetal correction with the GNSS ground speed taken along body x (as
             // EKF2 takes the airspeed): a velocity resolved with the model's own yaw
             // would tilt each wrong hypothesis just enough to cancel its own velocity
-            // error, and the bank would never tell them apart.
+            // error, and the bank would never tell them apart. The along-track
+            // acceleration (the speed's rate of change) is taken along body x the same
+            // way: without it a car braking at 3.5 m/s² levels its references towards a
+            // vertical 20° off at nearly the full gain (|f| is only 6 % above g), and
+            // the yaw the bank infers from that very manoeuvre is off by as much.
             let v_b = Vector3::new(self.speed_h, 0.0, 0.0);
             let comp = self.vel_started && v_b.norm() > 1.0;
             let accel = if comp {
-                self.accel_lp - w.cross(&v_b)
+                self.accel_lp - w.cross(&v_b) - Vector3::new(self.accel_along, 0.0, 0.0)
             } else {
                 self.accel_lp
             };
@@ -176,9 +193,17 @@ impl YawGsf {
         if !self.ahrs_init {
             return;
         }
-        self.speed_h = v.xy().norm();
-        if self.vel_started && t_us.saturating_sub(self.last_vel_t_us) as f64 * 1e-6 > GAP_RESTART_S
-        {
+        let speed = v.xy().norm();
+        let gap_s = t_us.saturating_sub(self.last_vel_t_us) as f64 * 1e-6;
+        if self.vel_started && gap_s > 0.0 && gap_s <= ALONG_TRACK_MAX_DT_S {
+            let a = ((speed - self.speed_h) / gap_s).clamp(-ALONG_TRACK_MAX, ALONG_TRACK_MAX);
+            let k = (gap_s / ALONG_TRACK_TAU_S).min(1.0);
+            self.accel_along += (a - self.accel_along) * k;
+        } else {
+            self.accel_along = 0.0;
+        }
+        self.speed_h = speed;
+        if self.vel_started && gap_s > GAP_RESTART_S {
             self.vel_started = false;
         }
         self.last_vel_t_us = t_us;
@@ -349,6 +374,45 @@ mod tests {
                 let e = wrap_pi(y - yaw0).abs();
                 assert!(e < 3f64.to_radians(), "{rate} Hz, yaw0 {yaw0}: {e} rad");
             }
+        }
+    }
+
+    /// A car cruising at 14 m/s brakes at 3.5 m/s² to 7 m/s in a straight line, level.
+    /// The attitude references level on the specific force; without the along-track
+    /// acceleration taken out, the braking leans them towards a vertical 20° off at
+    /// nearly the full gain (|f| is 6 % above g): 5.9° off by the end of the braking, and
+    /// the bank takes its heading from that very manoeuvre. With it, 1.2° (the low-pass's
+    /// lag at the braking's start and end).
+    #[test]
+    fn braking_in_a_straight_line_keeps_the_references_level() {
+        for yaw0 in [0.3f64, 2.0, -2.5] {
+            let mut g = YawGsf::default();
+            g.init_ahrs(&UnitQuaternion::identity());
+            let dt = 0.01;
+            let (mut t, mut speed, mut next_gnss) = (0.0, 14.0, 0.0);
+            let mut worst_tilt = 0.0f64;
+            while t < 12.0 {
+                let a = if t > 5.0 && speed > 7.0 { -3.5 } else { 0.0 };
+                g.predict(&Vector3::zeros(), &(Vector3::new(a, 0.0, -G0) * dt), dt);
+                speed += a * dt;
+                t += dt;
+                if t >= next_gnss {
+                    let v = Vector3::new(speed * yaw0.cos(), speed * yaw0.sin(), 0.0);
+                    g.fuse_velocity((t * 1e6) as u64, &v, 0.3);
+                    next_gnss += 0.1;
+                }
+                if let Some((r, p)) = g.tilt() {
+                    worst_tilt = worst_tilt.max(r.abs()).max(p.abs());
+                }
+            }
+            assert!(
+                worst_tilt < 1.5f64.to_radians(),
+                "yaw0 {yaw0}: references tilted {}°",
+                worst_tilt.to_degrees()
+            );
+            let (y, _) = g.yaw().expect("converged");
+            let e = wrap_pi(y - yaw0).abs();
+            assert!(e < 3f64.to_radians(), "yaw0 {yaw0}: {}°", e.to_degrees());
         }
     }
 }
