@@ -752,6 +752,8 @@ pub struct Eskf {
     imu_noise: ImuNoise,
     // --- event times (sensor clock, µs) for the "last second" flags
     t_gnss_pos_fused: Option<u64>,
+    /// Interval between GNSS fixes, low-passed, µs (0: not yet two fixes).
+    gnss_interval_us: u64,
     t_gnss_vel_fused: Option<u64>,
     t_mag_fused: Option<u64>,
     t_baro_fused: Option<u64>,
@@ -858,6 +860,7 @@ impl Eskf {
             still: StillDetector::default(),
             imu_noise: ImuNoise::default(),
             t_gnss_pos_fused: None,
+            gnss_interval_us: 0,
             t_gnss_vel_fused: None,
             t_mag_fused: None,
             t_baro_fused: None,
@@ -1581,6 +1584,16 @@ impl Eskf {
         t.is_some_and(|t| self.out_t_us.saturating_sub(t) < RECENT_US)
     }
 
+    /// A GNSS fusion (its fix's time of validity `t`) is recent while the delayed
+    /// horizon — where fixes are fused — is less than the "last second" window or 1.5
+    /// fix intervals past it, whichever is longer. Against the output time a 1 Hz
+    /// receiver was never recent for the horizon's lag in every second: the solution
+    /// read `Degraded` and dead reckoning between every two fixes.
+    fn gnss_recent(&self, t: Option<u64>) -> bool {
+        let window = RECENT_US.max(self.gnss_interval_us.saturating_mul(3) / 2);
+        t.is_some_and(|t| self.t_filter_us.saturating_sub(t) < window)
+    }
+
     fn within(&self, t: Option<u64>, s: f64) -> bool {
         t.is_some_and(|t| (self.out_t_us.saturating_sub(t) as f64) * 1e-6 < s)
     }
@@ -1655,7 +1668,8 @@ impl Eskf {
                 && sig.pos_ned_m[2] < 30.0,
         );
         f.set(NavFlags::ALIGNED, self.aligned);
-        let gnss_recent = self.recent(self.t_gnss_pos_fused) || self.recent(self.t_gnss_vel_fused);
+        let gnss_recent =
+            self.gnss_recent(self.t_gnss_pos_fused) || self.gnss_recent(self.t_gnss_vel_fused);
         f.set(NavFlags::GNSS_FUSED, gnss_recent);
         f.set(NavFlags::MAG_FUSED, self.recent(self.t_mag_fused));
         f.set(NavFlags::BARO_FUSED, self.recent(self.t_baro_fused));
@@ -1665,7 +1679,7 @@ impl Eskf {
         );
         f.set(
             NavFlags::DEAD_RECKONING,
-            self.aligned && self.origin_set && !self.recent(self.t_gnss_pos_fused),
+            self.aligned && self.origin_set && !self.gnss_recent(self.t_gnss_pos_fused),
         );
         f.set(NavFlags::IMU_CLIPPING, self.recent(self.t_clip));
         f.set(NavFlags::BAD_INPUT, self.recent(self.t_bad_input));

@@ -536,3 +536,40 @@ fn thesis_starts_at_rest_with_a_raw_gyro_bias() {
     let rec = degraded_support::ulog(&dir.join("px4-sitl-mission-events.ulg"), "sitl", None);
     run_transformed(&rec, "thesis", "gyro_bias_dps=3", 1.0);
 }
+
+/// A 1 Hz receiver (the default of most NMEA receivers): the solution is `Valid` and not
+/// dead reckoning between fixes. "GNSS fused in the last second" was measured from the
+/// output time while fixes are fused on the delayed horizon: with one fix a second it was
+/// not recent for the horizon's lag in every second, and the car at 1 Hz read `Degraded`
+/// with `DEAD_RECKONING` set in 81 of its 401 epochs after 20 s (20 %); now 0.
+#[test]
+fn a_1_hz_receiver_keeps_the_solution_valid() {
+    use common::msg::{NavFlags, SolutionStatus};
+    use common::replay::ReplayRecord;
+    use sensor_publisher::sim::{ScenarioKind, SensorGrade};
+    let rec = degraded_support::simulated("car", ScenarioKind::Car, SensorGrade::Thesis, 7, 60.0);
+    let t: Transform = "gnss_hz=1".parse().unwrap();
+    let (recs, _) = t.apply(&rec.records).unwrap();
+    let mut e = ekf_worker::registry::create("eskf", "car").unwrap();
+    let (mut n, mut valid, mut dr) = (0u32, 0u32, 0u32);
+    for r in &recs {
+        match r {
+            ReplayRecord::Imu(x) => drop(e.feed_imu(x)),
+            ReplayRecord::Gnss(x) => drop(e.feed_gnss(x)),
+            ReplayRecord::Baro(x) => drop(e.feed_baro(x)),
+            ReplayRecord::Mag(x) => drop(e.feed_mag(x)),
+            ReplayRecord::Truth(tr) if tr.t_us >= 20_000_000 => {
+                let s = e.state();
+                n += 1;
+                valid += u32::from(s.status == SolutionStatus::Valid);
+                dr += u32::from(s.flags.has(NavFlags::DEAD_RECKONING));
+            }
+            _ => {}
+        }
+    }
+    println!("Valid {valid}, dead reckoning {dr} of {n} epochs");
+    assert!(n > 300, "{n} epochs");
+    let f = f64::from(valid) / f64::from(n);
+    assert!(f >= 0.95, "Valid in {:.0} % of the epochs", f * 100.0);
+    assert_eq!(dr, 0, "dead reckoning in {dr} of {n} epochs");
+}

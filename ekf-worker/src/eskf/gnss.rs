@@ -207,6 +207,18 @@ impl Eskf {
                 });
             }
         }
+        if let Some(dt) = self
+            .last_gnss_stamp
+            .map(|last| fix.t_us.saturating_sub(last))
+            .filter(|dt| *dt <= 2_500_000)
+        {
+            // The receiver's fix interval (longer: an outage, not a rate).
+            self.gnss_interval_us = if self.gnss_interval_us == 0 {
+                dt
+            } else {
+                (self.gnss_interval_us * 7 + dt) / 8
+            };
+        }
         self.last_gnss_stamp = Some(fix.t_us);
         if fix.utc.is_some() {
             self.last_utc = fix.utc;
