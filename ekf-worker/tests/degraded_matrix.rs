@@ -573,3 +573,42 @@ fn a_1_hz_receiver_keeps_the_solution_valid() {
     assert!(f >= 0.95, "Valid in {:.0} % of the epochs", f * 100.0);
     assert_eq!(dr, 0, "dead reckoning in {dr} of {n} epochs");
 }
+
+/// An uncalibrated consumer magnetometer (the consumer circuit, 120 s) with
+/// `mag_tilt = false`: its field corrects heading, Earth field and bias but not roll and
+/// pitch, whose information in it (the inclination) the soft iron corrupts. With the
+/// default the roll is 3.16° RMS and 81 % inside 3σ (the matrix's failing cells), 2.19°
+/// and 81 % (yaw) at 1 Hz GNSS, 2.72° and 92 % at a 10 Hz IMU; with it off 2.54°, 99 %;
+/// 2.39°, 99 %; 2.27°, 99 % (EQUATIONS.md §5).
+#[test]
+fn consumer_magnetometer_without_tilt_correction_keeps_an_honest_attitude() {
+    use ekf_worker::estimator::ParamValue;
+    use sensor_publisher::sim::{ScenarioKind, SensorGrade};
+    let rec = degraded_support::simulated(
+        "circuit consumer",
+        ScenarioKind::Circuit,
+        SensorGrade::Consumer,
+        7,
+        120.0,
+    );
+    for transform in ["intact", "gnss_hz=1", "imu_hz=10"] {
+        let t: Transform = transform.parse().unwrap();
+        let (recs, _) = t.apply(&rec.records).unwrap();
+        let mut est = ekf_worker::registry::create("eskf", "consumer").unwrap();
+        est.set_param("mag_tilt", ParamValue::Bool(false)).unwrap();
+        let c = degraded_support::run_estimator(est, &recs);
+        println!(
+            "{}",
+            row(&rec.name, "eskf mag_tilt=false", transform, &c, &[])
+        );
+        let (r, p) = (c.roll_rms_deg.unwrap(), c.pitch_rms_deg.unwrap());
+        assert!(r <= 3.0 && p <= 3.0, "{transform}: roll/pitch {r}/{p}° RMS");
+        let (inside, what) = c.honesty.unwrap();
+        assert!(
+            inside >= 0.9,
+            "{transform}: {what} {:.0} % inside 3σ",
+            inside * 100.0
+        );
+        assert!(c.heading_rms_deg.unwrap() <= 3.0);
+    }
+}

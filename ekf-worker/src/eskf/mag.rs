@@ -173,10 +173,16 @@ impl Eskf {
         if dev <= self.params.mag_disturb_frac && self.mag3d_fail_run < 20 {
             let nu = m.m - (rt * self.x.mn + self.x.bm);
             let h_th = rt * skew(&self.x.mn);
+            // The tilt columns only with `mag_tilt` (default; EQUATIONS.md §5): without,
+            // the field corrects heading, Earth field and bias, and roll and pitch are the
+            // accelerometer's and the GNSS's.
+            let tilt = self.params.mag_tilt;
             let row = |i: usize| {
                 let mut h = HRow::new();
                 for j in 0..3 {
-                    h.push(TH + j, h_th[(i, j)]);
+                    if j == 2 || tilt {
+                        h.push(TH + j, h_th[(i, j)]);
+                    }
                     h.push(MN + j, rt[(i, j)]);
                 }
                 h.push(BM + i, 1.0);

@@ -151,6 +151,13 @@ pub struct EskfParams {
     pub use_baro: bool,
     /// Use the magnetometer.
     pub use_mag: bool,
+    /// Let the 3-axis magnetometer correct roll and pitch as well as the heading, Earth
+    /// field and bias (default). The field's direction in the body frame depends on the
+    /// tilt, and that information holds the tilt of a 10 Hz telemetry IMU; but it is the
+    /// inclination, which soft iron and local anomalies corrupt and no state models.
+    /// With an uncalibrated consumer magnetometer set it off (EQUATIONS.md §5: the
+    /// consumer circuit's roll 3.16 → 2.54° RMS, 81 → 99 % inside 3σ).
+    pub mag_tilt: bool,
     /// Compensate Earth rotation, transport rate and Coriolis.
     pub earth_rate: bool,
     /// Estimate the horizontal wind (fixed-wing): two wind states, random walk
@@ -241,6 +248,7 @@ impl Default for EskfParams {
             use_gnss: true,
             use_baro: true,
             use_mag: true,
+            mag_tilt: true,
             earth_rate: true,
             wind: false,
             gnss_delay_auto: true,
@@ -349,7 +357,7 @@ param_table! {
     sideslip_noise: 0.001, 1.0;
     sideslip_gate: 1.0, 100.0;
     wind_min_speed: 1.0, 100.0;
-    | use_gnss; use_baro; use_mag; earth_rate; wind; gnss_delay_auto; mag_declination_auto; imu_noise_auto;
+    | use_gnss; use_baro; use_mag; mag_tilt; earth_rate; wind; gnss_delay_auto; mag_declination_auto; imu_noise_auto;
 }
 
 #[cfg(test)]
@@ -379,6 +387,6 @@ mod tests {
         assert!(l
             .iter()
             .any(|(n, v)| n == "use_mag" && *v == ParamValue::Bool(false)));
-        assert_eq!(l.len(), 64);
+        assert_eq!(l.len(), 65);
     }
 }

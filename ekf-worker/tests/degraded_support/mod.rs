@@ -324,6 +324,11 @@ pub fn run(variant: &str, recs: &[ReplayRecord]) -> Cell {
             est.set_param(k, val).expect("parameter");
         }
     }
+    run_estimator(est, recs)
+}
+
+/// Score an estimator already made and configured on `recs` (see [`run`]).
+pub fn run_estimator(mut est: Box<dyn Estimator>, recs: &[ReplayRecord]) -> Cell {
     let mut cell = Cell {
         receiver_h_rms_m: receiver_rms(recs),
         ..Default::default()
