@@ -29,6 +29,15 @@ const G0: f64 = 9.806_65;
 /// Tilt correction gain of the attitude references, rad/s per unit of normalised
 /// specific-force error (EKF2 `_tilt_gain`).
 const TILT_GAIN: f64 = 0.2;
+/// The references' tilt gain for the first [`LEVEL_S`] after they start, and the time
+/// before the velocity EKFs start: the main filter's tilt they start from is a levelling
+/// on the mean specific force, which holds any acceleration at the time (13° on a car
+/// joining a road at 1.5 m/s²). At 0.2 the references took ~10 s to level it out, and in
+/// that time every model's yaw σ collapsed from 36° to 4° on accelerations that were the
+/// tilt error's — none could then turn to the heading when a real manoeuvre came.
+const TILT_GAIN_LEVEL: f64 = 1.0;
+/// See [`TILT_GAIN_LEVEL`], s.
+const LEVEL_S: f64 = 3.0;
 /// Gyro bias learning gain of the attitude references (EKF2 `_gyro_bias_gain`).
 const GYRO_BIAS_GAIN: f64 = 0.04;
 /// Limit of the attitude references' gyro bias, rad/s.
@@ -78,6 +87,10 @@ pub(crate) struct YawGsf {
     vel_started: bool,
     /// Horizontal ground speed used for the centripetal correction, m/s.
     speed_h: f64,
+    /// A GNSS velocity has been received (the speed and its rate are known).
+    speed_known: bool,
+    /// Time left of the fast levelling phase ([`TILT_GAIN_LEVEL`]), s.
+    levelling_s: f64,
     /// Rate of change of the GNSS ground speed, low-passed ([`ALONG_TRACK_TAU_S`]), m/s²:
     /// the along-track acceleration, taken along body x like the speed.
     accel_along: f64,
@@ -106,6 +119,7 @@ impl YawGsf {
             m.q = *q;
         }
         self.ahrs_init = true;
+        self.levelling_s = LEVEL_S;
     }
 
     /// Forget everything (re-initialisation of the main filter).
@@ -123,6 +137,7 @@ impl YawGsf {
         if !self.ahrs_init || dt <= 0.0 {
             return;
         }
+        self.levelling_s = (self.levelling_s - dt).max(0.0);
         let f = dvel / dt.max(1e-4);
         let k = (10.0 * dt).min(1.0);
         self.accel_lp = self.accel_lp * (1.0 - k) + f * k;
@@ -141,7 +156,7 @@ impl YawGsf {
             // vertical 20° off at nearly the full gain (|f| is only 6 % above g), and
             // the yaw the bank infers from that very manoeuvre is off by as much.
             let v_b = Vector3::new(self.speed_h, 0.0, 0.0);
-            let comp = self.vel_started && v_b.norm() > 1.0;
+            let comp = self.speed_known && v_b.norm() > 1.0;
             let accel = if comp {
                 self.accel_lp - w.cross(&v_b) - Vector3::new(self.accel_along, 0.0, 0.0)
             } else {
@@ -151,7 +166,12 @@ impl YawGsf {
             // centripetal correction above 1 g), quadratic in between.
             let atten = if comp && a_norm > G0 { 1.0 } else { 2.0 };
             let dg = (a_norm - G0) / G0;
-            let gain = TILT_GAIN * (1.0 - (atten * dg.abs()).min(1.0)).powi(2);
+            let k0 = if self.levelling_s > 0.0 {
+                TILT_GAIN_LEVEL
+            } else {
+                TILT_GAIN
+            };
+            let gain = k0 * (1.0 - (atten * dg.abs()).min(1.0)).powi(2);
             let tilt_corr = if gain > 0.0 && a_norm > 1.0 {
                 let down_b = Vector3::new(r[(2, 0)], r[(2, 1)], r[(2, 2)]);
                 down_b.cross(&accel) * (gain / a_norm)
@@ -195,7 +215,7 @@ impl YawGsf {
         }
         let speed = v.xy().norm();
         let gap_s = t_us.saturating_sub(self.last_vel_t_us) as f64 * 1e-6;
-        if self.vel_started && gap_s > 0.0 && gap_s <= ALONG_TRACK_MAX_DT_S {
+        if self.speed_known && gap_s > 0.0 && gap_s <= ALONG_TRACK_MAX_DT_S {
             let a = ((speed - self.speed_h) / gap_s).clamp(-ALONG_TRACK_MAX, ALONG_TRACK_MAX);
             let k = (gap_s / ALONG_TRACK_TAU_S).min(1.0);
             self.accel_along += (a - self.accel_along) * k;
@@ -203,10 +223,15 @@ impl YawGsf {
             self.accel_along = 0.0;
         }
         self.speed_h = speed;
+        self.speed_known = true;
         if self.vel_started && gap_s > GAP_RESTART_S {
             self.vel_started = false;
         }
         self.last_vel_t_us = t_us;
+        if self.levelling_s > 0.0 {
+            // The references are still levelling: no velocity EKF yet.
+            return;
+        }
         let var = sd.max(0.1).powi(2);
         if !self.vel_started {
             let inc = core::f64::consts::TAU / MODELS as f64;
@@ -413,6 +438,59 @@ mod tests {
             let (y, _) = g.yaw().expect("converged");
             let e = wrap_pi(y - yaw0).abs();
             assert!(e < 3f64.to_radians(), "yaw0 {yaw0}: {}°", e.to_degrees());
+        }
+    }
+
+    /// References started 12° off in pitch (the main filter levelled while the car
+    /// accelerated), then 12 s at a steady 14 m/s, then braking at 3.5 m/s². With the
+    /// references levelling at the normal gain and the velocity EKFs started at once, the
+    /// tilt error's false accelerations collapsed every model's yaw σ from 36° to 4°
+    /// before any manoeuvre, and the braking could not turn the nearest model to the
+    /// heading: 23° off at σ 3–7° (the consumer car cut in at 15 s). Now the references
+    /// level first (gain 1 for 3 s, the velocity EKFs after): the models' yaw σ is still
+    /// 19° when the braking starts (4.5° before), and the bank finds the heading.
+    #[test]
+    fn references_level_before_the_yaw_models_start() {
+        for yaw0 in [100f64.to_radians(), 0.3, -2.5] {
+            let mut g = YawGsf::default();
+            g.init_ahrs(&UnitQuaternion::from_euler_angles(
+                0.0,
+                12f64.to_radians(),
+                0.0,
+            ));
+            let dt = 0.01;
+            let (mut t, mut speed, mut next_gnss) = (0.0, 14.0, 0.0);
+            let mut sd_before = None;
+            while t < 16.0 {
+                let a = if t > 12.0 && speed > 7.0 { -3.5 } else { 0.0 };
+                g.predict(&Vector3::zeros(), &(Vector3::new(a, 0.0, -G0) * dt), dt);
+                speed += a * dt;
+                t += dt;
+                if t >= next_gnss {
+                    let v = Vector3::new(speed * yaw0.cos(), speed * yaw0.sin(), 0.0);
+                    g.fuse_velocity((t * 1e6) as u64, &v, 0.5);
+                    next_gnss += 0.1;
+                }
+                if t > 11.9 && sd_before.is_none() {
+                    sd_before = Some(
+                        g.m.iter()
+                            .map(|m| m.p[(2, 2)].sqrt())
+                            .fold(f64::INFINITY, f64::min),
+                    );
+                }
+            }
+            let sd = sd_before.unwrap().to_degrees();
+            assert!(
+                sd > 15.0,
+                "yaw0 {yaw0}: model yaw σ {sd}° before any manoeuvre"
+            );
+            let (y, var) = g.yaw().expect("converged");
+            let e = wrap_pi(y - yaw0).abs().to_degrees();
+            assert!(
+                e < 5.0,
+                "yaw0 {yaw0}: {e}° (σ {}°)",
+                var.sqrt().to_degrees()
+            );
         }
     }
 }
