@@ -382,9 +382,9 @@ fn consumer_car_at_rest_then_driving(rec: &Recording, transform: &str, extra_dps
 /// 14 s until a heading was found (pitch 8.0° RMS; roll and pitch inside 3σ in 87 % of
 /// their valid epochs). Now the receiver's motion during the window keeps the gyro
 /// bias from the mean rate (no turn) but puts the acceleration into the tilt's σ and
-/// applies no zero velocity: 99.8 % inside 3σ, pitch 2.2° RMS. The heading found in
-/// motion afterwards (4.5° RMS, yaw 79 %
-/// inside 3σ) is not yet right and not asserted here.
+/// applies no zero velocity: 100 % inside 3σ, pitch 2.2° RMS. The heading found in
+/// motion afterwards (4.05° RMS, yaw 83 % inside 3σ: −9° at σ 2.7° through the first
+/// turn, with the 0.2 s latency not yet fitted) is not yet right and not asserted here.
 #[test]
 fn consumer_car_starting_in_motion_levels_with_an_honest_tilt() {
     use common::msg::NavFlags;
