@@ -366,12 +366,7 @@ fn consumer_car_at_rest_then_driving(rec: &Recording, transform: &str, extra_dps
         hdg <= 3.0,
         "{transform}: heading {hdg}° RMS from 20 s in motion"
     );
-    let (inside, what) = c.honesty.unwrap();
-    assert!(
-        inside >= 0.9,
-        "{transform}: {what} {:.0} % inside 3σ",
-        inside * 100.0
-    );
+    assert_honest(&c, transform);
     assert!(c.gnss_s.unwrap() <= 5.0);
 }
 
@@ -468,8 +463,7 @@ fn car_with_a_late_receiver_without_accuracies_or_magnetometer() {
     assert!(h <= rx, "horizontal {h} m against the receiver's {rx} m");
     let hdg = c.heading_rms_deg.unwrap();
     assert!(hdg <= 3.0, "heading {hdg}° RMS");
-    let (inside, what) = c.honesty.unwrap();
-    assert!(inside >= 0.9, "{what}: {:.0} % inside 3σ", inside * 100.0);
+    assert_honest(&c, "late receiver");
     assert!(c.gnss_s.unwrap() <= 5.0);
 }
 
@@ -521,8 +515,7 @@ fn run_transformed(rec: &Recording, variant: &str, transform: &str, att_deg: f64
     println!("{}", row(&rec.name, variant, transform, &c, &[]));
     let (r, p) = (c.roll_rms_deg.unwrap(), c.pitch_rms_deg.unwrap());
     assert!(r <= att_deg && p <= att_deg, "roll/pitch {r}/{p}° RMS");
-    let (inside, what) = c.honesty.unwrap();
-    assert!(inside >= 0.9, "{what}: {:.0} % inside 3σ", inside * 100.0);
+    assert_honest(&c, transform);
     c
 }
 
@@ -603,12 +596,17 @@ fn consumer_magnetometer_without_tilt_correction_keeps_an_honest_attitude() {
         );
         let (r, p) = (c.roll_rms_deg.unwrap(), c.pitch_rms_deg.unwrap());
         assert!(r <= 3.0 && p <= 3.0, "{transform}: roll/pitch {r}/{p}° RMS");
-        let (inside, what) = c.honesty.unwrap();
-        assert!(
-            inside >= 0.9,
-            "{transform}: {what} {:.0} % inside 3σ",
-            inside * 100.0
-        );
+        assert_honest(&c, transform);
         assert!(c.heading_rms_deg.unwrap() <= 3.0);
     }
+}
+
+/// ≥ 90 % of every quantity flagged valid inside 3σ (the honesty check).
+fn assert_honest(c: &Cell, label: &str) {
+    let (inside, what) = c.honesty.expect("valid epochs");
+    assert!(
+        inside >= 0.9,
+        "{label}: {what} {:.0} % inside 3σ",
+        inside * 100.0
+    );
 }

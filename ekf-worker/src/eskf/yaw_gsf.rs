@@ -402,6 +402,37 @@ mod tests {
         }
     }
 
+    /// A car at 14 m/s in a straight line at heading `yaw0`, level, braking at 3.5 m/s²
+    /// to 7 m/s from `brake_s` until `end_s` (100 Hz IMU, 10 Hz GNSS velocity of 1σ
+    /// `sd`); `each(bank, t)` after every IMU sample.
+    fn straight_braking(
+        g: &mut YawGsf,
+        yaw0: f64,
+        brake_s: f64,
+        end_s: f64,
+        sd: f64,
+        mut each: impl FnMut(&YawGsf, f64),
+    ) {
+        let dt = 0.01;
+        let (mut t, mut speed, mut next_gnss) = (0.0, 14.0, 0.0);
+        while t < end_s {
+            let a = if t > brake_s && speed > 7.0 {
+                -3.5
+            } else {
+                0.0
+            };
+            g.predict(&Vector3::zeros(), &(Vector3::new(a, 0.0, -G0) * dt), dt);
+            speed += a * dt;
+            t += dt;
+            if t >= next_gnss {
+                let v = Vector3::new(speed * yaw0.cos(), speed * yaw0.sin(), 0.0);
+                g.fuse_velocity((t * 1e6) as u64, &v, sd);
+                next_gnss += 0.1;
+            }
+            each(g, t);
+        }
+    }
+
     /// A car cruising at 14 m/s brakes at 3.5 m/s² to 7 m/s in a straight line, level.
     /// The attitude references level on the specific force; without the along-track
     /// acceleration taken out, the braking leans them towards a vertical 20° off at
@@ -413,23 +444,12 @@ mod tests {
         for yaw0 in [0.3f64, 2.0, -2.5] {
             let mut g = YawGsf::default();
             g.init_ahrs(&UnitQuaternion::identity());
-            let dt = 0.01;
-            let (mut t, mut speed, mut next_gnss) = (0.0, 14.0, 0.0);
             let mut worst_tilt = 0.0f64;
-            while t < 12.0 {
-                let a = if t > 5.0 && speed > 7.0 { -3.5 } else { 0.0 };
-                g.predict(&Vector3::zeros(), &(Vector3::new(a, 0.0, -G0) * dt), dt);
-                speed += a * dt;
-                t += dt;
-                if t >= next_gnss {
-                    let v = Vector3::new(speed * yaw0.cos(), speed * yaw0.sin(), 0.0);
-                    g.fuse_velocity((t * 1e6) as u64, &v, 0.3);
-                    next_gnss += 0.1;
-                }
+            straight_braking(&mut g, yaw0, 5.0, 12.0, 0.3, |g, _| {
                 if let Some((r, p)) = g.tilt() {
                     worst_tilt = worst_tilt.max(r.abs()).max(p.abs());
                 }
-            }
+            });
             assert!(
                 worst_tilt < 1.5f64.to_radians(),
                 "yaw0 {yaw0}: references tilted {}°",
@@ -458,19 +478,8 @@ mod tests {
                 12f64.to_radians(),
                 0.0,
             ));
-            let dt = 0.01;
-            let (mut t, mut speed, mut next_gnss) = (0.0, 14.0, 0.0);
             let mut sd_before = None;
-            while t < 16.0 {
-                let a = if t > 12.0 && speed > 7.0 { -3.5 } else { 0.0 };
-                g.predict(&Vector3::zeros(), &(Vector3::new(a, 0.0, -G0) * dt), dt);
-                speed += a * dt;
-                t += dt;
-                if t >= next_gnss {
-                    let v = Vector3::new(speed * yaw0.cos(), speed * yaw0.sin(), 0.0);
-                    g.fuse_velocity((t * 1e6) as u64, &v, 0.5);
-                    next_gnss += 0.1;
-                }
+            straight_braking(&mut g, yaw0, 12.0, 16.0, 0.5, |g, t| {
                 if t > 11.9 && sd_before.is_none() {
                     sd_before = Some(
                         g.m.iter()
@@ -478,7 +487,7 @@ mod tests {
                             .fold(f64::INFINITY, f64::min),
                     );
                 }
-            }
+            });
             let sd = sd_before.unwrap().to_degrees();
             assert!(
                 sd > 15.0,
