@@ -12,6 +12,10 @@ them in any order. Requests (`op`):
   count     name  -> counts {key: n}, times {key: [first_s, last_s]}, max_gap_s {key: s},
                      age_s {key: [last, max since the previous count]}: arrival (wall clock)
                      minus the sample's Zenoh timestamp (set where it was published)
+  published name, key, from_unix_s, to_unix_s
+                  -> n: samples of `key` received so far whose Zenoh timestamp (when
+                     published) lies in [from, to] — a rate that a stall at the end of
+                     the interval does not cut short, if the caller waits for the stall
   put       session, key, n, [payload], [period_s]
   queryable name, session, key, [reply]   answers every query with `reply`
   get       session, key, [payload], [timeout_s] -> replies [{key, ok, payload}]
@@ -44,14 +48,19 @@ class Counter:
         self.last = {}
         self.max_gap = {}
         self.age = {}
+        self.stamps = {}
 
     def on(self, sample):
         k = str(sample.key_expr)
         now = time.monotonic() - T0
         age = None
+        stamp = None
         if sample.timestamp is not None:
-            age = time.time() - sample.timestamp.get_time().timestamp()
+            stamp = sample.timestamp.get_time().timestamp()
+            age = time.time() - stamp
         with lock:
+            if stamp is not None:
+                self.stamps.setdefault(k, []).append(stamp)
             if age is not None:
                 last_max = self.age.get(k, (age, age))[1]
                 self.age[k] = (age, max(age, last_max))
@@ -104,6 +113,14 @@ def op_sub(r):
 
 def op_count(r):
     return counters[r["name"]].report()
+
+
+def op_published(r):
+    c = counters[r["name"]]
+    lo, hi = r["from_unix_s"], r["to_unix_s"]
+    with lock:
+        n = sum(1 for t in c.stamps.get(r["key"], []) if lo <= t <= hi)
+    return {"n": n}
 
 
 def op_put(r):
