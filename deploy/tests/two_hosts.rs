@@ -26,21 +26,6 @@
 //! the binaries of `cargo build --workspace`. Skipped when not root unless
 //! `UAVNAV_REQUIRE_NETNS` is set (then it fails).
 
-/// Length of the lossy-radio measurement, s (see the rate bound there).
-const LOSSY_WINDOW_S: u64 = 30;
-/// Oldest `nav/selected` the ground may get over the lossy radio, s: stalls measured
-/// 3.4–6.9 s (lost retransmissions in a row double QUIC's probe timeout each time); a
-/// backlog that grows would reach the window's length.
-const LOSSY_AGE_MAX_S: u64 = 15;
-
-/// Wall-clock time, s since the Unix epoch (the Zenoh timestamps' clock; both network
-/// namespaces share the host's).
-fn unix_s() -> f64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0.0, |d| d.as_secs_f64())
-}
-
 use std::collections::BTreeMap;
 use std::io::{BufRead, BufReader, Write};
 use std::net::{SocketAddr, UdpSocket};
@@ -52,6 +37,13 @@ use std::sync::{mpsc, Arc, Mutex};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use serde_json::{json, Value};
+
+/// Length of the lossy-radio measurement, s (see the rate bound there).
+const LOSSY_WINDOW_S: u64 = 30;
+/// Oldest `nav/selected` the ground may get over the lossy radio, s: stalls measured
+/// 3.4–6.9 s (lost retransmissions in a row double QUIC's probe timeout each time); a
+/// backlog that grows would reach the window's length.
+const LOSSY_AGE_MAX_S: u64 = 15;
 
 const VEHICLE: &str = "ul-01";
 const CODE: &str = "4711";
@@ -902,11 +894,12 @@ fn two_hosts_one_radio() {
     radio.delay_ms.store(300, Ordering::Relaxed);
     std::thread::sleep(Duration::from_secs(3));
     let l0 = gp.ok(json!({"op": "count", "name": "all"}));
-    let (r0, t0, u0) = (radio.down(), Instant::now(), unix_s());
+    let (r0, t0, u0) = (radio.down(), Instant::now(), now_s());
     std::thread::sleep(Duration::from_secs(LOSSY_WINDOW_S));
     let l1 = gp.ok(json!({"op": "count", "name": "all"}));
-    let (r1, dt, u1) = (radio.down(), t0.elapsed().as_secs_f64(), unix_s());
-    // nav/selected published in the window and received by the ground, after a drain
+    let (r1, dt, u1) = (radio.down(), t0.elapsed().as_secs_f64(), now_s());
+    // nav/selected published in the window (Zenoh timestamps: the wall clock, which both
+    // namespaces share) and received by the ground, after a drain
     // as long as the age bound below: what a loss-recovery stall at the window's end
     // held up is counted too (arrivals in the window were 0.75 × the budget once in CI
     // for such a stall, and over 1.0 × in the next window).

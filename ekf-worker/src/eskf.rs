@@ -395,12 +395,9 @@ struct AlignStats {
 enum AlignMotion {
     /// No GNSS velocity, or slower than the receiver can tell from rest.
     Unknown,
-    /// Moving. `accel`: horizontal acceleration, m/s², and `turn`: course rate, rad/s,
-    /// from the velocities of the window's first and newest fix (`None`: one fix only).
-    Moving {
-        accel: Option<f64>,
-        turn: Option<f64>,
-    },
+    /// Moving: the horizontal acceleration (m/s²) and the course rate (rad/s) from the
+    /// velocities of the window's first and newest fix (`None`: one fix only).
+    Moving(Option<(f64, f64)>),
 }
 
 /// Largest course rate at which motion counts as straight for the alignment, rad/s
@@ -472,24 +469,17 @@ impl AlignStats {
         if !moving(v1, s1) {
             return AlignMotion::Unknown;
         }
-        let one = AlignMotion::Moving {
-            accel: None,
-            turn: None,
-        };
         let Some((t0, v0, s0)) = self.gnss_first else {
-            return one;
+            return AlignMotion::Moving(None);
         };
         let dt = t1.saturating_sub(t0) as f64 * 1e-6;
         if dt < 0.25 || !moving(v0, s0) {
-            return one;
+            return AlignMotion::Moving(None);
         }
         // The velocity difference's noise (two fixes) is in the acceleration.
         let accel = ((v1[0] - v0[0]).hypot(v1[1] - v0[1]) + 2.0 * s0.hypot(s1)) / dt;
         let turn = (wrap_pi(v1[1].atan2(v1[0]) - v0[1].atan2(v0[0])) / dt).abs();
-        AlignMotion::Moving {
-            accel: Some(accel),
-            turn: Some(turn),
-        }
+        AlignMotion::Moving(Some((accel, turn)))
     }
 }
 
@@ -721,6 +711,8 @@ pub struct Eskf {
     last_gnss_t: Option<u64>,
     /// Time stamp (as received) of the last fix.
     last_gnss_stamp: Option<u64>,
+    /// Interval between GNSS fixes, low-passed, µs (0: not yet two fixes).
+    gnss_interval_us: u64,
     /// On-line GNSS latency fit and the latency it set (`gnss_delay_auto`), s.
     latency: crate::latency::LatencyFit,
     gnss_delay_fit_s: Option<f64>,
@@ -752,8 +744,6 @@ pub struct Eskf {
     imu_noise: ImuNoise,
     // --- event times (sensor clock, µs) for the "last second" flags
     t_gnss_pos_fused: Option<u64>,
-    /// Interval between GNSS fixes, low-passed, µs (0: not yet two fixes).
-    gnss_interval_us: u64,
     t_gnss_vel_fused: Option<u64>,
     t_mag_fused: Option<u64>,
     t_baro_fused: Option<u64>,
@@ -835,6 +825,7 @@ impl Eskf {
             gnss_good_since: None,
             last_gnss_t: None,
             last_gnss_stamp: None,
+            gnss_interval_us: 0,
             latency: crate::latency::LatencyFit::online(),
             gnss_delay_fit_s: None,
             decl_user: params.mag_declination_deg != 0.0,
@@ -860,7 +851,6 @@ impl Eskf {
             still: StillDetector::default(),
             imu_noise: ImuNoise::default(),
             t_gnss_pos_fused: None,
-            gnss_interval_us: 0,
             t_gnss_vel_fused: None,
             t_mag_fused: None,
             t_baro_fused: None,
@@ -1077,7 +1067,7 @@ impl Eskf {
         let stationary = imu_still
             && match motion {
                 AlignMotion::Unknown => true,
-                AlignMotion::Moving { turn, .. } => turn.is_some_and(|t| t < ALIGN_STRAIGHT_TURN),
+                AlignMotion::Moving(k) => k.is_some_and(|(_, turn)| turn < ALIGN_STRAIGHT_TURN),
             };
         let at_rest = stationary && motion == AlignMotion::Unknown;
         let roll = (-mf.y).atan2(-mf.z);
@@ -1123,8 +1113,11 @@ impl Eskf {
         let tilt_sd = match motion {
             AlignMotion::Unknown if stationary => 1.5_f64.to_radians(),
             AlignMotion::Unknown => 5.0_f64.to_radians(),
-            AlignMotion::Moving { accel, .. } => {
-                let a_max = accel.unwrap_or_else(|| (fnorm * fnorm - G0 * G0).max(0.0).sqrt());
+            AlignMotion::Moving(k) => {
+                let a_max = k.map_or_else(
+                    || (fnorm * fnorm - G0 * G0).max(0.0).sqrt(),
+                    |(accel, _)| accel,
+                );
                 let floor = if imu_still { 1.5_f64 } else { 5.0 };
                 floor.to_radians().hypot(accel_tilt(a_max))
             }
