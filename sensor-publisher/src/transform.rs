@@ -15,7 +15,7 @@
 //! | [`Strip::NumSv`] | `nsv` empty (unknown, read back as 0) |
 //! | [`Strip::BaroTemp`] | `baro` `t_c` empty |
 //! | [`Drop::Mag`], [`Drop::Baro`] | no `mag` rows; no `baro` / `baro_alt` rows |
-//! | `imu_hz` | IMU decimated to this rate (a whole number of input samples per output row, the nearest to the period): `imu` rows are averaged over each output interval (the mean rate over the interval that ends at the row's time, as a logger that down-samples without aliasing does), `dimu` increments are summed |
+//! | `imu_hz` | IMU decimated to this rate (a whole number of input samples per output row, the nearest to the period): `imu` rows become `dimu` rows, their increments integrated (trapezoid) over each output interval that ends at the row's time, as a logger that down-samples without aliasing does (a mean rate stamped at the interval's end would be the interval's middle: half an interval of IMU latency in rows the format defines as point samples); `dimu` increments are summed |
 //! | `imu_sampled_hz` | IMU decimated to this rate by **point sampling**: every row is the last `imu` sample of its interval as it is (an autopilot's telemetry stream — MAVLink `RAW_IMU`/`SCALED_IMU` at 10 Hz — whose rows alias the vibration and rotation between them); `dimu` increments are summed as with `imu_hz` |
 //! | `gyro_bias_dps`, `accel_bias_mps2` | a constant bias added to every IMU row (`dimu`: bias × `dt_s`) |
 //! | `gnss_delay_s` | each fix is time-stamped `delay` later (a logger that stamps arrival time, not time of validity); records are re-sorted |
@@ -423,9 +423,37 @@ struct ImuDecimator {
     sum_a: [f64; 3],
     sum_dt: f64,
     clip: u8,
+    /// The previous `imu` row's rates (the trapezoid of the increments).
+    last_rate: Option<([f64; 3], [f64; 3])>,
+}
+
+/// `a × b`.
+fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
 }
 
 impl ImuDecimator {
+    /// Add one increment to the interval's, both resolved in the body frame at the
+    /// interval's start (as the estimators read a `dimu` row): the velocity increment
+    /// rotated by the angle turned so far plus half its own (sculling), the angle with
+    /// the coning term ½ θ × δθ (Savage 1998, Part 1, first order). A plain sum lost the
+    /// rotation in a turn: 0.03 rad in 0.1 s at 0.3 rad/s, 1–2 % of the increment, a
+    /// false acceleration as large as a degree of tilt.
+    fn accumulate(&mut self, dth: [f64; 3], dv: [f64; 3], dt_s: f64) {
+        let half: [f64; 3] = core::array::from_fn(|i| self.sum_g[i] + 0.5 * dth[i]);
+        let rot = cross(half, dv);
+        let con = cross(self.sum_g, dth);
+        for i in 0..3 {
+            self.sum_a[i] += dv[i] + rot[i];
+            self.sum_g[i] += dth[i] + 0.5 * con[i];
+        }
+        self.sum_dt += dt_s;
+    }
+
     fn new(hz: Option<f64>, point: bool) -> Self {
         Self {
             period_us: hz.map(|r| 1e6 / r),
@@ -438,6 +466,7 @@ impl ImuDecimator {
             sum_a: [0.0; 3],
             sum_dt: 0.0,
             clip: 0,
+            last_rate: None,
         }
     }
 
@@ -445,12 +474,22 @@ impl ImuDecimator {
         let Some(p) = self.period_us else {
             return Some(s);
         };
+        let mut step_s = 0.0;
         if let Some(prev) = self.last_in_t {
             if s.t_us > prev {
                 self.last_dt_us = (s.t_us - prev) as f64;
+                step_s = self.last_dt_us * 1e-6;
             }
         }
         self.last_in_t = Some(s.t_us);
+        let prev_rate = self.last_rate;
+        if let ImuData::Rate {
+            gyro_rad_s,
+            accel_mps2,
+        } = s.data
+        {
+            self.last_rate = Some((gyro_rad_s, accel_mps2));
+        }
         let Some(last_out) = self.last_out_t else {
             // The first sample starts the stream as it is.
             self.last_out_t = Some(s.t_us);
@@ -462,37 +501,42 @@ impl ImuDecimator {
             ImuData::Rate {
                 gyro_rad_s,
                 accel_mps2,
-            } => {
+            } if self.point => {
                 for i in 0..3 {
                     self.sum_g[i] += gyro_rad_s[i];
                     self.sum_a[i] += accel_mps2[i];
                 }
+            }
+            ImuData::Rate {
+                gyro_rad_s,
+                accel_mps2,
+            } => {
+                // The increments of the point samples (trapezoid) over the interval.
+                let (g0, a0) = prev_rate.unwrap_or((gyro_rad_s, accel_mps2));
+                let dth: [f64; 3] =
+                    core::array::from_fn(|i| 0.5 * (g0[i] + gyro_rad_s[i]) * step_s);
+                let dv: [f64; 3] = core::array::from_fn(|i| 0.5 * (a0[i] + accel_mps2[i]) * step_s);
+                self.accumulate(dth, dv, step_s);
             }
             ImuData::Delta {
                 dt_s,
                 dtheta_rad,
                 dvel_mps,
             } => {
-                for i in 0..3 {
-                    self.sum_g[i] += dtheta_rad[i];
-                    self.sum_a[i] += dvel_mps[i];
-                }
-                self.sum_dt += dt_s;
+                self.accumulate(dtheta_rad, dvel_mps, dt_s);
             }
         }
         let elapsed = s.t_us.saturating_sub(last_out) as f64;
         if elapsed < p - 0.5 * self.last_dt_us {
             return None;
         }
-        let n = f64::from(self.n);
         let data = match s.data {
             // A point sample: the row as it is.
             ImuData::Rate { .. } if self.point => s.data,
-            ImuData::Rate { .. } => ImuData::Rate {
-                gyro_rad_s: self.sum_g.map(|x| x / n),
-                accel_mps2: self.sum_a.map(|x| x / n),
-            },
-            ImuData::Delta { .. } => ImuData::Delta {
+            // The interval's increments: a mean rate would be a point sample of the
+            // interval's middle stamped at its end (half an interval of IMU latency, in
+            // the replay format's `imu` rows, which are point samples).
+            ImuData::Rate { .. } | ImuData::Delta { .. } => ImuData::Delta {
                 dt_s: self.sum_dt,
                 dtheta_rad: self.sum_g,
                 dvel_mps: self.sum_a,
@@ -788,11 +832,16 @@ mod tests {
             })
             .collect();
         assert_eq!(imus[1].t_us, 20_000);
-        // Mean of samples 1..=4 (gyro x = index).
-        let ImuData::Rate { gyro_rad_s, .. } = imus[1].data else {
+        // The increments of samples 0..=4 (gyro x = index, 5 ms apart): the trapezoid
+        // over 0…20 ms is a mean rate of 2, the rate at the interval's middle.
+        let ImuData::Delta {
+            dt_s, dtheta_rad, ..
+        } = imus[1].data
+        else {
             panic!()
         };
-        assert_eq!(gyro_rad_s[0], 2.5);
+        assert!((dt_s - 0.02).abs() < 1e-12);
+        assert!((dtheta_rad[0] / dt_s - 2.0).abs() < 1e-9);
         for w in imus.windows(2).skip(1) {
             assert_eq!(w[1].t_us - w[0].t_us, 20_000);
         }
@@ -908,12 +957,20 @@ mod tests {
                         data: ImuData::Rate { gyro_rad_s, .. },
                         ..
                     }) => Some(gyro_rad_s[0]),
+                    // The mean rate of an interval's increments.
+                    ReplayRecord::Imu(ImuSample {
+                        data:
+                            ImuData::Delta {
+                                dt_s, dtheta_rad, ..
+                            },
+                        ..
+                    }) => Some((dtheta_rad[0] / dt_s * 1e6).round() / 1e6),
                     _ => None,
                 })
                 .collect()
         };
         assert_eq!(gyro_x("imu_sampled_hz=20"), [0.0, 5.0, 10.0]);
-        assert_eq!(gyro_x("imu_hz=20"), [0.0, 3.0, 8.0]);
+        assert_eq!(gyro_x("imu_hz=20"), [0.0, 2.5, 7.5]);
         let t: Transform = "imu_sampled_hz=20".parse().unwrap();
         assert!(t.imu_point && t.describe() == "imu_sampled_hz=20");
     }
