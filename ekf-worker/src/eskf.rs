@@ -51,7 +51,7 @@ use nalgebra::{Matrix3, UnitQuaternion, Vector3};
 
 use crate::estimator::{Estimator, GnssReport, InputError, ParamError, ParamValue};
 use common::geo::{self, CurvilinearNed as Origin};
-use fuse::{Cov, ErrVec, BA, BG, BH, BM, GP, MN, N, POS, TH, VEL, WD};
+use fuse::{Cov, ErrVec, BA, BG, BH, BM, GP, LT, MN, N, POS, TH, VEL, WD};
 use ring::Ring;
 
 /// Standard gravity, m/s² (used only for alignment plausibility checks).
@@ -166,6 +166,9 @@ struct Nominal {
     eg: Vector3<f64>,
     /// Wind, north and east, m/s (zero unless estimated).
     wind: nalgebra::Vector2<f64>,
+    /// GNSS latency beyond [`Eskf::gnss_delay`]: a fix stamped `t` is valid at
+    /// `t − gnss_delay − lat`, s.
+    lat: f64,
 }
 
 impl Default for Nominal {
@@ -181,6 +184,7 @@ impl Default for Nominal {
             bm: Vector3::zeros(),
             eg: Vector3::zeros(),
             wind: nalgebra::Vector2::zeros(),
+            lat: 0.0,
         }
     }
 }
@@ -483,6 +487,17 @@ impl AlignStats {
     }
 }
 
+/// Time constant of the kinematic acceleration in the GNSS latency rows, s: a
+/// first-order low-pass lags by `τ`, the mean over the last `2τ` (a typical latency)
+/// by as much.
+const LATENCY_ACCEL_TAU_S: f64 = 0.1;
+/// The latency state's σ times this is also in the GNSS velocity noise (`a k σ_δL`,
+/// EQUATIONS.md §16).
+const LATENCY_NOISE_FACTOR: f64 = 2.0;
+/// Random walk of the GNSS latency state, s/√s (a receiver's latency is constant; the
+/// walk lets an estimate made on too little motion move again).
+const LATENCY_RW: f64 = 0.001;
+
 /// Largest heading variance at which the specific force feeds the GNSS latency fit,
 /// rad² (3° 1σ).
 const LATENCY_YAW_VAR: f64 =
@@ -686,7 +701,8 @@ pub struct Eskf {
     t_filter_us: u64,
     env: Env,
     filter_rate: Vector3<f64>,
-    /// Kinematic acceleration (NED, m/s²) of the last delayed-horizon step.
+    /// Kinematic acceleration (NED, m/s²) on the delayed horizon, low-passed
+    /// (`LATENCY_ACCEL_TAU_S`).
     filter_accel_n: Vector3<f64>,
     origin: Origin,
     origin_set: bool,
@@ -921,17 +937,17 @@ impl Eskf {
         }
     }
 
-    /// 1σ of the GNSS latency in use, s: `gnss_delay_sd_s` until the on-line fit
-    /// confirms a latency (then 0.02 s, twice its agreement window), 0 when
-    /// `gnss_delay_auto` is off (the latency is the user's, vouched for).
+    /// The GNSS latency estimated, s: the one in use and the latency state's part
+    /// beyond it.
+    pub fn latency_s(&self) -> f64 {
+        self.gnss_delay() + self.x.lat
+    }
+
+    /// 1σ of the GNSS latency estimated, s (the latency state's): `gnss_delay_sd_s`
+    /// at the start, less as the fixes and the fit tell it; 0 when `gnss_delay_auto`
+    /// is off (the latency is the user's, vouched for).
     pub fn latency_sd_s(&self) -> f64 {
-        if !self.params.gnss_delay_auto {
-            0.0
-        } else if self.latency.estimate().is_some() {
-            0.02
-        } else {
-            self.params.gnss_delay_sd_s
-        }
+        self.p[(LT, LT)].max(0.0).sqrt()
     }
 
     fn now(&self) -> u64 {
@@ -1018,6 +1034,12 @@ impl Eskf {
         if !self.params.wind {
             self.x.wind = nalgebra::Vector2::zeros();
         }
+        // The latency: the receiver's unknown stamping delay about `gnss_delay_s` when
+        // it is fitted on line, the user's (exact) otherwise.
+        if self.params.gnss_delay_auto {
+            d[LT] = self.params.gnss_delay_sd_s.powi(2);
+        }
+        self.x.lat = 0.0;
         self.x.eg = Vector3::zeros();
         self.p = Cov::from_diagonal(&d);
     }
@@ -1248,7 +1270,13 @@ impl Eskf {
         let dv_n = Self::strapdown(&mut self.x, &self.env, &bg, &ba, dt, &s.dtheta, &s.dvel);
         self.filter_rate = s.rate - self.x.bg;
         if dt > 0.0 {
-            self.filter_accel_n = dv_n / dt + self.env.g_n;
+            // The kinematic acceleration at the horizon, low-passed over
+            // `LATENCY_ACCEL_TAU_S`: the latency's measurement rows take the mean
+            // acceleration over the last latency, not one sample's noise and vibration
+            // (which told the latency state a value at rest).
+            let a = dv_n / dt + self.env.g_n;
+            let k = (dt / LATENCY_ACCEL_TAU_S).min(1.0);
+            self.filter_accel_n += (a - self.filter_accel_n) * k;
         }
         if self.yaw_source != YawSource::Mag && self.gsf.is_running() {
             // The bank sees the increments corrected by this filter's biases.
@@ -1292,6 +1320,9 @@ impl Eskf {
             pn[(BM + i, BM + i)] += q_bm;
         }
         pn[(BH, BH)] += pr.baro_offset_rw.powi(2) * dt;
+        if pr.gnss_delay_auto {
+            pn[(LT, LT)] += LATENCY_RW * LATENCY_RW * dt;
+        }
         if pr.wind {
             let q_w = pr.wind_rw.powi(2) * dt;
             pn[(WD, WD)] += q_w;
@@ -1339,6 +1370,7 @@ impl Eskf {
         self.x.bm += dx.fixed_rows::<3>(BM);
         self.x.eg += dx.fixed_rows::<3>(GP);
         self.x.wind += dx.fixed_rows::<2>(WD);
+        self.x.lat += dx[LT];
         let g = Matrix3::identity() + skew(&(dth * 0.5));
         fuse::transform_block3(&mut self.p, TH, &g);
     }
@@ -1711,18 +1743,9 @@ impl Eskf {
             (0.0, 0.0, self.origin.h0_m() - o.p.z)
         };
         let sd = |i: usize| self.p[(i, i)].max(0.0).sqrt();
-        // An unconfirmed GNSS latency `L ± σ_L` puts each fix `v σ_L` behind or ahead
-        // and its velocity `a σ_L` (EQUATIONS.md §16): reported, not fused.
-        let sl = if self.ever_gnss_aided {
-            self.latency_sd_s()
-        } else {
-            0.0
-        };
-        let a_n = r * self.out_accel + self.env.g_n;
-        let with = |i: usize, e: f64| (self.p[(i, i)].max(0.0) + (e * sl).powi(2)).sqrt();
         let sigma = NavSigma {
-            pos_ned_m: [with(POS, o.v.x), with(POS + 1, o.v.y), with(POS + 2, o.v.z)],
-            vel_ned_mps: [with(VEL, a_n.x), with(VEL + 1, a_n.y), with(VEL + 2, a_n.z)],
+            pos_ned_m: [sd(POS), sd(POS + 1), sd(POS + 2)],
+            vel_ned_mps: [sd(VEL), sd(VEL + 1), sd(VEL + 2)],
             att_rad: self.attitude_sigmas(),
             gyro_bias_rad_s: [sd(BG), sd(BG + 1), sd(BG + 2)],
             accel_bias_mps2: [sd(BA), sd(BA + 1), sd(BA + 2)],
@@ -1984,7 +2007,7 @@ impl Estimator for Eskf {
 
     fn gnss_report(&self) -> GnssReport {
         let mut r = self.gnss_report;
-        r.latency_s = Some(self.gnss_delay());
+        r.latency_s = Some(self.latency_s());
         r.latency_fit_s = self.latency.best();
         if r.hacc_unknown > 0 {
             let (dh, _, ds) = gnss::default_accuracy(common::msg::FixType::Fix3D);
@@ -2016,9 +2039,16 @@ impl Estimator for Eskf {
         if name == "mag_declination_deg" {
             self.decl_user = true;
         }
-        if name == "gnss_delay_s" || name == "gnss_delay_auto" {
-            // The user's latency replaces the fitted one (which may refine it again).
+        if name == "gnss_delay_s" || name == "gnss_delay_auto" || name == "gnss_delay_sd_s" {
+            // The user's latency replaces the estimated one (which may refine it again).
             self.gnss_delay_fit_s = None;
+            self.x.lat = 0.0;
+            let var = if self.params.gnss_delay_auto {
+                self.params.gnss_delay_sd_s.powi(2)
+            } else {
+                0.0
+            };
+            fuse::reset_block(&mut self.p, LT, 1, var);
         }
         Ok(())
     }

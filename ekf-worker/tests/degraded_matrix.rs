@@ -33,7 +33,6 @@ use sensor_publisher::transform::{self, Transform};
 /// cell; the test reports a listed cell that passes, so it can be removed.
 const PENDING: &[(&str, &str, &str, &str)] = &[
     ("auav-2016 (att)", "eskf", "imu-10hz", "att"),
-    ("fmu-v5", "eskf", "imu-10hz", "att"),
     ("fmu-v5", "thesis", "gnss-1hz", "horiz"),
     ("fmu-v5", "thesis", "imu-10hz", "att"),
     ("px4-octo-2015", "eskf", "gnss+0.2s", "3σ"),
@@ -48,20 +47,15 @@ const PENDING: &[(&str, &str, &str, &str)] = &[
     ("px4-octo-2015", "eskf", "no-nsv", "3σ"),
     ("px4-octo-2015", "eskf", "no-vd", "3σ"),
     ("px4-octo-2015", "thesis", "imu-10hz", "att"),
-    ("sim car", "eskf", "gnss+0.2s", "horiz"),
     ("sim car", "thesis", "*", "3σ"),
     ("sim car", "thesis", "gnss+0.2s", "horiz"),
     ("sim car", "thesis", "gnss-1hz", "hdg"),
     ("sim circuit consumer", "eskf", "*", "3σ"),
-    ("sim circuit consumer", "eskf", "gnss+0.2s", "horiz"),
     ("sim circuit consumer", "thesis", "*", "3σ"),
     ("sim circuit consumer", "thesis", "gnss+0.2s", "horiz"),
-    ("sim circuit", "eskf", "gnss+0.2s", "horiz"),
     ("sim circuit", "thesis", "gnss+0.2s", "3σ"),
     ("sim circuit", "thesis", "gnss+0.2s", "horiz"),
     ("sim circuit", "thesis", "no-vd", "3σ"),
-    ("sim fixed-wing", "eskf", "gnss+0.2s", "horiz"),
-    ("sim fixed-wing", "eskf", "gnss-1hz", "att"),
     ("sim fixed-wing", "thesis", "*", "3σ"),
     ("sim fixed-wing", "thesis", "*", "hdg"),
     ("sim fixed-wing", "thesis", "gnss+0.2s", "horiz"),
@@ -378,8 +372,9 @@ fn consumer_car_at_rest_then_driving(rec: &Recording, transform: &str, extra_dps
 /// their valid epochs). Now the receiver's motion during the window keeps the gyro
 /// bias from the mean rate (no turn) but puts the acceleration into the tilt's σ and
 /// applies no zero velocity: 100 % inside 3σ, pitch 2.2° RMS. The heading found in
-/// motion afterwards (4.05° RMS, yaw 83 % inside 3σ: −9° at σ 2.7° through the first
-/// turn, with the 0.2 s latency not yet fitted) is not yet right and not asserted here.
+/// motion afterwards was 4.05° RMS with yaw 83 % inside 3σ (−9° at σ 2.7° through the
+/// first turn, the 0.2 s latency not yet fitted) and the horizontal 1.83 m against the
+/// receiver's 1.46 m; with the latency state (EQUATIONS.md §16) 1.95°, 100 %, 1.25 m.
 #[test]
 fn consumer_car_starting_in_motion_levels_with_an_honest_tilt() {
     use common::msg::NavFlags;
@@ -437,6 +432,42 @@ fn consumer_car_starting_in_motion_levels_with_an_honest_tilt() {
     let (r, p) = (c.roll_rms_deg.unwrap(), c.pitch_rms_deg.unwrap());
     assert!(r <= 2.5 && p <= 2.5, "roll/pitch {r}/{p}° RMS");
     assert!(c.gnss_s.unwrap() <= 5.0);
+    let (h, rx) = (c.h_rms_m.unwrap(), c.receiver_h_rms_m.unwrap());
+    assert!(h <= rx, "horizontal {h} m against the receiver's {rx} m");
+    let hdg = c.heading_rms_deg.unwrap();
+    assert!(hdg <= 3.0, "heading {hdg}° RMS");
+    assert_honest(&c, "in-motion start");
+}
+
+/// The held-out fixed-wing's inputs with a late receiver: consumer MEMS point-sampled at
+/// 10 Hz (autopilot telemetry), no magnetometer, no accuracies or vertical velocity, fixes
+/// stamped 0.2 s after their time of validity (120 s). The windowed fit cannot integrate
+/// a 10 Hz IMU; the latency state finds the delay from the fixes themselves. Before it:
+/// horizontal 3.95 m against the receiver's 2.51 m (the fixes fused 0.2 s late at 20 m/s);
+/// with it 0.20 s found, 1.42 m, heading 0.72° RMS.
+#[test]
+fn a_late_receiver_behind_a_telemetry_rate_imu_is_found_by_the_latency_state() {
+    use sensor_publisher::sim::{ScenarioKind, SensorGrade};
+    let rec = degraded_support::simulated(
+        "fw consumer",
+        ScenarioKind::FixedWing,
+        SensorGrade::Consumer,
+        7,
+        120.0,
+    );
+    let c = run_transformed(
+        &rec,
+        "eskf",
+        "strip=acc,vd;drop=mag;imu_sampled_hz=10;gnss_delay_s=0.2",
+        2.5,
+    );
+    assert_eq!(c.latency_fit_s, None, "the windowed fit needs a faster IMU");
+    let l = c.latency_s.expect("latency in use");
+    assert!((l - 0.2).abs() <= 0.04, "latency {l} s");
+    let (h, rx) = (c.h_rms_m.unwrap(), c.receiver_h_rms_m.unwrap());
+    assert!(h <= rx, "horizontal {h} m against the receiver's {rx} m");
+    assert!(c.heading_rms_deg.unwrap() <= 3.0);
+    assert_honest(&c, "late receiver, 10 Hz IMU");
 }
 
 /// The held-out car of the issue, on the simulator: a car without magnetometer or

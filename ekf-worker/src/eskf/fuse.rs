@@ -3,7 +3,7 @@
 use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
 
 /// Dimension of the error state.
-pub(crate) const N: usize = 27;
+pub(crate) const N: usize = 28;
 /// δθ: attitude error, rad, resolved in NED (global error, Solà 2017 §7).
 pub(crate) const TH: usize = 0;
 /// δv: NED velocity error, m/s.
@@ -24,6 +24,9 @@ pub(crate) const BM: usize = 19;
 pub(crate) const GP: usize = 22;
 /// δw: wind, north and east, m/s (estimated only when `EskfParams::wind` is set).
 pub(crate) const WD: usize = 25;
+/// δL: GNSS latency beyond the one the fusion horizon uses (`Eskf::gnss_delay`), s
+/// (a constant; zero variance when the latency is the user's, `gnss_delay_auto` off).
+pub(crate) const LT: usize = 27;
 
 /// Error-state covariance.
 pub(crate) type Cov = SMatrix<f64, N, N>;

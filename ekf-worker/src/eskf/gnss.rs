@@ -5,7 +5,7 @@
 use common::msg::{FixType, GnssFix};
 use nalgebra::Vector3;
 
-use super::fuse::{self, ErrVec, HRow, BH, GP, POS, TH, VEL};
+use super::fuse::{self, ErrVec, HRow, BH, GP, LT, POS, TH, VEL};
 use super::{skew, Eskf, GnssMeas, Ratio, YawSource};
 use crate::estimator::InputError;
 use common::geo::CurvilinearNed as Origin;
@@ -176,13 +176,33 @@ impl Eskf {
         if !self.params.gnss_delay_auto {
             return;
         }
+        let used = self.gnss_delay();
         if let Some(l) = self.latency.estimate() {
             let l = l.clamp(0.0, crate::latency::MAX_APPLIED_S);
-            if (l - self.gnss_delay()).abs() >= 0.02 {
-                self.gnss_delay_fit_s = Some(l);
-                self.counters.gnss_delay_changes += 1;
+            if (l - (used + self.x.lat)).abs() >= 0.02 {
+                // The fit's latency as a measurement of the latency state (σ 20 ms,
+                // twice the fit's agreement window), once per change.
+                let mut dx = ErrVec::zeros();
+                let h = HRow::unit(LT, 1.0);
+                fuse::fuse_scalar(&mut self.p, &mut dx, &h, l - used - self.x.lat, 0.02 * 0.02);
+                self.inject(&dx);
+                self.move_horizon(l);
+                return;
             }
         }
+        // The filter's own latency estimate, once it is known to 30 ms.
+        let sd = self.p[(LT, LT)].max(0.0).sqrt();
+        if sd < 0.03 && self.x.lat.abs() >= 0.02 {
+            self.move_horizon((used + self.x.lat).clamp(0.0, crate::latency::MAX_APPLIED_S));
+        }
+    }
+
+    /// Fuse the fixes at the latency `l` from now on: the state's part beyond it
+    /// shrinks by as much (`δL ← δL − (l − L)`).
+    fn move_horizon(&mut self, l: f64) {
+        self.x.lat -= l - self.gnss_delay();
+        self.gnss_delay_fit_s = Some(l);
+        self.counters.gnss_delay_changes += 1;
     }
 
     pub(super) fn accept_gnss(&mut self, fix: &GnssFix) -> Result<(), InputError> {
@@ -506,20 +526,16 @@ impl Eskf {
         let rl = r * l;
         let vl = r * self.filter_rate.cross(&l);
         let z = Vector3::from(self.origin.to_ned(m.lat_deg, m.lon_deg, m.h_m));
-        // z = p + R l + e_g + white; the white part is what the reported accuracy
-        // leaves after the correlated part.
-        let nu_p = z - (self.x.p + rl + self.x.eg);
+        // z = p + R l + e_g − v δL + white; the white part is what the reported
+        // accuracy leaves after the correlated part. A fix valid `δL` before the horizon (the latency state, EQUATIONS.md §16):
+        // `z_p = p(t − δL) ≈ p − v δL`, `z_v ≈ v − a δL`.
+        let v_ant = self.x.v + vl;
+        let a_n = self.filter_accel_n;
+        let lat = self.x.lat;
+        let nu_p = z - (self.x.p + rl + self.x.eg - v_ant * lat);
         let pr = &self.params;
         let wh = (m.hacc.powi(2) - pr.gnss_gm_h_sd.powi(2)).max(pr.gnss_pos_noise_min.powi(2));
         let wv = (m.vacc.powi(2) - pr.gnss_gm_v_sd.powi(2)).max(pr.gnss_hgt_noise_min.powi(2));
-        // A latency not yet confirmed by the fit (`latency_sd_s`, EQUATIONS.md §16) puts
-        // the fix's velocity `a σ_L` off: in the velocity noise, so a turn's lagged
-        // velocity does not turn the heading (a car turning at 0.45 rad/s with fixes
-        // 0.2 s late: −11° at σ 1.8° before). The position's `v σ_L` stays out of `R`:
-        // a bias along the track, not noise, it only weakened the position at 1 Hz
-        // (1.23 → 3.10 m); it is in the reported σ.
-        let sl = self.latency_sd_s();
-        let a_n = self.filter_accel_n;
         let r_p = [wh, wh, wv];
         // p_ant = p + q{δθ} R l ≈ p + R l − [R l]× δθ.
         let h_th_p = -skew(&rl);
@@ -533,6 +549,7 @@ impl Eskf {
             for j in 0..3 {
                 h.push(TH + j, hth[(i, j)]);
             }
+            h.push(LT, if base == POS { -v_ant[i] } else { -a_n[i] });
             h
         };
         let mut rat_p = [0.0; 3];
@@ -563,9 +580,15 @@ impl Eskf {
         // inflates the vertical by 1.5²; on the simulator's receiver, whose vertical
         // error is 1.5× the horizontal, that made the velocity worse: 0.0499 → 0.0536
         // m/s RMS over 40 circuits, EQUATIONS.md §11).
+        // The latency in the velocity noise as well (`a k σ_δL`) until the state has
+        // found it: the linear model `a δL` holds for the mean acceleration over the
+        // latency only, and the consumer parts' unmodelled errors in a manoeuvre read
+        // as latency at full weight (consumer circuit at 1 Hz GNSS, mag_tilt off: roll
+        // 4.23° RMS, 26 % inside 3σ with k = 1; 2.3°, 99 % with k = 2).
+        let sl = super::LATENCY_NOISE_FACTOR * self.latency_sd_s();
         let vel_var = |i: usize| m.sacc * m.sacc + (a_n[i] * sl).powi(2);
         if let Some(v) = vel {
-            nu_v = v - (self.x.v + vl);
+            nu_v = v - (v_ant - a_n * lat);
             for i in 0..n_vel {
                 let h = row(VEL, i, &h_th_v);
                 let hph = h.quad(&self.p);

@@ -21,10 +21,12 @@ pub struct EskfParams {
     /// Latency subtracted from a GNSS fix time stamp to get its time of validity, s
     /// (the starting value when `gnss_delay_auto` is set).
     pub gnss_delay_s: f64,
-    /// 1σ of the GNSS latency while the on-line fit has not confirmed one
-    /// (`gnss_delay_auto`), s: receivers and their bridges stamp fixes 0–0.3 s late or
-    /// more (about `gnss_delay_s` = 0 that is 0.17 s RMS for 0–0.3 s); the GNSS velocity
-    /// noise adds `a σ`, the reported position and velocity σ `v σ` and `a σ`.
+    /// Prior 1σ of the latency state (`gnss_delay_auto`, EQUATIONS.md §16), s: the
+    /// receiver's stamping delay beyond `gnss_delay_s`, which the fixes then tell in any
+    /// acceleration. 0.1 s: a 0.2 s prior let the first seconds of an accelerating start
+    /// read pitch and accelerometer-bias errors as latency (a circuit without
+    /// magnetometer 0.94 m against the receiver's 0.92 m); receivers 0.2 s late were
+    /// found as well from either.
     pub gnss_delay_sd_s: f64,
     /// Gyro white noise (angle random walk), rad/s/√Hz. ADXRS453: 0.9 °/√h.
     pub gyro_noise: f64,
@@ -168,9 +170,10 @@ pub struct EskfParams {
     /// `gyro_noise` / `accel_noise` (EQUATIONS.md §10: aliased vibration of a
     /// point-sampled telemetry stream).
     pub imu_noise_auto: bool,
-    /// Estimate the GNSS latency on line (`crate::latency`, EQUATIONS.md §16) and use the
-    /// estimate instead of `gnss_delay_s` once it is observable and differs from the
-    /// latency in use by 20 ms or more (clamped to 0…0.4 s).
+    /// Estimate the GNSS latency on line — a state of the filter and the windowed fit of
+    /// `crate::latency` (EQUATIONS.md §16) — and fuse the fixes at the estimate instead
+    /// of `gnss_delay_s` once it is known to 30 ms (or the fit confirms one) and differs
+    /// from the latency in use by 20 ms or more (clamped to 0…0.4 s).
     pub gnss_delay_auto: bool,
     /// Take the declination from the World Magnetic Model at the first GNSS fix
     /// (`common::wmm`, EQUATIONS.md §18) unless `mag_declination_deg` was given:
@@ -193,7 +196,7 @@ impl Default for EskfParams {
             filter_dt_s: 0.01,
             fusion_delay_s: 0.2,
             gnss_delay_s: 0.0,
-            gnss_delay_sd_s: 0.2,
+            gnss_delay_sd_s: 0.1,
             // 0.9 °/√h = 0.015 °/√s.
             gyro_noise: 0.9_f64.to_radians() / 60.0,
             // FXOS8700 99 µg/√Hz plus vibration (EQUATIONS.md §10).
