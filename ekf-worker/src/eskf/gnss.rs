@@ -190,10 +190,15 @@ impl Eskf {
                 return;
             }
         }
-        // The filter's own latency estimate, once it is known to 30 ms.
+        // The filter's own latency estimate, once it is known to 30 ms. A latency beyond
+        // the clamp stays in the state (the horizon cannot go there, and moving it by
+        // nothing is no change).
         let sd = self.p[(LT, LT)].max(0.0).sqrt();
         if sd < 0.03 && self.x.lat.abs() >= 0.02 {
-            self.move_horizon((used + self.x.lat).clamp(0.0, crate::latency::MAX_APPLIED_S));
+            let l = (used + self.x.lat).clamp(0.0, crate::latency::MAX_APPLIED_S);
+            if (l - used).abs() >= 0.02 {
+                self.move_horizon(l);
+            }
         }
     }
 
@@ -527,8 +532,9 @@ impl Eskf {
         let vl = r * self.filter_rate.cross(&l);
         let z = Vector3::from(self.origin.to_ned(m.lat_deg, m.lon_deg, m.h_m));
         // z = p + R l + e_g − v δL + white; the white part is what the reported
-        // accuracy leaves after the correlated part. A fix valid `δL` before the horizon (the latency state, EQUATIONS.md §16):
-        // `z_p = p(t − δL) ≈ p − v δL`, `z_v ≈ v − a δL`.
+        // accuracy leaves after the correlated part. A fix valid `δL` before the horizon
+        // (the latency state, EQUATIONS.md §16): `z_p = p(t − δL) ≈ p − v δL`,
+        // `z_v ≈ v − a δL`.
         let v_ant = self.x.v + vl;
         let a_n = self.filter_accel_n;
         let lat = self.x.lat;
@@ -696,5 +702,44 @@ impl Eskf {
             self.count_used(m.t_us);
             self.inject(&dx);
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::{new, LT};
+    use common::msg::GnssFix;
+
+    /// A latency state the horizon cannot follow (below 0 s) leaves the horizon alone and
+    /// counts no change at every fix (it counted one per fix); one it can follow moves it
+    /// once, and the state keeps only the rest.
+    #[test]
+    fn the_latency_state_moves_the_horizon_only_where_it_can_go() {
+        let mut e = new("eskf-l");
+        e.x.lat = -0.05;
+        e.p[(LT, LT)] = 1e-4;
+        let fix = GnssFix {
+            t_us: 1_000_000,
+            vel_n_mps: Some(1.0),
+            vel_e_mps: Some(0.0),
+            ..Default::default()
+        };
+        for k in 0..5 {
+            e.update_latency(&GnssFix {
+                t_us: fix.t_us + k * 100_000,
+                ..fix
+            });
+        }
+        assert_eq!(e.counters.gnss_delay_changes, 0);
+        assert_eq!(e.gnss_delay(), 0.0);
+        e.x.lat = 0.05;
+        e.update_latency(&GnssFix {
+            t_us: 2_000_000,
+            ..fix
+        });
+        assert_eq!(e.counters.gnss_delay_changes, 1);
+        assert!((e.gnss_delay() - 0.05).abs() < 1e-12, "{}", e.gnss_delay());
+        assert!(e.x.lat.abs() < 1e-12);
+        assert!((e.latency_s() - 0.05).abs() < 1e-12);
     }
 }
