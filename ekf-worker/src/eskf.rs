@@ -10,7 +10,8 @@
 //! ellipsoidal height), gyro bias, accelerometer bias, barometer offset, Earth magnetic
 //! field (NED), magnetometer body bias, the correlated GNSS position error and, for
 //! fixed-wing aircraft when `EskfParams::wind` is set, the horizontal wind (observed by a
-//! zero-sideslip pseudo-measurement; the message schema has no airspeed): 27 error states.
+//! zero-sideslip pseudo-measurement; the message schema has no airspeed), and the GNSS
+//! latency beyond the one in use (`gnss_delay_auto`): 28 error states.
 //!
 //! Timing (PX4 EKF2 design): IMU samples (rates with trapezoidal + coning/sculling
 //! integration, or increments) are accumulated to `filter_dt_s`; the covariance and the
@@ -901,10 +902,10 @@ impl Eskf {
         self.aligned
     }
 
-    /// Standard deviations of all 27 error states, in the order attitude (NED, rad),
+    /// Standard deviations of all 28 error states, in the order attitude (NED, rad),
     /// velocity NED, position NED, gyro bias, accelerometer bias, barometer offset,
     /// Earth field, magnetometer bias, correlated GNSS position error, wind (N, E; zero
-    /// unless estimated).
+    /// unless estimated), GNSS latency (s; zero unless `gnss_delay_auto`).
     pub fn error_sigmas(&self) -> [f64; N] {
         core::array::from_fn(|i| self.p[(i, i)].max(0.0).sqrt())
     }
