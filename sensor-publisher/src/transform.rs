@@ -418,22 +418,12 @@ struct ImuDecimator {
     last_out_t: Option<u64>,
     last_in_t: Option<u64>,
     last_dt_us: f64,
-    n: u32,
     sum_g: [f64; 3],
     sum_a: [f64; 3],
     sum_dt: f64,
     clip: u8,
     /// The previous `imu` row's rates (the trapezoid of the increments).
     last_rate: Option<([f64; 3], [f64; 3])>,
-}
-
-/// `a × b`.
-fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
 }
 
 impl ImuDecimator {
@@ -445,8 +435,8 @@ impl ImuDecimator {
     /// false acceleration as large as a degree of tilt.
     fn accumulate(&mut self, dth: [f64; 3], dv: [f64; 3], dt_s: f64) {
         let half: [f64; 3] = core::array::from_fn(|i| self.sum_g[i] + 0.5 * dth[i]);
-        let rot = cross(half, dv);
-        let con = cross(self.sum_g, dth);
+        let rot = crate::sim::math::cross(half, dv);
+        let con = crate::sim::math::cross(self.sum_g, dth);
         for i in 0..3 {
             self.sum_a[i] += dv[i] + rot[i];
             self.sum_g[i] += dth[i] + 0.5 * con[i];
@@ -461,7 +451,6 @@ impl ImuDecimator {
             last_out_t: None,
             last_in_t: None,
             last_dt_us: 0.0,
-            n: 0,
             sum_g: [0.0; 3],
             sum_a: [0.0; 3],
             sum_dt: 0.0,
@@ -495,18 +484,10 @@ impl ImuDecimator {
             self.last_out_t = Some(s.t_us);
             return Some(s);
         };
-        self.n += 1;
         self.clip |= s.clip.0;
         match s.data {
-            ImuData::Rate {
-                gyro_rad_s,
-                accel_mps2,
-            } if self.point => {
-                for i in 0..3 {
-                    self.sum_g[i] += gyro_rad_s[i];
-                    self.sum_a[i] += accel_mps2[i];
-                }
-            }
+            // A point sample is kept as it is: nothing to accumulate.
+            ImuData::Rate { .. } if self.point => {}
             ImuData::Rate {
                 gyro_rad_s,
                 accel_mps2,
@@ -549,7 +530,6 @@ impl ImuDecimator {
             clip: common::msg::ClipFlags(self.clip),
         };
         self.last_out_t = Some(s.t_us);
-        self.n = 0;
         self.sum_g = [0.0; 3];
         self.sum_a = [0.0; 3];
         self.sum_dt = 0.0;
