@@ -366,6 +366,15 @@ impl Qos {
         congestion: CongestionControl::Drop,
         express: true,
     };
+    /// Raw sensor streams of an unpaced replay (`sensor-publisher --fast`): like
+    /// [`Qos::SENSOR`] but blocking on congestion. Such a replay has no deadline; it goes as
+    /// fast as the slowest subscriber takes it, and dropping would lose recorded samples
+    /// silently (a 2 s, 1 kHz replay on a loaded 2-core machine lost 22 % of them).
+    pub const SENSOR_UNPACED: Qos = Qos {
+        priority: Priority::RealTime,
+        congestion: CongestionControl::Block,
+        express: true,
+    };
     /// Navigation solutions (`nav/<id>`, `nav/selected`): like sensors, one level lower
     /// so raw data is never queued behind solutions.
     pub const NAV: Qos = Qos {

@@ -42,7 +42,8 @@ pub struct Args {
     /// Pace recorded sources at this multiple of real time.
     #[arg(long, value_name = "X", default_value_t = 1.0)]
     speed: f64,
-    /// Publish recorded sources as fast as possible (no pacing).
+    /// Publish recorded sources as fast as possible (no pacing); the raw streams then
+    /// block for a slow subscriber instead of dropping samples.
     #[arg(long)]
     fast: bool,
     /// Simulator seed.
@@ -344,20 +345,23 @@ pub fn main(a: Args) -> anyhow::Result<()> {
     rt.block_on(async move {
         let bus = Bus::open(&a.bus).await.context("cannot open the Zenoh session")?;
         let k = bus.keys().clone();
+        // An unpaced replay has no deadline: it blocks for a slow subscriber instead of
+        // dropping what it was asked to publish.
+        let sensor_qos = if a.fast { Qos::SENSOR_UNPACED } else { Qos::SENSOR };
         let mut imu = if a.imu_batch > 1 {
             ImuOut::Batch {
-                publisher: bus.publisher::<ImuBatch>(&k.raw(RawTopic::ImuBatch), Qos::SENSOR).await?,
+                publisher: bus.publisher::<ImuBatch>(&k.raw(RawTopic::ImuBatch), sensor_qos).await?,
                 n: usize::from(a.imu_batch),
                 pending: Box::default(),
             }
         } else {
-            ImuOut::Single(bus.publisher::<ImuSample>(&k.raw(RawTopic::Imu), Qos::SENSOR).await?)
+            ImuOut::Single(bus.publisher::<ImuSample>(&k.raw(RawTopic::Imu), sensor_qos).await?)
         };
-        let mag = bus.publisher::<MagSample>(&k.raw(RawTopic::Mag), Qos::SENSOR).await?;
-        let baro = bus.publisher::<BaroSample>(&k.raw(RawTopic::Baro), Qos::SENSOR).await?;
-        let gnss = bus.publisher::<GnssFix>(&k.raw(RawTopic::Gnss), Qos::SENSOR).await?;
+        let mag = bus.publisher::<MagSample>(&k.raw(RawTopic::Mag), sensor_qos).await?;
+        let baro = bus.publisher::<BaroSample>(&k.raw(RawTopic::Baro), sensor_qos).await?;
+        let gnss = bus.publisher::<GnssFix>(&k.raw(RawTopic::Gnss), sensor_qos).await?;
         let vib = bus
-            .publisher::<VibrationMetrics>(&k.raw(RawTopic::Vibration), Qos::SENSOR)
+            .publisher::<VibrationMetrics>(&k.raw(RawTopic::Vibration), sensor_qos)
             .await?;
         let truth = bus
             .session()
