@@ -11,7 +11,8 @@
 //! field (NED), magnetometer body bias, the correlated GNSS position error and, for
 //! fixed-wing aircraft when `EskfParams::wind` is set, the horizontal wind (observed by a
 //! zero-sideslip pseudo-measurement; the message schema has no airspeed), and the GNSS
-//! latency beyond the one in use (`gnss_delay_auto`): 28 error states.
+//! latency beyond the one in use (`gnss_delay_auto`) and the magnetometer's misalignment
+//! against the IMU: 31 error states.
 //!
 //! Timing (PX4 EKF2 design): IMU samples (rates with trapezoidal + coning/sculling
 //! integration, or increments) are accumulated to `filter_dt_s`; the covariance and the
@@ -52,7 +53,7 @@ use nalgebra::{Matrix3, UnitQuaternion, Vector3};
 
 use crate::estimator::{Estimator, GnssReport, InputError, ParamError, ParamValue};
 use common::geo::{self, CurvilinearNed as Origin};
-use fuse::{Cov, ErrVec, BA, BG, BH, BM, GP, LT, MN, N, POS, TH, VEL, WD};
+use fuse::{Cov, ErrVec, BA, BG, BH, BM, GP, LT, MA, MN, N, POS, TH, VEL, WD};
 use ring::Ring;
 
 /// Standard gravity, m/s² (used only for alignment plausibility checks).
@@ -170,6 +171,8 @@ struct Nominal {
     /// GNSS latency beyond [`Eskf::gnss_delay`]: a fix stamped `t` is valid at
     /// `t − gnss_delay − lat`, s.
     lat: f64,
+    /// Magnetometer misalignment about body x, y and z, rad (`fuse::MA`).
+    mag_align: Vector3<f64>,
 }
 
 impl Default for Nominal {
@@ -186,6 +189,7 @@ impl Default for Nominal {
             eg: Vector3::zeros(),
             wind: nalgebra::Vector2::zeros(),
             lat: 0.0,
+            mag_align: Vector3::zeros(),
         }
     }
 }
@@ -902,10 +906,11 @@ impl Eskf {
         self.aligned
     }
 
-    /// Standard deviations of all 28 error states, in the order attitude (NED, rad),
+    /// Standard deviations of all 31 error states, in the order attitude (NED, rad),
     /// velocity NED, position NED, gyro bias, accelerometer bias, barometer offset,
     /// Earth field, magnetometer bias, correlated GNSS position error, wind (N, E; zero
-    /// unless estimated), GNSS latency (s; zero unless `gnss_delay_auto`).
+    /// unless estimated), GNSS latency (s; zero unless `gnss_delay_auto`), magnetometer
+    /// misalignment (body x, y, z, rad).
     pub fn error_sigmas(&self) -> [f64; N] {
         core::array::from_fn(|i| self.p[(i, i)].max(0.0).sqrt())
     }
@@ -1040,8 +1045,10 @@ impl Eskf {
         if self.params.gnss_delay_auto {
             d[LT] = self.params.gnss_delay_sd_s.powi(2);
         }
+        set(&mut d, MA, 3, self.params.mag_align_sd_deg.to_radians());
         self.x.lat = 0.0;
         self.x.eg = Vector3::zeros();
+        self.x.mag_align = Vector3::zeros();
         self.p = Cov::from_diagonal(&d);
     }
 
@@ -1321,6 +1328,10 @@ impl Eskf {
             pn[(BM + i, BM + i)] += q_bm;
         }
         pn[(BH, BH)] += pr.baro_offset_rw.powi(2) * dt;
+        let q_ma = pr.mag_align_rw_deg.to_radians().powi(2) * dt;
+        for i in 0..3 {
+            pn[(MA + i, MA + i)] += q_ma;
+        }
         if pr.gnss_delay_auto {
             pn[(LT, LT)] += LATENCY_RW * LATENCY_RW * dt;
         }
@@ -1372,6 +1383,7 @@ impl Eskf {
         self.x.eg += dx.fixed_rows::<3>(GP);
         self.x.wind += dx.fixed_rows::<2>(WD);
         self.x.lat += dx[LT];
+        self.x.mag_align += dx.fixed_rows::<3>(MA);
         let g = Matrix3::identity() + skew(&(dth * 0.5));
         fuse::transform_block3(&mut self.p, TH, &g);
     }

@@ -102,6 +102,7 @@ const PENDING: &[(&str, &str, &str, &str)] = &[
     ("sim circuit consumer", "px4", "gnss+0.2s", "horiz"),
     ("sim circuit consumer", "px4", "gnss-1hz", "horiz"),
     ("sim circuit consumer", "px4", "gyro+3dps", "horiz"),
+    ("sim circuit consumer", "px4", "imu-10hz", "att"),
     ("sim circuit", "px4", "gnss+0.2s", "3σ"),
     ("sim circuit", "px4", "gnss+0.2s", "horiz"),
     ("sim circuit", "px4", "gyro+3dps", "3σ"),

@@ -3,7 +3,7 @@
 use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
 
 /// Dimension of the error state.
-pub(crate) const N: usize = 28;
+pub(crate) const N: usize = 31;
 /// δθ: attitude error, rad, resolved in NED (global error, Solà 2017 §7).
 pub(crate) const TH: usize = 0;
 /// δv: NED velocity error, m/s.
@@ -27,6 +27,10 @@ pub(crate) const WD: usize = 25;
 /// δL: GNSS latency beyond the one the fusion horizon uses (`Eskf::gnss_delay`), s
 /// (a constant; zero variance when the latency is the user's, `gnss_delay_auto` off).
 pub(crate) const LT: usize = 27;
+/// δε: the magnetometer's misalignment about the body x, y and z axes (its rotation
+/// relative to the IMU; soft iron's direction error at the current attitude), rad. The
+/// field's attitude information is relative to it (EQUATIONS.md §5).
+pub(crate) const MA: usize = 28;
 
 /// Error-state covariance.
 pub(crate) type Cov = SMatrix<f64, N, N>;
@@ -34,7 +38,7 @@ pub(crate) type Cov = SMatrix<f64, N, N>;
 pub(crate) type ErrVec = SVector<f64, N>;
 
 /// A measurement row `H` with at most [`HRow::CAP`] non-zero entries (every aiding source
-/// of the filter observes ≤ 7 error states), so that `P Hᵀ` costs `nnz · N` instead of
+/// of the filter observes ≤ 10 error states), so that `P Hᵀ` costs `nnz · N` instead of
 /// `N²` multiply-adds.
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct HRow {
@@ -45,7 +49,7 @@ pub(crate) struct HRow {
 
 impl HRow {
     /// Capacity (non-zero entries).
-    pub(crate) const CAP: usize = 8;
+    pub(crate) const CAP: usize = 10;
 
     /// Empty row.
     pub(crate) fn new() -> Self {

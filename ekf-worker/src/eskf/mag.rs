@@ -6,7 +6,7 @@
 use common::msg::MagSample;
 use nalgebra::{Matrix3, UnitQuaternion, Vector3};
 
-use super::fuse::{self, ErrVec, HRow, BM, MN, TH};
+use super::fuse::{self, ErrVec, HRow, BM, MA, MN, TH};
 use super::{euler_from_dcm, skew, wrap_pi, Eskf, MagMeas, Ratio, YawSource};
 use crate::estimator::InputError;
 
@@ -162,6 +162,10 @@ impl Eskf {
             return;
         }
         let mc = m.m - self.x.bm;
+        // The tilt columns only with `mag_tilt` (default; EQUATIONS.md §5): without,
+        // the field corrects heading, Earth field and bias, and roll and pitch are the
+        // accelerometer's and the GNSS's.
+        let tilt = self.params.mag_tilt;
         let b = self.x.mn.norm().max(1.0);
         let dev = (mc.norm() - b).abs() / b;
         if dev > self.params.mag_reject_frac {
@@ -171,12 +175,18 @@ impl Eskf {
         let r = self.x.q.to_rotation_matrix().into_inner();
         let rt = r.transpose();
         if dev <= self.params.mag_disturb_frac && self.mag3d_fail_run < 20 {
-            let nu = m.m - (rt * self.x.mn + self.x.bm);
+            // m_b = (I − [ε]×) Rᵀ m_n + b_m with the misalignment ε (`MA`):
+            // H_ε = [Rᵀ m_n]× (ε is a body-frame attitude error of the magnetometer alone;
+            // without `mag_tilt` its z column only).
+            let m0 = rt * self.x.mn;
+            let eps = if tilt {
+                self.x.mag_align
+            } else {
+                Vector3::new(0.0, 0.0, self.x.mag_align.z)
+            };
+            let nu = m.m - field_body(&rt, &self.x.mn, &eps, &self.x.bm);
+            let h_ma = skew(&m0);
             let h_th = rt * skew(&self.x.mn);
-            // The tilt columns only with `mag_tilt` (default; EQUATIONS.md §5): without,
-            // the field corrects heading, Earth field and bias, and roll and pitch are the
-            // accelerometer's and the GNSS's.
-            let tilt = self.params.mag_tilt;
             let row = |i: usize| {
                 let mut h = HRow::new();
                 for j in 0..3 {
@@ -186,6 +196,11 @@ impl Eskf {
                     h.push(MN + j, rt[(i, j)]);
                 }
                 h.push(BM + i, 1.0);
+                for j in 0..3 {
+                    if j == 2 || tilt {
+                        h.push(MA + j, h_ma[(i, j)]);
+                    }
+                }
                 h
             };
             let rm = self.params.mag_noise.powi(2);
@@ -218,12 +233,14 @@ impl Eskf {
         }
         let decl = self.x.mn.y.atan2(self.x.mn.x);
         let yaw_meas = mag_heading(roll, pitch, &mc) + decl;
-        let nu = wrap_pi(yaw_meas - yaw);
+        // The misalignment about z turns the magnetometer's heading (`MA`).
+        let nu = wrap_pi(yaw_meas - yaw - self.x.mag_align.z);
         let hy = yaw_jacobian(&r);
         let mut h = HRow::new();
         for j in 0..3 {
             h.push(TH + j, hy[j]);
         }
+        h.push(MA + 2, 1.0);
         let rh = self.params.heading_noise.powi(2);
         let s = fuse::innovation_variance(&self.p, &h, rh);
         let ratio = fuse::test_ratio(nu, s, self.params.heading_gate);
@@ -239,6 +256,18 @@ impl Eskf {
             self.counters.mag_rejected += 1;
         }
     }
+}
+
+/// The field a magnetometer misaligned by the small body-frame rotation `eps` reads:
+/// `(I − [ε]×) Rᵀ m_n + b_m` (`rt` = `Rᵀ`, body ← NED), µT.
+fn field_body(
+    rt: &Matrix3<f64>,
+    mn: &Vector3<f64>,
+    eps: &Vector3<f64>,
+    bm: &Vector3<f64>,
+) -> Vector3<f64> {
+    let m0 = rt * mn;
+    m0 - eps.cross(&m0) + bm
 }
 
 #[cfg(test)]
@@ -282,6 +311,31 @@ mod tests {
             let h = mag_heading(roll, pitch, &mb);
             assert!((h - 30f64.to_radians()).abs() < 1e-9, "{roll} {pitch} {h}");
         }
+    }
+
+    /// `H_ε = [Rᵀ m_n]×` is the derivative of the misaligned field, and a misalignment
+    /// reads as the same body-frame attitude error `R ← R (I + [ε]×)` of the whole unit
+    /// (which is why the field's attitude information is relative to it).
+    #[test]
+    fn misalignment_jacobian_and_equivalence() {
+        let q = UnitQuaternion::from_euler_angles(0.4, -0.3, 1.0);
+        let rt = q.to_rotation_matrix().into_inner().transpose();
+        let mn = Vector3::new(20.0, 1.5, 45.0);
+        let bm = Vector3::new(3.0, -2.0, 1.0);
+        let eps = Vector3::new(0.01, -0.02, 0.015);
+        let h = skew(&(rt * mn));
+        for j in 0..3 {
+            let mut d = Vector3::zeros();
+            d[j] = 1e-6;
+            let num = (field_body(&rt, &mn, &(eps + d), &bm)
+                - field_body(&rt, &mn, &(eps - d), &bm))
+                / 2e-6;
+            assert!((num - h.column(j)).norm() < 1e-6, "column {j}");
+        }
+        // The same small rotation as a body-frame attitude error: Rᵀ → (I − [ε]×) Rᵀ.
+        let rot = UnitQuaternion::from_scaled_axis(eps).to_rotation_matrix();
+        let exact = rot.inverse().into_inner() * rt * mn + bm;
+        assert!((exact - field_body(&rt, &mn, &eps, &bm)).norm() < 1e-3 * mn.norm());
     }
 
     #[test]

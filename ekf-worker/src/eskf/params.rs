@@ -160,6 +160,13 @@ pub struct EskfParams {
     /// With an uncalibrated consumer magnetometer set it off (EQUATIONS.md §5: the
     /// consumer circuit's roll 3.16 → 2.54° RMS, 81 → 99 % inside 3σ).
     pub mag_tilt: bool,
+    /// Prior 1σ of the magnetometer's misalignment about body x, y and z, deg: the
+    /// field's attitude information is relative to it (EQUATIONS.md §5); 0 (with
+    /// `mag_align_rw_deg` 0) trusts the magnetometer's axes as the IMU's.
+    pub mag_align_sd_deg: f64,
+    /// Random walk of that misalignment, deg/√s (soft iron's direction error changes with
+    /// the attitude).
+    pub mag_align_rw_deg: f64,
     /// Compensate Earth rotation, transport rate and Coriolis.
     pub earth_rate: bool,
     /// Estimate the horizontal wind (fixed-wing): two wind states, random walk
@@ -252,6 +259,8 @@ impl Default for EskfParams {
             use_baro: true,
             use_mag: true,
             mag_tilt: true,
+            mag_align_sd_deg: 3.0,
+            mag_align_rw_deg: 0.1,
             earth_rate: true,
             wind: false,
             gnss_delay_auto: true,
@@ -347,6 +356,8 @@ param_table! {
     baro_gate: 1.0, 100.0;
     mag_noise: 0.01, 100.0;
     mag_gate: 1.0, 100.0;
+    mag_align_sd_deg: 0.0, 30.0;
+    mag_align_rw_deg: 0.0, 10.0;
     heading_noise: 0.001, 1.0;
     heading_gate: 1.0, 100.0;
     mag_declination_deg: -180.0, 180.0;
@@ -390,6 +401,6 @@ mod tests {
         assert!(l
             .iter()
             .any(|(n, v)| n == "use_mag" && *v == ParamValue::Bool(false)));
-        assert_eq!(l.len(), 65);
+        assert_eq!(l.len(), 67);
     }
 }
