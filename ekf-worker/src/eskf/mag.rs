@@ -184,7 +184,7 @@ impl Eskf {
             } else {
                 Vector3::new(0.0, 0.0, self.x.mag_align.z)
             };
-            let nu = m.m - field_body(&rt, &self.x.mn, &eps, &self.x.bm);
+            let nu = m.m - field_body(&m0, &eps, &self.x.bm);
             let h_ma = skew(&m0);
             let h_th = rt * skew(&self.x.mn);
             let row = |i: usize| {
@@ -192,15 +192,11 @@ impl Eskf {
                 for j in 0..3 {
                     if j == 2 || tilt {
                         h.push(TH + j, h_th[(i, j)]);
+                        h.push(MA + j, h_ma[(i, j)]);
                     }
                     h.push(MN + j, rt[(i, j)]);
                 }
                 h.push(BM + i, 1.0);
-                for j in 0..3 {
-                    if j == 2 || tilt {
-                        h.push(MA + j, h_ma[(i, j)]);
-                    }
-                }
                 h
             };
             let rm = self.params.mag_noise.powi(2);
@@ -259,15 +255,9 @@ impl Eskf {
 }
 
 /// The field a magnetometer misaligned by the small body-frame rotation `eps` reads:
-/// `(I − [ε]×) Rᵀ m_n + b_m` (`rt` = `Rᵀ`, body ← NED), µT.
-fn field_body(
-    rt: &Matrix3<f64>,
-    mn: &Vector3<f64>,
-    eps: &Vector3<f64>,
-    bm: &Vector3<f64>,
-) -> Vector3<f64> {
-    let m0 = rt * mn;
-    m0 - eps.cross(&m0) + bm
+/// `(I − [ε]×) m0 + b_m`, `m0 = Rᵀ m_n` the Earth field in the body frame, µT.
+fn field_body(m0: &Vector3<f64>, eps: &Vector3<f64>, bm: &Vector3<f64>) -> Vector3<f64> {
+    m0 - eps.cross(m0) + bm
 }
 
 #[cfg(test)]
@@ -323,19 +313,18 @@ mod tests {
         let mn = Vector3::new(20.0, 1.5, 45.0);
         let bm = Vector3::new(3.0, -2.0, 1.0);
         let eps = Vector3::new(0.01, -0.02, 0.015);
-        let h = skew(&(rt * mn));
+        let m0 = rt * mn;
+        let h = skew(&m0);
         for j in 0..3 {
             let mut d = Vector3::zeros();
             d[j] = 1e-6;
-            let num = (field_body(&rt, &mn, &(eps + d), &bm)
-                - field_body(&rt, &mn, &(eps - d), &bm))
-                / 2e-6;
+            let num = (field_body(&m0, &(eps + d), &bm) - field_body(&m0, &(eps - d), &bm)) / 2e-6;
             assert!((num - h.column(j)).norm() < 1e-6, "column {j}");
         }
         // The same small rotation as a body-frame attitude error: Rᵀ → (I − [ε]×) Rᵀ.
         let rot = UnitQuaternion::from_scaled_axis(eps).to_rotation_matrix();
         let exact = rot.inverse().into_inner() * rt * mn + bm;
-        assert!((exact - field_body(&rt, &mn, &eps, &bm)).norm() < 1e-3 * mn.norm());
+        assert!((exact - field_body(&m0, &eps, &bm)).norm() < 1e-3 * mn.norm());
     }
 
     #[test]
