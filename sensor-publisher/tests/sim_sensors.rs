@@ -398,8 +398,66 @@ fn a_sensor_grade_keeps_the_autopilots_filter() {
         ScenarioConfig::new(ScenarioKind::FixedWing, 1).with_sensor_grade(SensorGrade::Consumer);
     assert_eq!(fw.sensors.gyro.bandwidth_hz, 5.0);
     assert_eq!(fw.sensors.accel.bandwidth_hz, 5.0);
-    // Elsewhere the part's own bandwidth.
+    // Elsewhere the part's own bandwidth (and the car's part keeps its decimation).
     let car = ScenarioConfig::new(ScenarioKind::Car, 1).with_sensor_grade(SensorGrade::Consumer);
     assert_eq!(car.sensors.gyro.bandwidth_hz, 98.0);
     assert_eq!(car.sensors.accel.bandwidth_hz, 218.0);
+    assert!(car.sensors.imu_output_average);
+}
+
+/// The mean accelerometer error (reading minus the true specific force, body FRD) while
+/// the car cruises at 29.9–30.1 m/s minus its mean while it stands, m/s², and the samples
+/// of each: what the engine's vibration adds at cruise.
+fn car_cruise_minus_rest_accel_error(cfg: sim::ScenarioConfig) -> ([f64; 3], usize, usize) {
+    let mut sf = None;
+    let mut phase = 0; // 1 rest, 2 cruise
+    let mut acc = [[0.0f64; 3]; 2];
+    let mut n = [0usize; 2];
+    for e in Simulation::new(cfg).unwrap() {
+        match e {
+            SimEvent::Truth(t) => {
+                let v = t.vel_ned_mps[0].hypot(t.vel_ned_mps[1]);
+                let a = t.accel_ned_mps2[0].hypot(t.accel_ned_mps2[1]);
+                phase = if v < 0.01 {
+                    1
+                } else if (29.9..30.1).contains(&v) && a < 0.05 {
+                    2
+                } else {
+                    0
+                };
+                sf = Some(t.specific_force_body_mps2);
+            }
+            SimEvent::Imu(s) if phase > 0 => {
+                let Some(f) = sf else { continue };
+                let r = s.rate_and_force().1;
+                for i in 0..3 {
+                    acc[phase - 1][i] += r[i] - f[i];
+                }
+                n[phase - 1] += 1;
+            }
+            _ => {}
+        }
+    }
+    let d = [0, 1, 2].map(|i| acc[1][i] / n[1].max(1) as f64 - acc[0][i] / n[0].max(1) as f64);
+    (d, n[0], n[1])
+}
+
+#[test]
+fn the_car_imu_does_not_alias_the_engine_to_a_constant() {
+    use sim::{ScenarioConfig, ScenarioKind};
+    let cfg = ScenarioConfig::new(ScenarioKind::Car, 7).with_duration(120.0);
+    let mut unfiltered = cfg.clone();
+    unfiltered.sensors.imu_output_average = false;
+    let (bad, _, _) = car_cruise_minus_rest_accel_error(unfiltered);
+    let (good, rest, cruise) = car_cruise_minus_rest_accel_error(cfg);
+    eprintln!("car: accelerometer error at 30 m/s minus at rest {bad:.3?} m/s² point-sampled, {good:.3?} decimated ({rest} samples at rest, {cruise} at cruise)");
+    assert!(
+        rest > 500 && cruise > 500,
+        "{rest} samples at rest, {cruise} at cruise"
+    );
+    assert!(bad[2].abs() > 0.2, "the unfiltered part aliases: {bad:?}");
+    assert!(
+        good.iter().all(|x| x.abs() < 0.05),
+        "at cruise {good:?} m/s²"
+    );
 }

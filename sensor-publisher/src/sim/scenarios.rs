@@ -449,6 +449,14 @@ pub(crate) fn sensors_for(kind: ScenarioKind) -> SensorConfig {
     }
     if kind == ScenarioKind::Car {
         s.vibration = VibrationConfig::car();
+        // A 100 Hz stream from a part that decimates (as MEMS parts at a set output rate
+        // do). Point samples of the part's 200 Hz accelerometer bandwidth turned the
+        // engine's second order — 100 Hz at 3000 rpm, 30 m/s — into a constant vertical
+        // specific force of −0.44 m/s² on the highway (test
+        // `the_car_imu_does_not_alias_the_engine_to_a_constant`): the estimators'
+        // vertical velocity ran 1 m/s off, their GNSS velocities were refused (164 of 900
+        // in 90 s) and they reset twice.
+        s.imu_output_average = true;
     }
     if kind == ScenarioKind::FixedWing {
         s.vibration = VibrationConfig::electric();

@@ -452,6 +452,12 @@ pub struct SensorConfig {
     pub warmup_c: f64,
     /// Optional GNSS fields the receiver reports.
     pub gnss_report: GnssReport,
+    /// The inertial part decimates: each IMU output is the mean of its internal samples
+    /// over the output interval (a boxcar decimation filter, nulls at the output rate and
+    /// its multiples), so vibration at a multiple of the output rate does not alias to a
+    /// constant. `false`: point samples of the part's analogue bandwidth (a stream sampled
+    /// far above the vibration, or an autopilot's telemetry).
+    pub imu_output_average: bool,
 }
 
 impl Default for SensorConfig {
@@ -466,6 +472,7 @@ impl Default for SensorConfig {
             temp_start_c: 18.0,
             warmup_c: 8.0,
             gnss_report: GnssReport::default(),
+            imu_output_average: false,
         }
     }
 }
@@ -556,6 +563,8 @@ pub(crate) struct ImuModel {
     ts_inv: M3,
     phases: Vec<[f64; 6]>,
     vib_gain: Vec<(f64, f64)>,
+    /// Output interval when the part averages over it (`imu_output_average`), s.
+    avg_dt: Option<f64>,
 }
 
 fn lp_gain(f: f64, fc: f64) -> f64 {
@@ -595,6 +604,7 @@ impl ImuModel {
                 .iter()
                 .map(|_| (g.bandwidth_hz, a.bandwidth_hz))
                 .collect(),
+            avg_dt: cfg.imu_output_average.then_some(dt),
         }
     }
 
@@ -620,8 +630,16 @@ impl ImuModel {
             for (i, h) in vib.harmonics.iter().enumerate() {
                 let f = h.order * k.engine_rpm / 60.0;
                 let (bw_g, bw_a) = self.vib_gain[i];
-                let (kg, ka) = (lp_gain(f, bw_g), lp_gain(f, bw_a));
-                let th = h.order * k.engine_phase_rad;
+                let (mut kg, mut ka) = (lp_gain(f, bw_g), lp_gain(f, bw_a));
+                let mut th = h.order * k.engine_phase_rad;
+                if let Some(dt) = self.avg_dt {
+                    // Mean of sin(ωt + φ) over [t − T, t]: sinc(fT) · sin(ωt + φ − ωT/2).
+                    let x = std::f64::consts::PI * f * dt;
+                    let sinc = if x.abs() < 1e-9 { 1.0 } else { x.sin() / x };
+                    kg *= sinc;
+                    ka *= sinc;
+                    th -= x;
+                }
                 for ax in 0..3 {
                     vib_g[ax] += amp * ka * h.accel_g[ax] * (th + self.phases[i][ax]).sin();
                     vib_w[ax] += amp * kg * h.gyro_dps[ax] * (th + self.phases[i][3 + ax]).sin();
