@@ -674,6 +674,12 @@ pub struct EskfCounters {
     pub mag_heading_only: u32,
     /// Magnetometer samples fused on all three axes.
     pub mag_3d: u32,
+    /// Magnetometer samples set aside after a field-strength deviation beyond
+    /// `mag_wait_dev_ut` until the GNSS gave the heading.
+    pub mag_awaiting_heading: u32,
+    /// Magnetometer bias and Earth field re-initialised from the model once the GNSS gave
+    /// the heading (`mag_wait_dev_ut`).
+    pub mag_bias_resets: u32,
     /// Buffered measurements dropped because a buffer overflowed.
     pub buffer_overflow: u32,
     /// Zero-sideslip pseudo-measurements fused (wind estimation).
@@ -696,6 +702,9 @@ pub struct Eskf {
     aligned: bool,
     align: AlignStats,
     static_aligned: bool,
+    /// While `static_aligned`, a fix reported the vehicle at rest: the levelling was at
+    /// rest indeed, and motion that follows does not make it doubtful.
+    rest_confirmed: bool,
     yaw_source: YawSource,
     need_gnss_reset: bool,
     last_mag: Option<MagMeas>,
@@ -752,6 +761,10 @@ pub struct Eskf {
     hgt_reject_since: Option<u64>,
     baro_reject_since: Option<u64>,
     mag3d_fail_run: u32,
+    /// The field strength was off the model's by more than `mag_wait_dev_ut` and the
+    /// magnetometer waits for a GNSS heading, with the model's Earth field (NED, µT) to
+    /// restart from.
+    mag_wait: Option<Vector3<f64>>,
     first_good_gnss_t: Option<u64>,
     gnss_report: GnssReport,
     acc_adapt: gnss::AccAdapt,
@@ -817,6 +830,7 @@ impl Eskf {
             aligned: false,
             align: AlignStats::default(),
             static_aligned: false,
+            rest_confirmed: false,
             yaw_source: YawSource::None,
             need_gnss_reset: true,
             last_mag: None,
@@ -860,6 +874,7 @@ impl Eskf {
             hgt_reject_since: None,
             baro_reject_since: None,
             mag3d_fail_run: 0,
+            mag_wait: None,
             first_good_gnss_t: None,
             gnss_report: GnssReport::default(),
             acc_adapt: gnss::AccAdapt::default(),
@@ -978,6 +993,7 @@ impl Eskf {
         self.aligned = false;
         self.align = AlignStats::default();
         self.static_aligned = false;
+        self.rest_confirmed = false;
         self.yaw_source = YawSource::None;
         self.need_gnss_reset = true;
         self.acc = Accum::default();
@@ -1276,6 +1292,7 @@ impl Eskf {
         let r = self.x.q.to_rotation_matrix().into_inner();
         let (bg, ba) = (self.x.bg, self.x.ba);
         let dv_n = Self::strapdown(&mut self.x, &self.env, &bg, &ba, dt, &s.dtheta, &s.dvel);
+
         self.filter_rate = s.rate - self.x.bg;
         if dt > 0.0 {
             // The kinematic acceleration at the horizon, low-passed over
@@ -1462,6 +1479,13 @@ impl Eskf {
     fn fuse_zero_velocity(&mut self) {
         let gnss_aiding = self.ever_gnss_aided && self.yaw_source != YawSource::None;
         if gnss_aiding || !self.static_aligned || !self.still.still() {
+            return;
+        }
+        // The velocity the state holds is the receiver's while the heading is unknown: a
+        // vehicle pulling away gently still looks still to the IMU, and zero velocity
+        // fused against a receiver reporting 0.5–2 m/s turned a circuit's tilt by 4° and
+        // its accelerometer bias by 0.8 m/s² in 1.5 s (`REST_SPEED_MPS`).
+        if self.ever_gnss_aided && self.x.v.xy().norm() > gnss::REST_SPEED_MPS {
             return;
         }
         if self.t_filter_us.saturating_sub(self.last_zupt_us) < 100_000 {

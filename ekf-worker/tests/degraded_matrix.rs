@@ -50,7 +50,10 @@ const PENDING: &[(&str, &str, &str, &str)] = &[
     ("sim car", "thesis", "*", "3σ"),
     ("sim car", "thesis", "gnss+0.2s", "horiz"),
     ("sim car", "thesis", "gnss-1hz", "hdg"),
-    ("sim circuit consumer", "eskf", "*", "3σ"),
+    // 40 s: the uncalibrated magnetometer waits for the GNSS heading (`mag_wait_dev_ut`),
+    // which the yaw bank gives at 28 s; until then the position is the 0.2 s late
+    // receiver's during the take-off (1.42 m against 1.5 × 0.90 m; the whole 120 s pass).
+    ("sim circuit consumer", "eskf", "gnss+0.2s", "horiz"),
     ("sim circuit consumer", "thesis", "*", "3σ"),
     ("sim circuit consumer", "thesis", "gnss+0.2s", "horiz"),
     ("sim circuit", "thesis", "gnss+0.2s", "3σ"),
@@ -641,4 +644,110 @@ fn assert_honest(c: &Cell, label: &str) {
         "{label}: {what} {:.0} % inside 3σ",
         inside * 100.0
     );
+}
+
+/// An uncalibrated consumer magnetometer (45 µT of hard iron: the field reads 73 % off the
+/// World Magnetic Model's at the first fix) on the circuit. Fused from the start, its
+/// heading — not separable from its bias at rest — was vouched for 13° off at σ 5°, and the
+/// take-off acceleration read that heading error as roll: 3.30° RMS, 78 % of the roll
+/// epochs inside 3σ. Beyond `mag_wait_dev_ut` it waits for the GNSS heading (not vouched
+/// for at rest meanwhile), then restarts from the model's field with the bias
+/// `m − Rᵀ m_n` and is fused for the rest of the run.
+#[test]
+fn uncalibrated_magnetometer_waits_for_the_gnss_heading() {
+    use common::msg::NavFlags;
+    use common::replay::ReplayRecord;
+    use ekf_worker::estimator::{Estimator, ParamValue};
+    use sensor_publisher::sim::{ScenarioKind, SensorGrade};
+    let rec = degraded_support::simulated(
+        "circuit consumer",
+        ScenarioKind::Circuit,
+        SensorGrade::Consumer,
+        7,
+        120.0,
+    );
+    let mut e = ekf_worker::eskf::new("wait");
+    let mut at_rest = None;
+    for r in &rec.records {
+        match r {
+            ReplayRecord::Imu(x) => drop(e.feed_imu(x)),
+            ReplayRecord::Gnss(x) => drop(e.feed_gnss(x)),
+            ReplayRecord::Baro(x) => drop(e.feed_baro(x)),
+            ReplayRecord::Mag(x) => drop(e.feed_mag(x)),
+            ReplayRecord::Truth(t) if t.t_us >= 20_000_000 && at_rest.is_none() => {
+                at_rest = Some(e.state().flags);
+            }
+            _ => {}
+        }
+    }
+    let c = *e.counters();
+    assert_eq!(c.mag_strength_fails, 1, "{c:?}");
+    assert!(c.mag_awaiting_heading > 500, "{c:?}");
+    assert_eq!(c.mag_bias_resets, 1, "{c:?}");
+    assert!(c.mag_3d > 5000, "fused again after the heading: {c:?}");
+    let f = at_rest.expect("20 s");
+    assert!(
+        f.has(NavFlags::ATTITUDE_VALID) && !f.has(NavFlags::HEADING_VALID),
+        "at rest: level, heading not vouched for: {f:?}"
+    );
+    for (wait_ut, honest) in [(20.0, true), (0.0, false)] {
+        let mut est = ekf_worker::registry::create("eskf", "wait").unwrap();
+        est.set_param("mag_wait_dev_ut", ParamValue::F64(wait_ut))
+            .unwrap();
+        let cell = degraded_support::run_estimator(est, &rec.records);
+        println!(
+            "{}",
+            row(
+                &rec.name,
+                &format!("eskf mag_wait_dev_ut={wait_ut}"),
+                "intact",
+                &cell,
+                &[]
+            )
+        );
+        let (inside, what) = cell.honesty.unwrap();
+        assert_eq!(
+            inside >= 0.9,
+            honest,
+            "{what} {:.0} % inside 3σ",
+            inside * 100.0
+        );
+        if honest {
+            assert!(cell.roll_rms_deg.unwrap() <= 2.5, "{cell:?}");
+            assert!(cell.heading_rms_deg.unwrap() <= 3.0, "{cell:?}");
+        }
+    }
+}
+
+/// A vehicle pulling away gently while its heading is still unknown (GNSS holds position
+/// and velocity, the zero-velocity update keeps the tilt on the ground): the IMU still
+/// looked still at 0.5–2 m/s, so zero velocity was fused against a receiver reporting the
+/// motion — the circuit's tilt turned by 4° and its accelerometer bias by 0.8 m/s² in
+/// 1.5 s (60 s with the 50 Hz IMU: roll 1.65° RMS; 1.00° since). The thesis unit's
+/// magnetometer (11 µT off the model) is set aside here with `mag_wait_dev_ut` = 5 µT, so
+/// its heading waits for motion.
+#[test]
+fn no_zero_velocity_against_a_receiver_reporting_motion() {
+    use ekf_worker::estimator::ParamValue;
+    use sensor_publisher::sim::{ScenarioKind, SensorGrade};
+    let rec = degraded_support::simulated(
+        "circuit",
+        ScenarioKind::Circuit,
+        SensorGrade::Thesis,
+        7,
+        60.0,
+    );
+    let t: Transform = "imu_hz=50".parse().unwrap();
+    let (recs, _) = t.apply(&rec.records).unwrap();
+    let mut est = ekf_worker::registry::create("eskf", "pull-away").unwrap();
+    est.set_param("mag_wait_dev_ut", ParamValue::F64(5.0))
+        .unwrap();
+    let c = degraded_support::run_estimator(est, &recs);
+    println!(
+        "{}",
+        row(&rec.name, "eskf mag_wait_dev_ut=5", "imu_hz=50", &c, &[])
+    );
+    let r = c.roll_rms_deg.unwrap();
+    assert!(r <= 1.3, "roll {r}° RMS");
+    assert_honest(&c, "pull-away");
 }

@@ -10,6 +10,10 @@ use super::{skew, Eskf, GnssMeas, Ratio, YawSource};
 use crate::estimator::InputError;
 use common::geo::CurvilinearNed as Origin;
 
+/// Horizontal speed under which a fix reports the vehicle at rest, m/s (a receiver's
+/// speed noise at rest is a few cm/s).
+pub(super) const REST_SPEED_MPS: f64 = 0.5;
+
 /// Why a fix was not used (counted in [`crate::estimator::GnssRefusals`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(super) enum Refusal {
@@ -438,7 +442,7 @@ impl Eskf {
             self.moving_since = None;
         }
         if let Some((yaw, sd)) = self.gsf_heading(speed) {
-            if !self.static_aligned {
+            if !self.static_aligned && !self.rest_confirmed {
                 // Levelled in motion (a turn tilts the mean specific force): the bank's
                 // references have levelled with the centripetal part removed since; take
                 // their tilt with a σ that covers their residual.
@@ -493,6 +497,9 @@ impl Eskf {
             // Straight and level unaccelerated flight looks like rest to the IMU alone:
             // a receiver reporting motion ends the static assumption (no zero-velocity
             // updates against a 50 m/s fix, tilt re-levelled from the yaw bank).
+            if self.static_aligned && v.xy().norm() < REST_SPEED_MPS {
+                self.rest_confirmed = true;
+            }
             if self.static_aligned && v.xy().norm() > 2.0 + 3.0 * m.sacc {
                 self.static_aligned = false;
             }

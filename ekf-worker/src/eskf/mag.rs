@@ -117,6 +117,18 @@ impl Eskf {
     /// magnetometer bias σ is raised to `δ` per axis and the heading variance by
     /// `atan(δ / H)²` (`H` the model's horizontal intensity): the heading is not vouched
     /// for until motion or the bias estimate confirm it (EQUATIONS.md §18).
+    ///
+    /// A deviation beyond `mag_wait_dev_ut` sets the magnetometer aside until the GNSS has
+    /// given the heading: at rest and in straight motion a bias is not separable from a heading
+    /// error (the measurement `Rᵀ m_n + b_m` is the same for a heading error and a bias
+    /// that cancels it), so fusing it tells the filter a heading it cannot know, and the
+    /// linearisation at a heading that moves along that line shrinks the heading σ all the
+    /// same (the consumer circuit: heading σ 25 → 5° at rest while 13° off, then the
+    /// take-off acceleration read the error as roll: 5.5° at σ 1.3°). A heading the
+    /// magnetometer aligned is dropped; the yaw estimator bank aligns it in motion, as
+    /// without a magnetometer. Once the GNSS holds the heading the bias is observable
+    /// (`b_m = m − Rᵀ m_n` with `R` and `m_n` known), and the field is fused again from the
+    /// model's Earth field (the one aligned was read through the bias).
     pub(super) fn check_mag_strength(&mut self, lat_deg: f64, lon_deg: f64, h_m: f64) {
         let Some(m) = self.last_mag else {
             return;
@@ -139,6 +151,15 @@ impl Eskf {
         }
         let yaw_sd = (dev / h).atan().min(1.5);
         self.p[(TH + 2, TH + 2)] += yaw_sd * yaw_sd;
+        let wait = self.params.mag_wait_dev_ut;
+        if wait > 0.0 && dev > wait {
+            self.mag_wait = Some(Vector3::new(b[0], b[1], b[2]));
+            if self.yaw_source == YawSource::Mag {
+                self.yaw_source = YawSource::None;
+                fuse::reset_block(&mut self.p, TH + 2, 1, 1.0);
+                self.gsf.init_ahrs(&self.x.q);
+            }
+        }
     }
 
     /// Heading alignment from the magnetometer; sets the Earth field from the sample.
@@ -157,6 +178,25 @@ impl Eskf {
     }
 
     pub(super) fn fuse_mag(&mut self, m: &MagMeas) {
+        if let Some(mn) = self.mag_wait {
+            let held = self.yaw_source == YawSource::Gnss
+                && self.p[(TH + 2, TH + 2)] < MAG_RESUME_YAW_SD.powi(2);
+            if !held {
+                self.counters.mag_awaiting_heading += 1;
+                return;
+            }
+            // The heading is the GNSS's: the model's field in the body frame is known, and
+            // what the magnetometer reads beyond it is its bias (misalignment left to `MA`).
+            self.mag_wait = None;
+            let rt = self.x.q.to_rotation_matrix().into_inner().transpose();
+            self.x.mn = mn;
+            self.x.bm = m.m - rt * mn;
+            let yaw_var = self.p[(TH + 2, TH + 2)];
+            let bm_var = MAG_RESUME_FIELD_SD_UT.powi(2) + mn.xy().norm_squared() * yaw_var;
+            fuse::reset_block(&mut self.p, MN, 3, MAG_RESUME_FIELD_SD_UT.powi(2));
+            fuse::reset_block(&mut self.p, BM, 3, bm_var);
+            self.counters.mag_bias_resets += 1;
+        }
         if self.yaw_source == YawSource::None {
             self.mag_align(m);
             return;
@@ -253,6 +293,13 @@ impl Eskf {
         }
     }
 }
+
+/// Heading σ under which the GNSS holds the heading for a magnetometer that failed the
+/// field-strength check to be fused again, rad (the heading-valid limit is 10°).
+const MAG_RESUME_YAW_SD: f64 = 3.0 * core::f64::consts::PI / 180.0;
+/// σ of the model's Earth field it restarts from, µT (the World Magnetic Model's own error
+/// and local anomalies, a few per cent of the field).
+const MAG_RESUME_FIELD_SD_UT: f64 = 3.0;
 
 /// The field a magnetometer misaligned by the small body-frame rotation `eps` reads:
 /// `(I − [ε]×) m0 + b_m`, `m0 = Rᵀ m_n` the Earth field in the body frame, µT.

@@ -157,8 +157,8 @@ pub struct EskfParams {
     /// field and bias (default). The field's direction in the body frame depends on the
     /// tilt, and that information holds the tilt of a 10 Hz telemetry IMU; but it is the
     /// inclination, which soft iron and local anomalies corrupt and no state models.
-    /// With an uncalibrated consumer magnetometer set it off (EQUATIONS.md §5: the
-    /// consumer circuit's roll 3.16 → 2.54° RMS, 81 → 99 % inside 3σ).
+    /// Off, the inclination no longer reaches the tilt (EQUATIONS.md §5); a magnetometer
+    /// far off the model is set aside until the GNSS heading anyway (`mag_wait_dev_ut`).
     pub mag_tilt: bool,
     /// Prior 1σ of the magnetometer's misalignment about body x, y and z, deg: the
     /// field's attitude information is relative to it (EQUATIONS.md §5); 0 (with
@@ -167,6 +167,13 @@ pub struct EskfParams {
     /// Random walk of that misalignment, deg/√s (soft iron's direction error changes with
     /// the attitude).
     pub mag_align_rw_deg: f64,
+    /// A field-strength deviation from the model (at the first fix) above which the
+    /// magnetometer is set aside until the GNSS has given the heading (the yaw estimator
+    /// bank in motion, as without a magnetometer) and then fused again from the model's
+    /// Earth field, µT (PX4 `EKF2_MAG_CHK_STR` 0.2 G: beyond it EKF2 stops fusing the
+    /// magnetometer). Its bias is separable from the heading only once the heading is
+    /// known (EQUATIONS.md §18). 0: never set aside.
+    pub mag_wait_dev_ut: f64,
     /// Compensate Earth rotation, transport rate and Coriolis.
     pub earth_rate: bool,
     /// Estimate the horizontal wind (fixed-wing): two wind states, random walk
@@ -261,6 +268,7 @@ impl Default for EskfParams {
             mag_tilt: true,
             mag_align_sd_deg: 3.0,
             mag_align_rw_deg: 0.1,
+            mag_wait_dev_ut: 20.0,
             earth_rate: true,
             wind: false,
             gnss_delay_auto: true,
@@ -358,6 +366,7 @@ param_table! {
     mag_gate: 1.0, 100.0;
     mag_align_sd_deg: 0.0, 30.0;
     mag_align_rw_deg: 0.0, 10.0;
+    mag_wait_dev_ut: 0.0, 1000.0;
     heading_noise: 0.001, 1.0;
     heading_gate: 1.0, 100.0;
     mag_declination_deg: -180.0, 180.0;
@@ -401,6 +410,6 @@ mod tests {
         assert!(l
             .iter()
             .any(|(n, v)| n == "use_mag" && *v == ParamValue::Bool(false)));
-        assert_eq!(l.len(), 67);
+        assert_eq!(l.len(), 68);
     }
 }
