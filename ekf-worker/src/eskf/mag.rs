@@ -188,6 +188,10 @@ impl Eskf {
             // The heading is the GNSS's: the model's field in the body frame is known, and
             // what the magnetometer reads beyond it is its bias (misalignment left to `MA`).
             self.mag_wait = None;
+            // The model's field turned to the declination in use (a given
+            // `mag_declination_deg` overrides the model's).
+            let turn = wrap_pi(self.declination_rad() - mn.y.atan2(mn.x));
+            let mn = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), turn) * mn;
             let rt = self.x.q.to_rotation_matrix().into_inner().transpose();
             self.x.mn = mn;
             self.x.bm = m.m - rt * mn;
@@ -372,6 +376,51 @@ mod tests {
         let rot = UnitQuaternion::from_scaled_axis(eps).to_rotation_matrix();
         let exact = rot.inverse().into_inner() * rt * mn + bm;
         assert!((exact - field_body(&m0, &eps, &bm)).norm() < 1e-3 * mn.norm());
+    }
+
+    /// The restart of a magnetometer set aside (`mag_wait_dev_ut`) once the GNSS holds the
+    /// heading: the model's field turned to the declination in use (a given one here), and
+    /// the bias what the sample reads beyond that field in the body frame.
+    #[test]
+    fn restart_from_the_model_field_once_the_heading_is_held() {
+        use super::super::params::EskfParams;
+        let params = EskfParams {
+            mag_declination_deg: 12.0,
+            ..EskfParams::default()
+        };
+        let mut e = Eskf::with_params("t", params);
+        e.x.q = UnitQuaternion::from_euler_angles(0.05, -0.02, 0.7);
+        e.yaw_source = YawSource::Gnss;
+        fuse::reset_block(&mut e.p, TH + 2, 1, 2f64.to_radians().powi(2));
+        // The model's field: declination 4°, 20 µT horizontal, 45 µT down.
+        let d = 4f64.to_radians();
+        let model = Vector3::new(20.0 * d.cos(), 20.0 * d.sin(), 45.0);
+        e.mag_wait = Some(model);
+        let m = MagMeas {
+            t_us: 1,
+            m: Vector3::new(30.0, -20.0, 50.0),
+        };
+        e.fuse_mag(&m);
+        assert!(e.mag_wait.is_none());
+        assert_eq!(e.counters.mag_bias_resets, 1);
+        let decl = e.x.mn.y.atan2(e.x.mn.x).to_degrees();
+        assert!((decl - 12.0).abs() < 0.5, "declination {decl}°");
+        assert!((e.x.mn.norm() - model.norm()).abs() < 0.5, "{:?}", e.x.mn);
+        let rt = e.x.q.to_rotation_matrix().into_inner().transpose();
+        let residual = m.m - (rt * e.x.mn + e.x.bm);
+        assert!(residual.norm() < 1e-6, "bias leaves {residual:?}");
+        // Still waiting while the heading is not the GNSS's.
+        let mut w = Eskf::with_params("w", EskfParams::default());
+        w.mag_wait = Some(model);
+        w.yaw_source = YawSource::None;
+        w.fuse_mag(&m);
+        assert!(w.mag_wait.is_some());
+        assert_eq!(w.counters.mag_awaiting_heading, 1);
+        assert_eq!(
+            w.yaw_source,
+            YawSource::None,
+            "no alignment on the magnetometer"
+        );
     }
 
     #[test]
