@@ -76,7 +76,8 @@
 //! frame; yaw σ: EKF2's yaw variance), innovation test ratios from EKF2's aid-source
 //! status (`innovation² / (gate² · innovation variance)`, the same definition as ours),
 //! EKF2's reset counters accumulated into ours. Validity comes from EKF2:
-//! `ATTITUDE_VALID` = EKF2 attitude valid, `HEADING_VALID` = yaw alignment complete,
+//! `ATTITUDE_VALID` = EKF2 attitude valid with roll and pitch σ < 5°, `HEADING_VALID` = yaw
+//! alignment complete with yaw σ < 10° (the bounds of the other variants),
 //! `VELOCITY_VALID` / `POSITION_VALID` = EKF2 local velocity / global horizontal
 //! position valid, `HEIGHT_VALID` = absolute vertical position in EKF2's solution status;
 //! [`SolutionStatus::Invalid`] until EKF2's attitude is valid, `Aligning` until its yaw,
@@ -110,6 +111,12 @@ const CLOCK_RESTART_US: u64 = 1_000_000;
 const RECENT_US: u64 = 1_000_000;
 /// Gauss per microtesla.
 const GAUSS_PER_UT: f64 = 0.01;
+/// Roll and pitch are vouched for only below this one-sigma value, degrees (the bound of
+/// the `eskf` and `thesis` variants).
+const TILT_VALID_SD_DEG: f64 = 5.0;
+/// The heading is vouched for only below this one-sigma value, degrees (the bound of the
+/// `eskf` and `thesis` variants).
+const YAW_VALID_SD_DEG: f64 = 10.0;
 
 /// The `ekf2` handle, owned by exactly one [`Px4Ekf`].
 struct Handle(Ekf<'static>);
@@ -884,9 +891,15 @@ impl Px4Ekf {
             mag: ratio(max3(mg.test_ratio), mg.timestamp_sample, now_ekf),
         };
 
-        // Validity as EKF2 states it.
-        let tilt_ok = e.attitude_valid();
-        let yaw_ok = tilt_ok && e.yaw_align_complete();
+        // Validity as EKF2 states it, within the σ bounds every variant applies (tilt σ
+        // < 5°, yaw σ < 10°: [`TILT_VALID_SD_DEG`], [`YAW_VALID_SD_DEG`]). EKF2 calls its
+        // yaw aligned after a reset to its yaw estimator bank whatever the bank's spread:
+        // on the fmu-v5 log, barely moving, it reset 71° off with σ 14.7° and vouched for it.
+        let sig_att = st.sigma.att_rad;
+        let tilt_ok =
+            e.attitude_valid() && sig_att[0].max(sig_att[1]) < TILT_VALID_SD_DEG.to_radians();
+        let yaw_ok =
+            tilt_ok && e.yaw_align_complete() && sig_att[2] < YAW_VALID_SD_DEG.to_radians();
         let vel_ok = tilt_ok && e.local_velocity_valid();
         let pos_ok = tilt_ok && origin && e.global_position_valid();
         let hgt_ok = tilt_ok && origin && soln.contains(SolnStatus::POS_VERT_ABS);

@@ -68,22 +68,14 @@ const PENDING: &[(&str, &str, &str, &str)] = &[
     ("sitl-mission", "eskf", "no-mag", "att"),
     // The `px4` variant (built with `--features px4`; CI runs it in `px4_sim` only): EKF2
     // vouches for headings it does not have (yaw outside 3σ: the fixed-wing without a
-    // magnetometer, fmu-v5, the octocopter) and keeps the 10 Hz-IMU roll above 1°.
+    // magnetometer, the octocopter — whose reference is 12° off, EQUATIONS.md §9 — and
+    // the car) and keeps the 10 Hz-IMU roll above 1°.
     ("auav-2016 (att)", "px4", "gyro+3dps", "3σ"),
     ("auav-2016 (att)", "px4", "gyro+3dps", "att"),
-    ("fmu-v5", "px4", "gnss+0.2s", "3σ"),
-    ("fmu-v5", "px4", "gnss-1hz", "3σ"),
-    ("fmu-v5", "px4", "gyro+3dps", "3σ"),
-    ("fmu-v5", "px4", "imu-10hz", "3σ"),
     ("fmu-v5", "px4", "imu-10hz", "att"),
-    ("fmu-v5", "px4", "imu-50hz", "3σ"),
-    ("fmu-v5", "px4", "intact", "3σ"),
-    ("fmu-v5", "px4", "no-acc", "3σ"),
-    ("fmu-v5", "px4", "no-baro", "3σ"),
     ("fmu-v5", "px4", "no-mag", "horiz"),
-    ("fmu-v5", "px4", "no-nsv", "3σ"),
-    ("fmu-v5", "px4", "no-vd", "3σ"),
     ("px4-octo-2015", "px4", "gnss+0.2s", "3σ"),
+    ("px4-octo-2015", "px4", "gnss-1hz", "3σ"),
     ("px4-octo-2015", "px4", "gyro+3dps", "3σ"),
     ("px4-octo-2015", "px4", "gyro+3dps", "att"),
     ("px4-octo-2015", "px4", "imu-10hz", "3σ"),

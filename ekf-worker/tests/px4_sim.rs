@@ -9,6 +9,8 @@
 //! which is also the simulator's default field — see `src/px4.rs`.)
 #![cfg(feature = "px4")]
 
+#[path = "degraded_support/mod.rs"]
+mod degraded_support;
 mod eskf_support;
 
 use common::msg::{GnssFix, ImuData, ImuSample, NavFlags, NavState, SolutionStatus, Validate};
@@ -429,4 +431,57 @@ fn px4_fuses_gnss_within_5_s_and_runs_on_a_10_hz_imu() {
         st.report()
     );
     assert!(st.rms(st.pos_h2) < 5.0, "{}", st.report());
+}
+
+/// A real flight controller's log (`ground-station/tests/data`, PX4 fmu-v5 sample): EKF2,
+/// barely moving, resets its yaw to its yaw estimator bank 71° off with σ 14.7° and calls
+/// the yaw aligned. The variant vouches for a heading only with σ < 10° (as the other
+/// variants do), so every heading it flags valid lies inside 3σ of the log's own estimate
+/// (0 % before the bound).
+#[test]
+fn px4_vouches_for_a_heading_only_within_10_deg_sigma() {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../ground-station/tests/data/px4-fmu-v5-sample-small.ulg");
+    let rec = degraded_support::ulog(&path, "fmu-v5", None);
+    let mut est = Px4Ekf::new("t");
+    let mut valid_epochs = 0;
+    for r in &rec.records {
+        if let common::replay::ReplayRecord::Imu(s) = r {
+            let _ = est.feed_imu(s);
+            let st = est.state();
+            if st.flags.has(NavFlags::HEADING_VALID) {
+                assert!(
+                    st.sigma.att_rad[2] < 10f64.to_radians(),
+                    "heading flagged valid with σ {:.1}° at {} µs",
+                    st.sigma.att_rad[2].to_degrees(),
+                    st.t_us
+                );
+            }
+            if st.flags.has(NavFlags::ATTITUDE_VALID) {
+                valid_epochs += 1;
+                assert!(st.sigma.att_rad[0].max(st.sigma.att_rad[1]) < 5f64.to_radians());
+            }
+            continue;
+        }
+        match r {
+            common::replay::ReplayRecord::Gnss(g) => {
+                let _ = est.feed_gnss(g);
+            }
+            common::replay::ReplayRecord::Baro(b) => {
+                let _ = est.feed_baro(b);
+            }
+            common::replay::ReplayRecord::Mag(m) => {
+                let _ = est.feed_mag(m);
+            }
+            _ => {}
+        }
+    }
+    assert!(valid_epochs > 0, "attitude never valid");
+    let cell = degraded_support::run("px4", &rec.records);
+    let (inside, quantity) = cell.honesty.expect("epochs flagged valid");
+    assert!(
+        inside >= 0.9,
+        "{quantity}: {:.0} % of the epochs flagged valid inside 3σ",
+        inside * 100.0
+    );
 }
