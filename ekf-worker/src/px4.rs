@@ -73,7 +73,8 @@
 //! has set its origin from GNSS), biases, Earth field and magnetometer bias (gauss →
 //! µT), the baro bias as [`BaroReference::OffsetM`], one-sigma values from EKF2's
 //! variances (roll/pitch σ: EKF2's NED rotation variances resolved into the heading
-//! frame; yaw σ: EKF2's yaw variance), innovation test ratios from EKF2's aid-source
+//! frame; yaw σ: EKF2's yaw variance; position σ: EKF2's variance plus the receiver's
+//! slowly varying error, `gnss_corr_sd_ne`/`gnss_corr_sd_d` or the fix's accuracies), innovation test ratios from EKF2's aid-source
 //! status (`innovation² / (gate² · innovation variance)`, the same definition as ours),
 //! EKF2's reset counters accumulated into ours. Validity comes from EKF2:
 //! `ATTITUDE_VALID` = EKF2 attitude valid with roll and pitch σ < 5°, `HEADING_VALID` = yaw
@@ -202,6 +203,13 @@ pub struct Px4Params {
     pub baro_rate_hz: f64,
     /// Rate magnetometer samples are averaged to before EKF2, Hz (PX4 `SENS_MAG_RATE`).
     pub mag_rate_hz: f64,
+    /// 1σ per horizontal axis of the receiver's slowly varying position error, which
+    /// EKF2's white measurement noise averages away: added to the reported position σ
+    /// only (as the `thesis` variant does; `hacc`/√2 replaces it when the fix reports
+    /// one), m (ours).
+    pub gnss_corr_sd_ne: f64,
+    /// 1σ of the receiver's slowly varying vertical error (`vacc` when reported), m (ours).
+    pub gnss_corr_sd_d: f64,
     /// Fuse GNSS (`EKF2_GPS_CTRL`: position, height and velocity, or nothing).
     pub use_gnss: bool,
     /// GNSS height is EKF2's height reference (`EKF2_HGT_REF` GNSS; off: barometer, and
@@ -250,6 +258,8 @@ impl Default for Px4Params {
             gnss_default_sacc: 0.5,
             baro_rate_hz: 20.0,
             mag_rate_hz: 15.0,
+            gnss_corr_sd_ne: 1.4,
+            gnss_corr_sd_d: 2.8,
             use_gnss: true,
             gnss_height_ref: true,
             use_baro: true,
@@ -328,6 +338,8 @@ px4_param_table! {
     gnss_default_sacc: 0.01, 10.0;
     baro_rate_hz: 1.0, 100.0;
     mag_rate_hz: 1.0, 100.0;
+    gnss_corr_sd_ne: 0.0, 50.0;
+    gnss_corr_sd_d: 0.0, 50.0;
     |
     use_gnss;
     gnss_height_ref;
@@ -447,6 +459,9 @@ pub struct Px4Ekf {
     gnss_fuse_seen: (u64, u64),
     /// Sensor time of the first valid 3D fix fed, µs (for `first_use_after_s`).
     first_3d_fix_t: Option<u64>,
+    /// The receiver's slowly varying error (north/east per axis, down), 1σ, m, from the
+    /// last fix fed ([`Px4Params::gnss_corr_sd_ne`]).
+    gnss_corr: Option<(f64, f64)>,
 }
 
 impl core::fmt::Debug for Px4Ekf {
@@ -544,6 +559,7 @@ impl Px4Ekf {
             gnss: GnssReport::default(),
             gnss_fuse_seen: (0, 0),
             first_3d_fix_t: None,
+            gnss_corr: None,
         }
     }
 
@@ -856,8 +872,21 @@ impl Px4Ekf {
         // One-sigma values.
         let pv = e.pos_variance();
         let vv = e.vel_variance();
+        // The receiver's slowly varying error stays in the position whatever EKF2's white
+        // measurement model averaged (added in quadrature, as the `thesis` variant does):
+        // on the simulated circuit EKF2's own east σ held 64 % of the errors inside 3σ.
+        let (c_ne, c_d) = self.gnss_corr.unwrap_or((0.0, 0.0));
+        let sd_plus = |v: f32, c: f64| {
+            let v = f64::from(v);
+            let v = if v.is_finite() && v > 0.0 { v } else { 0.0 };
+            (v + c * c).sqrt()
+        };
         st.sigma = NavSigma {
-            pos_ned_m: [sd(pv[0]), sd(pv[1]), sd(pv[2])],
+            pos_ned_m: [
+                sd_plus(pv[0], c_ne),
+                sd_plus(pv[1], c_ne),
+                sd_plus(pv[2], c_d),
+            ],
             vel_ned_mps: [sd(vv[0]), sd(vv[1]), sd(vv[2])],
             att_rad: Self::attitude_sigmas(e, yaw),
             gyro_bias_rad_s: e.gyro_bias_variance().map(sd),
@@ -1185,6 +1214,12 @@ impl Estimator for Px4Ekf {
         if let Some(h) = self.ekf.as_mut() {
             h.0.set_gps_data(&sample);
         }
+        let p = &self.params;
+        self.gnss_corr = Some((
+            fix.hacc_m
+                .map_or(p.gnss_corr_sd_ne, |a| a / core::f64::consts::SQRT_2),
+            fix.vacc_m.map_or(p.gnss_corr_sd_d, |a| a),
+        ));
         Ok(())
     }
 
@@ -1359,7 +1394,7 @@ mod tests {
             f.set_param("nope", ParamValue::F64(1.0)),
             Err(ParamError::Unknown(..))
         ));
-        assert_eq!(f.params().len(), 35);
+        assert_eq!(f.params().len(), 37);
     }
 
     #[test]

@@ -485,3 +485,66 @@ fn px4_vouches_for_a_heading_only_within_10_deg_sigma() {
         inside * 100.0
     );
 }
+
+/// The receiver's slowly varying error (the simulator's, ~1.2 m horizontal) is not white:
+/// EKF2's position variance averages it away, and its own east σ held 64 % of the errors
+/// inside 3σ on the simulated circuit. The reported σ keeps the receiver's error
+/// (`gnss_corr_sd_ne`, `hacc`/√2 when reported), so ≥ 90 % lie inside 3σ per axis.
+#[test]
+fn px4_position_sigma_keeps_the_receivers_slowly_varying_error() {
+    let rec = degraded_support::simulated(
+        "sim circuit",
+        sim::ScenarioKind::Circuit,
+        sim::SensorGrade::Thesis,
+        7,
+        120.0,
+    );
+    let mut est = Px4Ekf::new("t");
+    let (mut n, mut inside) = (0usize, [0usize; 2]);
+    for r in &rec.records {
+        match r {
+            common::replay::ReplayRecord::Imu(s) => {
+                let _ = est.feed_imu(s);
+            }
+            common::replay::ReplayRecord::Gnss(g) => {
+                let _ = est.feed_gnss(g);
+            }
+            common::replay::ReplayRecord::Baro(b) => {
+                let _ = est.feed_baro(b);
+            }
+            common::replay::ReplayRecord::Mag(m) => {
+                let _ = est.feed_mag(m);
+            }
+            common::replay::ReplayRecord::Truth(t) => {
+                let s = est.state();
+                let (Some(lat), Some(lon)) = (t.lat_deg, t.lon_deg) else {
+                    continue;
+                };
+                if !s.flags.has(NavFlags::POSITION_VALID) {
+                    continue;
+                }
+                let la = lat.to_radians();
+                let e_n = (s.lat_deg - lat).to_radians() * common::geo::meridian_radius(la);
+                let e_e = (s.lon_deg - lon).to_radians()
+                    * common::geo::prime_vertical_radius(la)
+                    * la.cos();
+                n += 1;
+                for (i, e) in [e_n, e_e].into_iter().enumerate() {
+                    if e.abs() <= 3.0 * s.sigma.pos_ned_m[i] {
+                        inside[i] += 1;
+                    }
+                }
+            }
+            _ => {}
+        }
+    }
+    assert!(n > 500, "{n} epochs with the position valid");
+    for (i, axis) in ["north", "east"].into_iter().enumerate() {
+        let f = inside[i] as f64 / n as f64;
+        assert!(
+            f >= 0.9,
+            "{axis}: {:.0} % of {n} epochs inside 3σ",
+            f * 100.0
+        );
+    }
+}
