@@ -14,6 +14,7 @@ mod degraded_support;
 mod eskf_support;
 
 use common::msg::{GnssFix, ImuData, ImuSample, NavFlags, NavState, SolutionStatus, Validate};
+use common::replay::ReplayRecord;
 use ekf_worker::estimator::{Estimator, InputError, ParamValue};
 use ekf_worker::px4::{Px4Counters, Px4Ekf};
 use eskf_support::sim::{wrap_deg, Cal};
@@ -433,6 +434,17 @@ fn px4_fuses_gnss_within_5_s_and_runs_on_a_10_hz_imu() {
     assert!(st.rms(st.pos_h2) < 5.0, "{}", st.report());
 }
 
+/// Feed one replay record to the filter (truth and airspeed rows are not inputs).
+fn feed_record(est: &mut Px4Ekf, r: &ReplayRecord) {
+    let _ = match r {
+        ReplayRecord::Imu(s) => est.feed_imu(s),
+        ReplayRecord::Gnss(g) => est.feed_gnss(g),
+        ReplayRecord::Baro(b) => est.feed_baro(b),
+        ReplayRecord::Mag(m) => est.feed_mag(m),
+        _ => Ok(()),
+    };
+}
+
 /// A real flight controller's log (`ground-station/tests/data`, PX4 fmu-v5 sample): EKF2,
 /// barely moving, resets its yaw to its yaw estimator bank 71° off with σ 14.7° and calls
 /// the yaw aligned. The variant vouches for a heading only with σ < 10° (as the other
@@ -446,8 +458,8 @@ fn px4_vouches_for_a_heading_only_within_10_deg_sigma() {
     let mut est = Px4Ekf::new("t");
     let mut valid_epochs = 0;
     for r in &rec.records {
-        if let common::replay::ReplayRecord::Imu(s) = r {
-            let _ = est.feed_imu(s);
+        feed_record(&mut est, r);
+        if matches!(r, ReplayRecord::Imu(_)) {
             let st = est.state();
             if st.flags.has(NavFlags::HEADING_VALID) {
                 assert!(
@@ -461,19 +473,6 @@ fn px4_vouches_for_a_heading_only_within_10_deg_sigma() {
                 valid_epochs += 1;
                 assert!(st.sigma.att_rad[0].max(st.sigma.att_rad[1]) < 5f64.to_radians());
             }
-            continue;
-        }
-        match r {
-            common::replay::ReplayRecord::Gnss(g) => {
-                let _ = est.feed_gnss(g);
-            }
-            common::replay::ReplayRecord::Baro(b) => {
-                let _ = est.feed_baro(b);
-            }
-            common::replay::ReplayRecord::Mag(m) => {
-                let _ = est.feed_mag(m);
-            }
-            _ => {}
         }
     }
     assert!(valid_epochs > 0, "attitude never valid");
@@ -502,40 +501,26 @@ fn px4_position_sigma_keeps_the_receivers_slowly_varying_error() {
     let mut est = Px4Ekf::new("t");
     let (mut n, mut inside) = (0usize, [0usize; 2]);
     for r in &rec.records {
-        match r {
-            common::replay::ReplayRecord::Imu(s) => {
-                let _ = est.feed_imu(s);
+        feed_record(&mut est, r);
+        let ReplayRecord::Truth(t) = r else {
+            continue;
+        };
+        let s = est.state();
+        let (Some(lat), Some(lon)) = (t.lat_deg, t.lon_deg) else {
+            continue;
+        };
+        if !s.flags.has(NavFlags::POSITION_VALID) {
+            continue;
+        }
+        let la = lat.to_radians();
+        let e_n = (s.lat_deg - lat).to_radians() * common::geo::meridian_radius(la);
+        let e_e =
+            (s.lon_deg - lon).to_radians() * common::geo::prime_vertical_radius(la) * la.cos();
+        n += 1;
+        for (i, e) in [e_n, e_e].into_iter().enumerate() {
+            if e.abs() <= 3.0 * s.sigma.pos_ned_m[i] {
+                inside[i] += 1;
             }
-            common::replay::ReplayRecord::Gnss(g) => {
-                let _ = est.feed_gnss(g);
-            }
-            common::replay::ReplayRecord::Baro(b) => {
-                let _ = est.feed_baro(b);
-            }
-            common::replay::ReplayRecord::Mag(m) => {
-                let _ = est.feed_mag(m);
-            }
-            common::replay::ReplayRecord::Truth(t) => {
-                let s = est.state();
-                let (Some(lat), Some(lon)) = (t.lat_deg, t.lon_deg) else {
-                    continue;
-                };
-                if !s.flags.has(NavFlags::POSITION_VALID) {
-                    continue;
-                }
-                let la = lat.to_radians();
-                let e_n = (s.lat_deg - lat).to_radians() * common::geo::meridian_radius(la);
-                let e_e = (s.lon_deg - lon).to_radians()
-                    * common::geo::prime_vertical_radius(la)
-                    * la.cos();
-                n += 1;
-                for (i, e) in [e_n, e_e].into_iter().enumerate() {
-                    if e.abs() <= 3.0 * s.sigma.pos_ned_m[i] {
-                        inside[i] += 1;
-                    }
-                }
-            }
-            _ => {}
         }
     }
     assert!(n > 500, "{n} epochs with the position valid");
