@@ -400,13 +400,39 @@ fn candump_times(p: &Path) -> Vec<f64> {
         .collect()
 }
 
+/// The test's directory, deleted at the end unless the test fails: then it stays (its
+/// path is printed first) with the logs, the recording and the candump of the run.
+struct KeepOnPanic(Option<tempfile::TempDir>);
+
+impl KeepOnPanic {
+    fn path(&self) -> &Path {
+        self.0
+            .as_ref()
+            .map_or(Path::new("/nonexistent"), |t| t.path())
+    }
+}
+
+impl Drop for KeepOnPanic {
+    fn drop(&mut self) {
+        if std::thread::panicking() {
+            if let Some(t) = self.0.take() {
+                let kept = t.keep();
+                eprintln!(
+                    "two_hosts: failed; files and logs kept in {}",
+                    kept.display()
+                );
+            }
+        }
+    }
+}
+
 #[test]
 fn two_hosts_one_radio() {
     if !can_run() {
         return;
     }
     let t_start = Instant::now();
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = KeepOnPanic(Some(tempfile::tempdir().unwrap()));
     let dir = tmp.path();
     let logs = dir.join("logs");
     std::fs::create_dir_all(&logs).unwrap();
@@ -943,6 +969,10 @@ fn two_hosts_one_radio() {
     // 0.88–1.06 × the budget in earlier sessions and 0.75 × once in CI (a stall at the
     // window's end); at 10 Hz the same link gave 0.64×. The age bound catches a backlog
     // that grows (it would reach the window's length).
+    if lossy < 0.8 * SELECTED_BUDGET_HZ {
+        // The routers' session lines and the processes' last lines, for the CI log.
+        testkit::dump_logs(&logs);
+    }
     assert!(
         lossy >= 0.8 * SELECTED_BUDGET_HZ,
         "nav/selected at {lossy:.2} Hz over the lossy radio, budget {SELECTED_BUDGET_HZ} Hz"
