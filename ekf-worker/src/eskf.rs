@@ -1292,7 +1292,6 @@ impl Eskf {
         let r = self.x.q.to_rotation_matrix().into_inner();
         let (bg, ba) = (self.x.bg, self.x.ba);
         let dv_n = Self::strapdown(&mut self.x, &self.env, &bg, &ba, dt, &s.dtheta, &s.dvel);
-
         self.filter_rate = s.rate - self.x.bg;
         if dt > 0.0 {
             // The kinematic acceleration at the horizon, low-passed over

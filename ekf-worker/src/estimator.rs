@@ -84,6 +84,19 @@ impl GnssRefusals {
     }
 }
 
+/// 1σ of a receiver's slowly varying position error (north/east per axis, down), m:
+/// the fix's `hacc`/√2 and `vacc` when it reports them, else the defaults given. A
+/// filter whose GNSS measurement noise is white averages this error away, so the
+/// `thesis` and `px4` variants add it to their reported position σ (EQUATIONS-thesis.md
+/// I-20).
+pub(crate) fn receiver_slow_error_sd(fix: &GnssFix, ne_default: f64, d_default: f64) -> (f64, f64) {
+    (
+        fix.hacc_m
+            .map_or(ne_default, |a| a / core::f64::consts::SQRT_2),
+        fix.vacc_m.unwrap_or(d_default),
+    )
+}
+
 /// How an estimator used its GNSS input: what it fused, what it refused and why, the
 /// accuracies it assumed where the receiver reported none.
 #[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]

@@ -74,8 +74,8 @@
 //! µT), the baro bias as [`BaroReference::OffsetM`], one-sigma values from EKF2's
 //! variances (roll/pitch σ: EKF2's NED rotation variances resolved into the heading
 //! frame; yaw σ: EKF2's yaw variance; position σ: EKF2's variance plus the receiver's
-//! slowly varying error, `gnss_corr_sd_ne`/`gnss_corr_sd_d` or the fix's accuracies), innovation test ratios from EKF2's aid-source
-//! status (`innovation² / (gate² · innovation variance)`, the same definition as ours),
+//! slowly varying error, `gnss_corr_sd_ne`/`gnss_corr_sd_d` or the fix's accuracies),
+//! innovation test ratios from EKF2's aid-source status (`innovation² / (gate² · innovation variance)`, the same definition as ours),
 //! EKF2's reset counters accumulated into ours. Validity comes from EKF2:
 //! `ATTITUDE_VALID` = EKF2 attitude valid with roll and pitch σ < 5°, `HEADING_VALID` = yaw
 //! alignment complete with yaw σ < 10° (the bounds of the other variants),
@@ -876,11 +876,7 @@ impl Px4Ekf {
         // measurement model averaged (added in quadrature, as the `thesis` variant does):
         // on the simulated circuit EKF2's own east σ held 64 % of the errors inside 3σ.
         let (c_ne, c_d) = self.gnss_corr.unwrap_or((0.0, 0.0));
-        let sd_plus = |v: f32, c: f64| {
-            let v = f64::from(v);
-            let v = if v.is_finite() && v > 0.0 { v } else { 0.0 };
-            (v + c * c).sqrt()
-        };
+        let sd_plus = |v: f32, c: f64| sd(v).hypot(c);
         st.sigma = NavSigma {
             pos_ned_m: [
                 sd_plus(pv[0], c_ne),
@@ -1214,11 +1210,10 @@ impl Estimator for Px4Ekf {
         if let Some(h) = self.ekf.as_mut() {
             h.0.set_gps_data(&sample);
         }
-        let p = &self.params;
-        self.gnss_corr = Some((
-            fix.hacc_m
-                .map_or(p.gnss_corr_sd_ne, |a| a / core::f64::consts::SQRT_2),
-            fix.vacc_m.map_or(p.gnss_corr_sd_d, |a| a),
+        self.gnss_corr = Some(crate::estimator::receiver_slow_error_sd(
+            fix,
+            self.params.gnss_corr_sd_ne,
+            self.params.gnss_corr_sd_d,
         ));
         Ok(())
     }

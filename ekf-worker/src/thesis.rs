@@ -937,11 +937,10 @@ impl ThesisEkf {
         rejected |= !fu.applied && self.prm.gating;
         let pos_refused = !fu.applied;
         if fu.applied {
-            let p = &self.prm;
-            self.gnss_corr = Some((
-                fix.hacc_m
-                    .map_or(p.gnss_corr_sd_ne, |a| a / core::f64::consts::SQRT_2),
-                fix.vacc_m.map_or(p.gnss_corr_sd_d, |a| a),
+            self.gnss_corr = Some(crate::estimator::receiver_slow_error_sd(
+                fix,
+                self.prm.gnss_corr_sd_ne,
+                self.prm.gnss_corr_sd_d,
             ));
         }
         self.set_ratio(0, fu.ratio);

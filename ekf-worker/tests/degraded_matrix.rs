@@ -24,7 +24,9 @@
 #[path = "degraded_support/mod.rs"]
 mod degraded_support;
 
-use degraded_support::{check, recordings, row, run, Cell, Check, Recording, HEADER};
+use degraded_support::{
+    assert_honest, check, recordings, row, run, Cell, Check, Recording, HEADER,
+};
 use sensor_publisher::transform::{self, Transform};
 
 /// Cells the current filters fail, as `(recording, variant, transform, check)`; `*`
@@ -628,16 +630,6 @@ fn consumer_magnetometer_without_tilt_correction_keeps_an_honest_attitude() {
     }
 }
 
-/// ≥ 90 % of every quantity flagged valid inside 3σ (the honesty check).
-fn assert_honest(c: &Cell, label: &str) {
-    let (inside, what) = c.honesty.expect("valid epochs");
-    assert!(
-        inside >= 0.9,
-        "{label}: {what} {:.0} % inside 3σ",
-        inside * 100.0
-    );
-}
-
 /// An uncalibrated consumer magnetometer (45 µT of hard iron: the field reads 73 % off the
 /// World Magnetic Model's at the first fix) on the circuit. Fused from the start, its
 /// heading — not separable from its bias at rest — was vouched for 13° off at σ 5°, and the
@@ -661,15 +653,11 @@ fn uncalibrated_magnetometer_waits_for_the_gnss_heading() {
     let mut e = ekf_worker::eskf::new("wait");
     let mut at_rest = None;
     for r in &rec.records {
-        match r {
-            ReplayRecord::Imu(x) => drop(e.feed_imu(x)),
-            ReplayRecord::Gnss(x) => drop(e.feed_gnss(x)),
-            ReplayRecord::Baro(x) => drop(e.feed_baro(x)),
-            ReplayRecord::Mag(x) => drop(e.feed_mag(x)),
-            ReplayRecord::Truth(t) if t.t_us >= 20_000_000 && at_rest.is_none() => {
+        degraded_support::feed(&mut e, r);
+        if let ReplayRecord::Truth(t) = r {
+            if t.t_us >= 20_000_000 && at_rest.is_none() {
                 at_rest = Some(e.state().flags);
             }
-            _ => {}
         }
     }
     let c = *e.counters();

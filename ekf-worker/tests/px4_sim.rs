@@ -434,17 +434,6 @@ fn px4_fuses_gnss_within_5_s_and_runs_on_a_10_hz_imu() {
     assert!(st.rms(st.pos_h2) < 5.0, "{}", st.report());
 }
 
-/// Feed one replay record to the filter (truth and airspeed rows are not inputs).
-fn feed_record(est: &mut Px4Ekf, r: &ReplayRecord) {
-    let _ = match r {
-        ReplayRecord::Imu(s) => est.feed_imu(s),
-        ReplayRecord::Gnss(g) => est.feed_gnss(g),
-        ReplayRecord::Baro(b) => est.feed_baro(b),
-        ReplayRecord::Mag(m) => est.feed_mag(m),
-        _ => Ok(()),
-    };
-}
-
 /// A real flight controller's log (`ground-station/tests/data`, PX4 fmu-v5 sample): EKF2,
 /// barely moving, resets its yaw to its yaw estimator bank 71° off with σ 14.7° and calls
 /// the yaw aligned. The variant vouches for a heading only with σ < 10° (as the other
@@ -458,7 +447,7 @@ fn px4_vouches_for_a_heading_only_within_10_deg_sigma() {
     let mut est = Px4Ekf::new("t");
     let mut valid_epochs = 0;
     for r in &rec.records {
-        feed_record(&mut est, r);
+        degraded_support::feed(&mut est, r);
         if matches!(r, ReplayRecord::Imu(_)) {
             let st = est.state();
             if st.flags.has(NavFlags::HEADING_VALID) {
@@ -476,13 +465,7 @@ fn px4_vouches_for_a_heading_only_within_10_deg_sigma() {
         }
     }
     assert!(valid_epochs > 0, "attitude never valid");
-    let cell = degraded_support::run("px4", &rec.records);
-    let (inside, quantity) = cell.honesty.expect("epochs flagged valid");
-    assert!(
-        inside >= 0.9,
-        "{quantity}: {:.0} % of the epochs flagged valid inside 3σ",
-        inside * 100.0
-    );
+    degraded_support::assert_honest(&degraded_support::run("px4", &rec.records), "fmu-v5");
 }
 
 /// The receiver's slowly varying error (the simulator's, ~1.2 m horizontal) is not white:
@@ -501,7 +484,7 @@ fn px4_position_sigma_keeps_the_receivers_slowly_varying_error() {
     let mut est = Px4Ekf::new("t");
     let (mut n, mut inside) = (0usize, [0usize; 2]);
     for r in &rec.records {
-        feed_record(&mut est, r);
+        degraded_support::feed(&mut est, r);
         let ReplayRecord::Truth(t) = r else {
             continue;
         };

@@ -477,6 +477,33 @@ pub fn run_estimator(mut est: Box<dyn Estimator>, recs: &[ReplayRecord]) -> Cell
     cell
 }
 
+/// Feed one replay record to an estimator (truth and airspeed rows are not inputs; a
+/// barometric altitude goes in as its ISA pressure, as in [`run_estimator`]).
+pub fn feed(est: &mut dyn Estimator, r: &ReplayRecord) {
+    let _ = match r {
+        ReplayRecord::Imu(s) => est.feed_imu(s),
+        ReplayRecord::Gnss(g) => est.feed_gnss(g),
+        ReplayRecord::Baro(b) => est.feed_baro(b),
+        ReplayRecord::BaroAlt(b) => est.feed_baro(&common::msg::BaroSample {
+            t_us: b.t_us,
+            pressure_pa: common::atmosphere::isa_pressure(b.h_m),
+            temp_c: None,
+        }),
+        ReplayRecord::Mag(m) => est.feed_mag(m),
+        ReplayRecord::Truth(_) | ReplayRecord::Airspeed(_) => Ok(()),
+    };
+}
+
+/// ≥ 90 % of every quantity flagged valid inside 3σ (the honesty check).
+pub fn assert_honest(c: &Cell, label: &str) {
+    let (inside, what) = c.honesty.expect("valid epochs");
+    assert!(
+        inside >= 0.9,
+        "{label}: {what} {:.0} % inside 3σ",
+        inside * 100.0
+    );
+}
+
 /// A check of a cell against the thresholds.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Check {
