@@ -42,8 +42,15 @@
 //!
 //! EKF2 is built with its `terrain` option, as PX4 builds it: without it EKF2 never
 //! completes the in-flight magnetometer alignment and never starts 3-axis magnetometer
-//! fusion. No land detector feeds it, so EKF2 keeps its default "in air" state from the
-//! start (its in-flight magnetometer alignment then happens right after levelling).
+//! fusion. EKF2 keeps its default "in air" state from the start (its in-flight
+//! magnetometer alignment then happens right after levelling).
+//! - **At rest**: what PX4's land detector tells EKF2 (`vehicle_land_detected.at_rest`)
+//!   comes from our rest detector (`RestDetector`: the IMU steady for 1 s and the
+//!   receiver confirming < 0.5 m/s), so EKF2 fuses zero velocity and zero angular rate
+//!   at rest and learns a raw gyro's bias before the vehicle moves. Without it the
+//!   simulated fixed-wing (no magnetometer) flew with its yaw drifting at the vertical
+//!   gyro bias, 0.7 °/s, to 37° off while flagged valid. Shown as
+//!   [`NavFlags::STATIONARY`].
 //!
 //! EKF2 takes the Earth magnetic field from its world magnetic model (WMM) whenever it
 //! (re)aligns its magnetometer states (`Ekf::resetMagStates`); `mag_declination_deg`
@@ -415,6 +422,116 @@ impl Averager {
     }
 }
 
+/// Largest spread of the specific force about its mean still taken for rest, m/s² RMS
+/// (an idling piston engine shakes the IMU by 1–2.5 m/s² while the vehicle stands still;
+/// the `eskf` variant's bound).
+const REST_VIBRATION_RMS: f64 = 2.5;
+/// Largest spread of the angular rate about its mean still taken for rest, rad/s RMS.
+/// The mean rate is not tested: on a raw gyro it is the bias (up to 5 °/s).
+const REST_RATE_RMS: f64 = 0.02;
+/// Largest difference of the mean specific force from gravity at rest, m/s².
+const REST_FORCE_DEV: f64 = 0.4;
+/// A receiver reporting a ground speed above this ends the rest, m/s.
+const REST_SPEED_MPS: f64 = 0.5;
+/// The IMU must look still this long before the vehicle is declared at rest, µs.
+const REST_HOLD_US: u64 = 1_000_000;
+/// Time constant of the rest detector's low-passed statistics, s.
+const REST_TAU_S: f64 = 0.5;
+/// Time constant of the rest detector's fast means, s: a change of the mean specific
+/// force by [`REST_ACCEL_STEP`] or of the mean rate by [`REST_RATE_STEP`] against the
+/// slow means ends the rest at once (a take-off run at 3 m/s² is 1 m/s fast before the
+/// slow variance notices it).
+const REST_FAST_TAU_S: f64 = 0.1;
+/// See [`REST_FAST_TAU_S`], m/s².
+const REST_ACCEL_STEP: f64 = 0.7;
+/// See [`REST_FAST_TAU_S`], rad/s.
+const REST_RATE_STEP: f64 = 0.05;
+/// Standard gravity, m/s².
+const G0: f64 = 9.806_65;
+
+/// The vehicle-at-rest input that PX4's land detector gives EKF2
+/// (`vehicle_land_detected.at_rest` → `set_vehicle_at_rest`). EKF2 then fuses zero
+/// velocity (`ZeroVelocityUpdate.cpp`) and zero angular rate (`ZeroGyroUpdate.cpp`),
+/// which is how it learns a raw gyro's bias, the vertical axis's included, before the
+/// vehicle moves; without it a magnetometer-less vehicle's yaw drifts at the bias.
+/// At rest: the specific force steady (spread ≤ [`REST_VIBRATION_RMS`]) with a mean of
+/// gravity (±[`REST_FORCE_DEV`]), the rate steady (spread ≤ [`REST_RATE_RMS`]), for
+/// [`REST_HOLD_US`], and the last GNSS velocity, at most 2 s old, below
+/// [`REST_SPEED_MPS`]. The receiver must confirm: straight and level flight, and a
+/// hover seen through a telemetry-rate IMU (the auav-2016 log decimated to 10 Hz, roll
+/// 0.11 → 1.13° with zero-rate fusion in the hover), look still to an IMU alone.
+#[derive(Debug, Clone, Copy, Default)]
+struct RestDetector {
+    f: [f64; 3],
+    w: [f64; 3],
+    f_fast: [f64; 3],
+    w_fast: [f64; 3],
+    f_var: f64,
+    w_var: f64,
+    init: bool,
+    still_since_us: Option<u64>,
+    /// Sensor time and horizontal speed of the last GNSS velocity.
+    last_fix: Option<(u64, f64)>,
+}
+
+impl RestDetector {
+    fn update(&mut self, t_us: u64, w: [f64; 3], f: [f64; 3], dt: f64) {
+        if !self.init {
+            *self = Self {
+                f,
+                w,
+                f_fast: f,
+                w_fast: w,
+                f_var: REST_VIBRATION_RMS * REST_VIBRATION_RMS,
+                w_var: REST_RATE_RMS * REST_RATE_RMS,
+                init: true,
+                last_fix: self.last_fix,
+                still_since_us: None,
+            };
+        }
+        let a = (dt / REST_TAU_S).clamp(0.0, 1.0);
+        let b = (dt / REST_FAST_TAU_S).clamp(0.0, 1.0);
+        let (mut df2, mut dw2, mut sf2, mut sw2) = (0.0, 0.0, 0.0, 0.0);
+        for i in 0..3 {
+            self.f[i] += (f[i] - self.f[i]) * a;
+            self.w[i] += (w[i] - self.w[i]) * a;
+            self.f_fast[i] += (f[i] - self.f_fast[i]) * b;
+            self.w_fast[i] += (w[i] - self.w_fast[i]) * b;
+            df2 += (f[i] - self.f[i]).powi(2);
+            dw2 += (w[i] - self.w[i]).powi(2);
+            sf2 += (self.f_fast[i] - self.f[i]).powi(2);
+            sw2 += (self.w_fast[i] - self.w[i]).powi(2);
+        }
+        self.f_var += (df2 - self.f_var) * a;
+        self.w_var += (dw2 - self.w_var) * a;
+        let f_norm = self.f.iter().map(|x| x * x).sum::<f64>().sqrt();
+        let still = (f_norm - G0).abs() < REST_FORCE_DEV
+            && self.f_var < REST_VIBRATION_RMS * REST_VIBRATION_RMS
+            && self.w_var < REST_RATE_RMS * REST_RATE_RMS
+            && sf2 < REST_ACCEL_STEP * REST_ACCEL_STEP
+            && sw2 < REST_RATE_STEP * REST_RATE_STEP;
+        self.still_since_us = match (still, self.still_since_us) {
+            (false, _) => None,
+            (true, None) => Some(t_us),
+            (true, s) => s,
+        };
+    }
+
+    fn gnss_speed(&mut self, t_us: u64, speed_mps: f64) {
+        self.last_fix = Some((t_us, speed_mps));
+    }
+
+    fn at_rest(&self, t_us: u64) -> bool {
+        let imu_still = self
+            .still_since_us
+            .is_some_and(|s| t_us.saturating_sub(s) >= REST_HOLD_US);
+        let receiver_agrees = self
+            .last_fix
+            .is_some_and(|(tf, v)| t_us.saturating_sub(tf) <= 2_000_000 && v < REST_SPEED_MPS);
+        imu_still && receiver_agrees
+    }
+}
+
 /// Last values of EKF2's 8-bit reset counters, accumulated into [`ResetCounters`].
 #[derive(Debug, Clone, Copy, Default)]
 struct Px4ResetCounts {
@@ -462,6 +579,8 @@ pub struct Px4Ekf {
     /// The receiver's slowly varying error (north/east per axis, down), 1σ, m, from the
     /// last fix fed ([`Px4Params::gnss_corr_sd_ne`]).
     gnss_corr: Option<(f64, f64)>,
+    /// The at-rest input to EKF2.
+    rest: RestDetector,
 }
 
 impl core::fmt::Debug for Px4Ekf {
@@ -560,6 +679,7 @@ impl Px4Ekf {
             gnss_fuse_seen: (0, 0),
             first_3d_fix_t: None,
             gnss_corr: None,
+            rest: RestDetector::default(),
         }
     }
 
@@ -715,6 +835,7 @@ impl Px4Ekf {
         self.last_mag_t = None;
         self.baro_avg = Averager::default();
         self.mag_avg = Averager::default();
+        self.rest = RestDetector::default();
     }
 
     /// Accumulate EKF2's 8-bit reset counters into ours.
@@ -1089,9 +1210,12 @@ impl Estimator for Px4Ekf {
         // (constant rate and specific force over the interval, which is what the
         // trapezoid above assumed between two samples), at their own times.
         let parts = ((dt / EKF2_PREDICT_S).ceil() as usize).clamp(1, MAX_IMU_PARTS);
+        self.rest.update(t, w, f, dt);
+        let at_rest = self.rest.at_rest(t);
         let k = parts as f64;
         let (dth_k, dv_k, dt_k) = (dth.map(|x| x / k), dv.map(|x| x / k), dt / k);
         if let Some(h) = self.ekf.as_mut() {
+            h.0.set_vehicle_at_rest(at_rest);
             for i in 1..=parts {
                 let back_us = ((parts - i) as f64 * dt_k * 1e6).round() as u64;
                 let sample = PxImu::with_clipping(
@@ -1166,6 +1290,7 @@ impl Estimator for Px4Ekf {
             }
         };
         let vel = [vel_ne[0], vel_ne[1], vel_d];
+        self.rest.gnss_speed(fix.t_us, vel_ne[0].hypot(vel_ne[1]));
         // Accuracies a receiver did not report: from the DOPs with a 2 m / 3 m
         // range error, else 5 m / 8 m (the EKF2 requirement limits).
         let hacc = fix

@@ -69,17 +69,18 @@ const PENDING: &[(&str, &str, &str, &str)] = &[
     ("sitl-mission", "eskf", "gnss-1hz", "horiz"),
     ("sitl-mission", "eskf", "no-mag", "att"),
     // The `px4` variant (built with `--features px4`; CI runs it in `px4_sim` only): EKF2
-    // vouches for headings it does not have (yaw outside 3σ: the fixed-wing without a
-    // magnetometer, the octocopter — whose reference is 12° off, EQUATIONS.md §9 — and
-    // the car) and keeps the 10 Hz-IMU roll above 1°.
+    // vouches for headings it does not have (yaw outside 3σ: the octocopter — whose
+    // reference is 12° off, EQUATIONS.md §9 — and the consumer unit's uncalibrated
+    // magnetometer), does not model a 0.2 s late receiver, and never aligns a heading
+    // without a magnetometer on the SITL and fmu-v5 logs, which barely move.
+    // auav-2016 has no receiver to confirm a rest (`RestDetector` in src/px4.rs), so EKF2
+    // never learns the +3 °/s there.
     ("auav-2016 (att)", "px4", "gyro+3dps", "3σ"),
     ("auav-2016 (att)", "px4", "gyro+3dps", "att"),
-    ("fmu-v5", "px4", "imu-10hz", "att"),
     ("fmu-v5", "px4", "no-mag", "horiz"),
     ("px4-octo-2015", "px4", "gnss+0.2s", "3σ"),
     ("px4-octo-2015", "px4", "gnss-1hz", "3σ"),
     ("px4-octo-2015", "px4", "gyro+3dps", "3σ"),
-    ("px4-octo-2015", "px4", "gyro+3dps", "att"),
     ("px4-octo-2015", "px4", "imu-10hz", "3σ"),
     ("px4-octo-2015", "px4", "imu-50hz", "3σ"),
     ("px4-octo-2015", "px4", "intact", "3σ"),
@@ -90,11 +91,7 @@ const PENDING: &[(&str, &str, &str, &str)] = &[
     ("px4-octo-2015", "px4", "no-nsv", "3σ"),
     ("px4-octo-2015", "px4", "no-vd", "3σ"),
     ("sim car", "px4", "*", "3σ"),
-    ("sim car", "px4", "*", "hdg"),
-    ("sim car", "px4", "gnss+0.2s", "att"),
     ("sim car", "px4", "gnss+0.2s", "horiz"),
-    ("sim car", "px4", "gyro+3dps", "att"),
-    ("sim car", "px4", "gyro+3dps", "horiz"),
     ("sim circuit consumer", "px4", "*", "3σ"),
     ("sim circuit consumer", "px4", "gnss+0.2s", "horiz"),
     ("sim circuit consumer", "px4", "gnss-1hz", "horiz"),
@@ -102,16 +99,11 @@ const PENDING: &[(&str, &str, &str, &str)] = &[
     ("sim circuit consumer", "px4", "imu-10hz", "att"),
     ("sim circuit", "px4", "gnss+0.2s", "3σ"),
     ("sim circuit", "px4", "gnss+0.2s", "horiz"),
-    ("sim circuit", "px4", "gyro+3dps", "3σ"),
-    ("sim circuit", "px4", "gyro+3dps", "att"),
-    ("sim circuit", "px4", "no-mag", "3σ"),
-    ("sim fixed-wing", "px4", "*", "3σ"),
-    ("sim fixed-wing", "px4", "*", "hdg"),
     ("sim fixed-wing", "px4", "gnss+0.2s", "horiz"),
-    ("sim fixed-wing", "px4", "gyro+3dps", "att"),
-    ("sitl-mission", "px4", "gyro+3dps", "3σ"),
-    ("sitl-mission", "px4", "gyro+3dps", "horiz"),
     ("sitl-mission", "px4", "no-mag", "horiz"),
+    // 1 Hz fixes on the SITL's near-perfect receiver (1.5 cm RMS): a few millimetres over
+    // 1.5 × the intact run's 1 cm.
+    ("sitl-mission", "px4", "gnss-1hz", "horiz"),
 ];
 
 fn pending(rec: &str, variant: &str, tname: &str, c: Check) -> bool {

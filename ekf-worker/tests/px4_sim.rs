@@ -516,3 +516,52 @@ fn px4_position_sigma_keeps_the_receivers_slowly_varying_error() {
         );
     }
 }
+
+/// EKF2 learns a raw gyro's bias at rest only when told the vehicle is at rest (PX4's land
+/// detector, `set_vehicle_at_rest`: zero-rate and zero-velocity fusion). The simulated
+/// fixed-wing (no magnetometer, 10 s on the ground before the take-off run) has a
+/// vertical gyro bias EKF2 cannot see in straight flight: without the rest input its yaw
+/// drifted at 0.7 °/s to 37° off in 80 s, flagged valid with σ 4°. Now the variant flags
+/// the rest (`STATIONARY`) and the heading stays within a few degrees.
+#[test]
+fn px4_learns_the_gyro_bias_at_rest_and_holds_the_heading_without_a_magnetometer() {
+    let rec = degraded_support::simulated(
+        "sim fixed-wing",
+        sim::ScenarioKind::FixedWing,
+        sim::SensorGrade::Thesis,
+        7,
+        90.0,
+    );
+    let mut est = Px4Ekf::new("t");
+    let (mut rest_epochs, mut moving_rest) = (0usize, 0usize);
+    let (mut n, mut sq, mut worst) = (0usize, 0.0f64, 0.0f64);
+    for r in &rec.records {
+        degraded_support::feed(&mut est, r);
+        let ReplayRecord::Truth(t) = r else {
+            continue;
+        };
+        let s = est.state();
+        let speed = t.vn.unwrap_or(0.0).hypot(t.ve.unwrap_or(0.0));
+        if s.flags.has(NavFlags::STATIONARY) {
+            rest_epochs += 1;
+            if speed > 1.0 {
+                moving_rest += 1;
+            }
+        }
+        let (Some(yaw), true) = (t.yaw_deg, t.t_us >= 30_000_000) else {
+            continue;
+        };
+        let e = wrap_deg(s.yaw_deg - yaw);
+        n += 1;
+        sq += e * e;
+        worst = worst.max(e.abs());
+    }
+    assert!(rest_epochs > 20, "at rest at {rest_epochs} epochs");
+    assert_eq!(moving_rest, 0, "flagged at rest while moving");
+    let rms = (sq / n as f64).sqrt();
+    assert!(n > 300, "{n} epochs");
+    assert!(
+        rms < 2.0 && worst < 5.0,
+        "heading RMS {rms:.2}°, worst {worst:.1}°"
+    );
+}
