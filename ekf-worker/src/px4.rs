@@ -426,11 +426,19 @@ impl Averager {
 /// (an idling piston engine shakes the IMU by 1–2.5 m/s² while the vehicle stands still;
 /// the `eskf` variant's bound).
 const REST_VIBRATION_RMS: f64 = 2.5;
-/// Largest spread of the angular rate about its mean still taken for rest, rad/s RMS.
-/// The mean rate is not tested: on a raw gyro it is the bias (up to 5 °/s).
+/// Largest spread of the angular rate about its mean still taken for rest, rad/s RMS per
+/// sample (the `eskf`'s bound). The mean rate is not tested: on a raw gyro it is the bias
+/// (up to 5 °/s). A hovering multicopter's attitude control reads like the simulated
+/// consumer gyro beside an idling engine (0.021 rad/s): at 0.05 both were taken for
+/// rest, and the 2015 octocopter without magnetometer went from roll/pitch 0.6/0.9° to
+/// 2.1/2.7° (zero-rate fusion in the hover), so the consumer unit is not levelled at rest.
 const REST_RATE_RMS: f64 = 0.02;
-/// Largest difference of the mean specific force from gravity at rest, m/s².
-const REST_FORCE_DEV: f64 = 0.4;
+/// Largest difference of the mean specific force's magnitude from gravity at rest, m/s²:
+/// a raw consumer accelerometer's bias and scale error read 10.5 m/s² at rest (the
+/// `eskf` allows 4 × its 0.3 m/s² bias prior). A steady horizontal acceleration barely
+/// changes the magnitude anyway (1 m/s²: +0.05 m/s²); the receiver and the fast means
+/// tell motion.
+const REST_FORCE_DEV: f64 = 1.2;
 /// A receiver reporting a ground speed above this ends the rest, m/s.
 const REST_SPEED_MPS: f64 = 0.5;
 /// The IMU must look still this long before the vehicle is declared at rest, µs.
