@@ -80,7 +80,9 @@
 //! has set its origin from GNSS), biases, Earth field and magnetometer bias (gauss →
 //! µT), the baro bias as [`BaroReference::OffsetM`], one-sigma values from EKF2's
 //! variances (roll/pitch σ: EKF2's NED rotation variances resolved into the heading
-//! frame; yaw σ: EKF2's yaw variance; position σ: EKF2's variance plus the receiver's
+//! frame; yaw σ: EKF2's yaw variance; both plus the attitude errors no EKF2 state
+//! absorbs, `att_floor_deg` and `imu_scale_sd` as for the other variants, EQUATIONS.md
+//! §17; position σ: EKF2's variance plus the receiver's
 //! slowly varying error, `gnss_corr_sd_ne`/`gnss_corr_sd_d` or the fix's accuracies),
 //! innovation test ratios from EKF2's aid-source status (`innovation² / (gate² · innovation variance)`, the same definition as ours),
 //! EKF2's reset counters accumulated into ours. Validity comes from EKF2:
@@ -217,6 +219,14 @@ pub struct Px4Params {
     pub gnss_corr_sd_ne: f64,
     /// 1σ of the receiver's slowly varying vertical error (`vacc` when reported), m (ours).
     pub gnss_corr_sd_d: f64,
+    /// Attitude error no EKF2 state absorbs (IMU-to-body alignment, an uncalibrated
+    /// accelerometer's misalignment), added in quadrature to the reported roll, pitch and
+    /// yaw σ, degrees (ours; the `eskf`'s and `thesis`'s `att_floor_deg`).
+    pub att_floor_deg: f64,
+    /// Gyro scale-factor and misalignment error EKF2 does not model, fraction: adds
+    /// `imu_scale_sd · |ω̄| · 10 s` to the reported attitude σ, `|ω̄|` the bias-corrected
+    /// body rate low-passed over 10 s (ours; as the `eskf` and `thesis`).
+    pub imu_scale_sd: f64,
     /// Fuse GNSS (`EKF2_GPS_CTRL`: position, height and velocity, or nothing).
     pub use_gnss: bool,
     /// GNSS height is EKF2's height reference (`EKF2_HGT_REF` GNSS; off: barometer, and
@@ -267,6 +277,8 @@ impl Default for Px4Params {
             mag_rate_hz: 15.0,
             gnss_corr_sd_ne: 1.4,
             gnss_corr_sd_d: 2.8,
+            att_floor_deg: 1.0,
+            imu_scale_sd: 0.01,
             use_gnss: true,
             gnss_height_ref: true,
             use_baro: true,
@@ -347,6 +359,8 @@ px4_param_table! {
     mag_rate_hz: 1.0, 100.0;
     gnss_corr_sd_ne: 0.0, 50.0;
     gnss_corr_sd_d: 0.0, 50.0;
+    att_floor_deg: 0.0, 10.0;
+    imu_scale_sd: 0.0, 0.2;
     |
     use_gnss;
     gnss_height_ref;
@@ -589,6 +603,8 @@ pub struct Px4Ekf {
     gnss_corr: Option<(f64, f64)>,
     /// The at-rest input to EKF2.
     rest: RestDetector,
+    /// Attitude errors EKF2 does not model, for the reported σ.
+    unmodelled_att: crate::estimator::UnmodelledAttitude,
 }
 
 impl core::fmt::Debug for Px4Ekf {
@@ -688,6 +704,7 @@ impl Px4Ekf {
             first_3d_fix_t: None,
             gnss_corr: None,
             rest: RestDetector::default(),
+            unmodelled_att: Default::default(),
         }
     }
 
@@ -844,6 +861,7 @@ impl Px4Ekf {
         self.baro_avg = Averager::default();
         self.mag_avg = Averager::default();
         self.rest = RestDetector::default();
+        self.unmodelled_att = Default::default();
     }
 
     /// Accumulate EKF2's 8-bit reset counters into ours.
@@ -1013,7 +1031,17 @@ impl Px4Ekf {
                 sd_plus(pv[2], c_d),
             ],
             vel_ned_mps: [sd(vv[0]), sd(vv[1]), sd(vv[2])],
-            att_rad: Self::attitude_sigmas(e, yaw),
+            att_rad: {
+                // Errors no EKF2 state absorbs (EQUATIONS.md §17, as for `eskf`/`thesis`):
+                // uncalibrated, the simulated fixed-wing's gyro misalignment left roll and
+                // pitch 2.5° off after a turn at EKF2's σ of 0.3° (88 % inside 3σ; 0.16°
+                // with the unit's calibration applied).
+                let extra = self.unmodelled_att.variance(
+                    self.params.att_floor_deg.to_radians(),
+                    self.params.imu_scale_sd,
+                );
+                Self::attitude_sigmas(e, yaw).map(|x| (x * x + extra).sqrt())
+            },
             gyro_bias_rad_s: e.gyro_bias_variance().map(sd),
             accel_bias_mps2: e.accel_bias_variance().map(sd),
             baro_ref: sd(baro_bias.bias_var),
@@ -1219,6 +1247,12 @@ impl Estimator for Px4Ekf {
         // trapezoid above assumed between two samples), at their own times.
         let parts = ((dt / EKF2_PREDICT_S).ceil() as usize).clamp(1, MAX_IMU_PARTS);
         self.rest.update(t, w, f, dt);
+        if let Some(h) = self.ekf.as_ref() {
+            let bg = d3(h.0.gyro_bias());
+            let r = [0, 1, 2].map(|i| dth[i] / dt - bg[i]);
+            self.unmodelled_att
+                .add_rate((r[0] * r[0] + r[1] * r[1] + r[2] * r[2]).sqrt(), dt);
+        }
         let at_rest = self.rest.at_rest(t);
         let k = parts as f64;
         let (dth_k, dv_k, dt_k) = (dth.map(|x| x / k), dv.map(|x| x / k), dt / k);
@@ -1522,7 +1556,7 @@ mod tests {
             f.set_param("nope", ParamValue::F64(1.0)),
             Err(ParamError::Unknown(..))
         ));
-        assert_eq!(f.params().len(), 37);
+        assert_eq!(f.params().len(), 39);
     }
 
     #[test]

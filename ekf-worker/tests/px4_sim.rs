@@ -565,3 +565,33 @@ fn px4_learns_the_gyro_bias_at_rest_and_holds_the_heading_without_a_magnetometer
         "heading RMS {rms:.2}°, worst {worst:.1}°"
     );
 }
+
+/// EKF2 models no gyro scale factor or misalignment: on the simulated fixed-wing's raw
+/// thesis unit (non-orthogonality to 2 %) its roll and pitch were 2.5° off after a turn
+/// at σ 0.3°, 88 % inside 3σ (0.16° and 92 % with the unit's calibration applied). The
+/// reported σ adds the errors no state absorbs, as the other variants do (`att_floor_deg`,
+/// `imu_scale_sd`), and the same flight is honest; with both at 0 it is not.
+#[test]
+fn px4_attitude_sigma_keeps_the_unmodelled_gyro_errors() {
+    let rec = degraded_support::simulated(
+        "sim fixed-wing",
+        sim::ScenarioKind::FixedWing,
+        sim::SensorGrade::Thesis,
+        7,
+        120.0,
+    );
+    let cell = degraded_support::run_estimator(Box::new(Px4Ekf::new("t")), &rec.records);
+    degraded_support::assert_honest(&cell, "px4 sim fixed-wing");
+    let mut bare = Px4Ekf::new("t");
+    bare.set_param("att_floor_deg", ParamValue::F64(0.0))
+        .unwrap();
+    bare.set_param("imu_scale_sd", ParamValue::F64(0.0))
+        .unwrap();
+    let cell = degraded_support::run_estimator(Box::new(bare), &rec.records);
+    let (inside, what) = cell.honesty.expect("valid epochs");
+    assert!(
+        inside < 0.9,
+        "EKF2's own σ is honest here ({what} {:.0} %): the test no longer tests anything",
+        inside * 100.0
+    );
+}
