@@ -441,12 +441,10 @@ impl Averager {
 /// the `eskf` variant's bound).
 const REST_VIBRATION_RMS: f64 = 2.5;
 /// Largest spread of the angular rate about its mean still taken for rest, rad/s RMS per
-/// sample (the `eskf`'s bound). The mean rate is not tested: on a raw gyro it is the bias
-/// (up to 5 °/s). A hovering multicopter's attitude control reads like the simulated
-/// consumer gyro beside an idling engine (0.021 rad/s): at 0.05 both were taken for
-/// rest, and the 2015 octocopter without magnetometer went from roll/pitch 0.6/0.9° to
-/// 2.1/2.7° (zero-rate fusion in the hover), so the consumer unit is not levelled at rest.
-const REST_RATE_RMS: f64 = 0.02;
+/// sample: sensor noise and an engine's vibration (the simulated consumer gyro beside an
+/// idling engine reads 0.021 rad/s). The mean rate is not tested: on a raw gyro it is the
+/// bias (up to 5 °/s). Rotation shows in the fast mean ([`REST_RATE_STEP`]).
+const REST_RATE_RMS: f64 = 0.05;
 /// Largest difference of the mean specific force's magnitude from gravity at rest, m/s²:
 /// a raw consumer accelerometer's bias and scale error read 10.5 m/s² at rest (the
 /// `eskf` allows 4 × its 0.3 m/s² bias prior). A steady horizontal acceleration barely
@@ -466,8 +464,11 @@ const REST_TAU_S: f64 = 0.5;
 const REST_FAST_TAU_S: f64 = 0.1;
 /// See [`REST_FAST_TAU_S`], m/s².
 const REST_ACCEL_STEP: f64 = 0.7;
-/// See [`REST_FAST_TAU_S`], rad/s.
-const REST_RATE_STEP: f64 = 0.05;
+/// See [`REST_FAST_TAU_S`], rad/s. A hovering multicopter's attitude control moves the
+/// 0.1 s mean rate by more than this (with 0.05 rad/s the 2015 octocopter's hover was taken
+/// for rest and its roll/pitch without magnetometer went 0.6/0.9 → 2.1/2.7°); a 0.1 s mean
+/// of the consumer gyro's noise moves by 0.002 rad/s.
+const REST_RATE_STEP: f64 = 0.01;
 /// Standard gravity, m/s².
 const G0: f64 = 9.806_65;
 

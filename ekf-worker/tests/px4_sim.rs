@@ -595,3 +595,21 @@ fn px4_attitude_sigma_keeps_the_unmodelled_gyro_errors() {
         inside * 100.0
     );
 }
+
+/// The consumer unit's raw gyro (biases 2.9/−3.6/4.0 °/s, beside an idling engine) is
+/// taken for rest too: EKF2 then learns its vertical bias (3.8 °/s) before the take-off.
+/// Without the rest input it had learned 1.3 °/s with σ 0.06 °/s and its heading drifted
+/// to 111° RMS off from 20 s in motion, flagged valid.
+#[test]
+fn px4_learns_a_consumer_gyros_bias_at_rest() {
+    let rec = degraded_support::simulated(
+        "sim circuit consumer",
+        sim::ScenarioKind::Circuit,
+        sim::SensorGrade::Consumer,
+        7,
+        90.0,
+    );
+    let cell = degraded_support::run("px4", &rec.records);
+    let h = cell.heading_rms_deg.expect("heading in motion");
+    assert!(h < 6.0, "heading RMS {h:.1}° from 20 s in motion");
+}
