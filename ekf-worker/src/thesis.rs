@@ -117,6 +117,10 @@ pub struct ThesisParams {
     /// Relative gyro scale-factor error the 13 states do not model: a turn at |ω̄| leaves
     /// `imu_scale_sd · |ω̄| · 10 s` of attitude error in the reported σ (I-21).
     pub imu_scale_sd: f64,
+    /// Accelerometer bias the 13 states do not model, 1σ per axis, m/s²: its tilt,
+    /// `b/g`, is added to the reported roll/pitch σ (I-22), raised to the error a rest
+    /// start measures (`| |f̄| − g |`).
+    pub accel_bias_sd: f64,
 }
 
 impl Default for ThesisParams {
@@ -156,6 +160,8 @@ impl Default for ThesisParams {
             // As the `eskf`'s `att_floor_deg` and `imu_scale_sd` (EQUATIONS.md §17).
             att_floor: 1f64.to_radians(),
             imu_scale_sd: 0.01,
+            // The thesis unit's FXOS8700 uncalibrated: bias ≤ 0.09 m/s² (sensor model).
+            accel_bias_sd: 0.1,
         }
     }
 }
@@ -194,6 +200,7 @@ const PARAM_NAMES: &[&str] = &[
     "gnss_corr_sd_d",
     "att_floor_deg",
     "imu_scale_sd",
+    "accel_bias_sd",
 ];
 
 /// Recency window of the "… in the last second" flags, µs.
@@ -292,6 +299,9 @@ pub struct ThesisEkf {
     static_init: bool,
     /// Standard deviation of |f| over the levelling window, m/s².
     level_f_std: f64,
+    /// `| |f̄| − g |` of a rest start (the accelerometer's error rest shows), m/s²; 0
+    /// after an in-motion start (I-22).
+    level_f_err: f64,
     last_imu_us: Option<u64>,
     /// `u_{k−1}`: specific force, rate.
     last_u: Option<(Vector3<f64>, Vector3<f64>)>,
@@ -363,6 +373,7 @@ impl ThesisEkf {
             p0_valid: false,
             static_init: false,
             level_f_std: 0.0,
+            level_f_err: 0.0,
             last_imu_us: None,
             last_u: None,
             cov: None,
@@ -788,6 +799,11 @@ impl ThesisEkf {
             && (fn_ - self.g).abs() < REST_SPECIFIC_FORCE_TOL
             && mw.amax() < REST_RATE_MAX_RAD_S;
         self.level_f_std = f_std;
+        self.level_f_err = if self.static_init {
+            (fn_ - self.g).abs()
+        } else {
+            0.0
+        };
         let mut x = StateVec::zeros();
         x[I_ATT] = phi;
         x[I_ATT + 1] = theta;
@@ -1147,6 +1163,7 @@ impl ThesisEkf {
             "gnss_corr_sd_d" => f(p.gnss_corr_sd_d),
             "att_floor_deg" => f(p.att_floor.to_degrees()),
             "imu_scale_sd" => f(p.imu_scale_sd),
+            "accel_bias_sd" => f(p.accel_bias_sd),
             _ => return None,
         })
     }
@@ -1536,6 +1553,8 @@ impl Estimator for ThesisEkf {
         let att_extra = self
             .unmodelled_att
             .variance(self.prm.att_floor, self.prm.imu_scale_sd);
+        // I-22: the tilt an unmodelled accelerometer bias holds, b/g (Groves 2013 §5.6.2).
+        let tilt_ba = (self.prm.accel_bias_sd.max(self.level_f_err) / self.g.max(1.0)).powi(2);
         s.sigma = NavSigma {
             pos_ned_m: [
                 sq(d[I_POS] + c_ne * c_ne),
@@ -1544,8 +1563,8 @@ impl Estimator for ThesisEkf {
             ],
             vel_ned_mps: [sq(pv[(0, 0)]), sq(pv[(1, 1)]), sq(pv[(2, 2)])],
             att_rad: [
-                sq(d[I_ATT] + att_extra),
-                sq(d[I_ATT + 1] + att_extra),
+                sq(d[I_ATT] + att_extra + tilt_ba),
+                sq(d[I_ATT + 1] + att_extra + tilt_ba),
                 if self.heading_aligned {
                     sq(d[I_ATT + 2] + att_extra)
                 } else {
@@ -1624,6 +1643,7 @@ impl Estimator for ThesisEkf {
                         | "gnss_corr_sd_d"
                         | "att_floor_deg"
                         | "imu_scale_sd"
+                        | "accel_bias_sd"
                 );
                 if positive && v == 0.0 {
                     return invalid("must be positive");
@@ -1654,6 +1674,7 @@ impl Estimator for ThesisEkf {
                     "gnss_corr_sd_d" => p.gnss_corr_sd_d = v,
                     "att_floor_deg" => p.att_floor = v.to_radians(),
                     "imu_scale_sd" => p.imu_scale_sd = v,
+                    "accel_bias_sd" => p.accel_bias_sd = v,
                     _ => return Err(ParamError::Unknown(name.to_string())),
                 }
                 Ok(())

@@ -56,7 +56,8 @@ const PENDING: &[(&str, &str, &str, &str)] = &[
     // which the yaw bank gives at 28 s; until then the position is the 0.2 s late
     // receiver's during the take-off (1.42 m against 1.5 × 0.90 m; the whole 120 s pass).
     ("sim circuit consumer", "eskf", "gnss+0.2s", "horiz"),
-    ("sim circuit consumer", "thesis", "*", "3σ"),
+    ("sim circuit consumer", "thesis", "gnss+0.2s", "3σ"),
+    ("sim circuit consumer", "thesis", "no-vd", "3σ"),
     ("sim circuit consumer", "thesis", "gnss+0.2s", "horiz"),
     ("sim circuit", "thesis", "gnss+0.2s", "3σ"),
     ("sim circuit", "thesis", "gnss+0.2s", "horiz"),
@@ -722,4 +723,22 @@ fn no_zero_velocity_against_a_receiver_reporting_motion() {
     let r = c.roll_rms_deg.unwrap();
     assert!(r <= 1.3, "roll {r}° RMS");
     assert_honest(&c, "pull-away");
+}
+
+/// The thesis model has no accelerometer-bias state: the consumer unit's raw 0.35/−0.5
+/// m/s² hold its tilt 3.6° off (b/g), which its covariance cannot know. The reported
+/// roll/pitch σ add that tilt (I-22, from the error the rest start measures, 0.7 m/s²):
+/// before, 47 % of the epochs flagged valid lay inside 3σ (roll).
+#[test]
+fn thesis_tilt_sigma_holds_an_uncalibrated_accelerometers_bias() {
+    let rec = degraded_support::simulated(
+        "sim circuit consumer",
+        sensor_publisher::sim::ScenarioKind::Circuit,
+        sensor_publisher::sim::SensorGrade::Consumer,
+        7,
+        90.0,
+    );
+    let c = run("thesis", &rec.records);
+    assert!(c.roll_rms_deg.is_some_and(|r| r > 2.0), "{c:?}");
+    assert_honest(&c, "thesis consumer circuit");
 }
