@@ -881,11 +881,17 @@ impl ThesisEkf {
     }
 
     /// First epoch above the course speed: set ψ to the course, keeping the NED
-    /// velocity (interpretation I-6).
-    fn align_heading(&mut self, course: f64, v_gnss: Option<[f64; 3]>) {
-        let v_n = v_gnss
-            .map(|v| Vector3::new(v[0], v[1], v[2]))
-            .unwrap_or_else(|| vel_ned(&self.x));
+    /// velocity (interpretation I-6): the receiver's, with the filter's vertical velocity
+    /// when the fix has none. (The filter's own NE velocity is not the one to keep: while
+    /// ψ was unknown the prediction turned the take-off acceleration by ψ's error, and
+    /// re-resolving that lagging velocity with the new ψ left a sideways body velocity the
+    /// next updates read as a heading error — 12.6° on the circuit without `vd`.)
+    fn align_heading(&mut self, course: f64, fix: &GnssFix) {
+        let own = vel_ned(&self.x);
+        let v_n = match (fix.vel_n_mps, fix.vel_e_mps) {
+            (Some(n), Some(e)) => Vector3::new(n, e, fix.vel_d_mps.unwrap_or(own.z)),
+            _ => own,
+        };
         self.x[I_YAW] = course;
         let c_nb = dcm_bn(self.x[I_ATT], self.x[I_ATT + 1], course).transpose();
         self.x.fixed_rows_mut::<3>(I_VEL).copy_from(&(c_nb * v_n));
@@ -1004,7 +1010,7 @@ impl ThesisEkf {
             course,
         ) {
             if !self.heading_aligned {
-                self.align_heading(c, fix.vel_ned_mps());
+                self.align_heading(c, fix);
             } else {
                 let nu = SVector::<f64, 1>::new(wrap_pi(c - self.x[I_YAW]));
                 let mut h = SMatrix::<f64, 1, NX>::zeros();

@@ -61,7 +61,6 @@ const PENDING: &[(&str, &str, &str, &str)] = &[
     ("sim circuit consumer", "thesis", "gnss+0.2s", "horiz"),
     ("sim circuit", "thesis", "gnss+0.2s", "3σ"),
     ("sim circuit", "thesis", "gnss+0.2s", "horiz"),
-    ("sim circuit", "thesis", "no-vd", "3σ"),
     ("sim fixed-wing", "thesis", "*", "3σ"),
     ("sim fixed-wing", "thesis", "*", "hdg"),
     ("sim fixed-wing", "thesis", "gnss+0.2s", "horiz"),
@@ -80,7 +79,6 @@ const PENDING: &[(&str, &str, &str, &str)] = &[
     ("auav-2016 (att)", "px4", "gyro+3dps", "att"),
     ("fmu-v5", "px4", "no-mag", "horiz"),
     ("px4-octo-2015", "px4", "gnss+0.2s", "3σ"),
-    ("px4-octo-2015", "px4", "gnss-1hz", "3σ"),
     ("px4-octo-2015", "px4", "gyro+3dps", "3σ"),
     ("px4-octo-2015", "px4", "imu-10hz", "3σ"),
     ("px4-octo-2015", "px4", "imu-50hz", "3σ"),
@@ -95,9 +93,6 @@ const PENDING: &[(&str, &str, &str, &str)] = &[
     ("sim car", "px4", "gnss+0.2s", "horiz"),
     ("sim circuit consumer", "px4", "*", "3σ"),
     ("sim circuit consumer", "px4", "gnss+0.2s", "horiz"),
-    ("sim circuit consumer", "px4", "gnss-1hz", "horiz"),
-    ("sim circuit consumer", "px4", "gyro+3dps", "horiz"),
-    ("sim circuit consumer", "px4", "imu-10hz", "att"),
     ("sim circuit", "px4", "gnss+0.2s", "3σ"),
     ("sim circuit", "px4", "gnss+0.2s", "horiz"),
     ("sim fixed-wing", "px4", "gnss+0.2s", "horiz"),
@@ -741,4 +736,21 @@ fn thesis_tilt_sigma_holds_an_uncalibrated_accelerometers_bias() {
     let c = run("thesis", &rec.records);
     assert!(c.roll_rms_deg.is_some_and(|r| r > 2.0), "{c:?}");
     assert_honest(&c, "thesis consumer circuit");
+}
+
+/// A receiver without `vd`: the thesis filter aligns its heading to the course with the
+/// receiver's horizontal velocity, not its own. Its own had been turned by the unknown
+/// heading during the take-off run, and re-resolving it with the course left a sideways
+/// body velocity that the next updates read as a 12.6° heading error at σ 1.7° (12 % of
+/// the valid headings inside 3σ over the circuit's first 40 s).
+#[test]
+fn thesis_aligns_the_heading_without_a_vertical_velocity() {
+    let rec = degraded_support::simulated(
+        "sim circuit",
+        sensor_publisher::sim::ScenarioKind::Circuit,
+        sensor_publisher::sim::SensorGrade::Thesis,
+        7,
+        40.0,
+    );
+    run_transformed(&rec, "thesis", "strip=vd", 2.0);
 }
