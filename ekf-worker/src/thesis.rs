@@ -784,17 +784,20 @@ impl ThesisEkf {
         // Levelling: at rest f_b = C_nᵇ [0, 0, −g]ᵀ = [g sθ, −g sφ cθ, −g cφ cθ]ᵀ.
         let phi = (-mf.y).atan2(-mf.z);
         let theta = mf.x.atan2((mf.y * mf.y + mf.z * mf.z).sqrt());
-        let v_ned = fix
-            .vel_ned_mps()
-            .map(|v| Vector3::new(v[0], v[1], v[2]))
-            .unwrap_or_else(Vector3::zeros);
+        // A fix without `vd` still gives the horizontal velocity (the vertical starts at
+        // 0 within `init_sigma_vel`): before, such a fix started the filter at zero
+        // velocity and never at rest.
+        let v_ned = match (fix.vel_n_mps, fix.vel_e_mps) {
+            (Some(n), Some(e)) => Vector3::new(n, e, fix.vel_d_mps.unwrap_or(0.0)),
+            _ => Vector3::zeros(),
+        };
         // At rest: GNSS speed near zero, |f̄| ≈ g and a mean rate a raw gyro's bias can
         // explain. Engine vibration is zero-mean, so the spread of |f| is reported but not
         // required to be small. The limits allow raw consumer MEMS (gyro biases to 5 °/s
         // per axis, accelerometer bias and scale to 0.7 m/s² on |f|): with 0.05 rad/s on
         // the rate's norm and 0.5 m/s² a unit with a +3 °/s bias (norm 0.09 rad/s) never
         // started at rest, its bias stayed unestimated and its tilt drifted.
-        let gnss_static = fix.vel_ned_mps().is_some() && v_ned.norm() < 0.5;
+        let gnss_static = fix.vel_n_mps.is_some() && fix.vel_e_mps.is_some() && v_ned.norm() < 0.5;
         self.static_init = gnss_static
             && (fn_ - self.g).abs() < REST_SPECIFIC_FORCE_TOL
             && mw.amax() < REST_RATE_MAX_RAD_S;

@@ -57,7 +57,6 @@ const PENDING: &[(&str, &str, &str, &str)] = &[
     // receiver's during the take-off (1.42 m against 1.5 × 0.90 m; the whole 120 s pass).
     ("sim circuit consumer", "eskf", "gnss+0.2s", "horiz"),
     ("sim circuit consumer", "thesis", "gnss+0.2s", "3σ"),
-    ("sim circuit consumer", "thesis", "no-vd", "3σ"),
     ("sim circuit consumer", "thesis", "gnss+0.2s", "horiz"),
     ("sim circuit", "thesis", "gnss+0.2s", "3σ"),
     ("sim circuit", "thesis", "gnss+0.2s", "horiz"),
@@ -65,7 +64,6 @@ const PENDING: &[(&str, &str, &str, &str)] = &[
     ("sim fixed-wing", "thesis", "*", "hdg"),
     ("sim fixed-wing", "thesis", "gnss+0.2s", "horiz"),
     ("sim fixed-wing", "thesis", "gnss-1hz", "horiz"),
-    ("sim fixed-wing", "thesis", "gyro+3dps", "att"),
     ("sitl-mission", "eskf", "gnss-1hz", "horiz"),
     ("sitl-mission", "eskf", "no-mag", "att"),
     // The `px4` variant (built with `--features px4`; CI runs it in `px4_sim` only): EKF2
@@ -753,4 +751,20 @@ fn thesis_aligns_the_heading_without_a_vertical_velocity() {
         40.0,
     );
     run_transformed(&rec, "thesis", "strip=vd", 2.0);
+}
+
+/// A receiver without `vd` (the fixed-wing's telemetry): the thesis filter still starts
+/// at rest from its horizontal velocity and takes the gyro bias from the mean rate. The
+/// rest test wanted the full NED velocity, so such a start was never at rest (and began
+/// at zero velocity in motion): with +3 °/s on every gyro axis roll/pitch 2.86/4.41° RMS.
+#[test]
+fn thesis_starts_at_rest_without_a_vertical_velocity() {
+    let rec = degraded_support::simulated(
+        "sim fixed-wing",
+        sensor_publisher::sim::ScenarioKind::FixedWing,
+        sensor_publisher::sim::SensorGrade::Thesis,
+        7,
+        120.0,
+    );
+    run_transformed(&rec, "thesis", "gyro_bias_dps=3", 2.0);
 }
