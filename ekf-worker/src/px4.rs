@@ -28,7 +28,14 @@
 //!   vertical speed when the receiver gives no NED velocity; a fix with neither is not
 //!   used), accuracies, satellites, PDOP (HDOP if absent), fix type (our codes are PX4's:
 //!   0 none … 6 RTK fixed). Our `t_us` is the fix's time of validity, so EKF2's GNSS
-//!   delay (`EKF2_GPS_DELAY`, 110 ms in PX4) defaults to 0 here.
+//!   delay (`EKF2_GPS_DELAY`, 110 ms in PX4) defaults to 0 here. A receiver that stamps
+//!   its fixes late: the on-line latency fit the other variants use (`crate::latency`,
+//!   on EKF2's attitude; `gnss_delay_auto`) adds what it finds to EKF2's GNSS delay, and
+//!   EKF2's observation buffers (`EKF2_DELAY_MAX`, the library's 110 ms) are sized for
+//!   `gnss_delay_s` plus the largest fitted latency (`latency::MAX_APPLIED_S`, 0.4 s).
+//!   The simulated car with fixes 0.2 s late: 215 ms found, horizontal RMS 4.20 →
+//!   1.40 m (the receiver's 2.08 m). On the circuit's smooth turns the fit finds nothing
+//!   (a heading error and a latency misfit alike there) and the latency stays unknown.
 //! - **Barometer**: static pressure → ISA pressure altitude
 //!   ([`common::atmosphere::isa_altitude`]); EKF2 estimates the offset to GNSS height
 //!   with its own baro bias estimator.
@@ -241,6 +248,9 @@ pub struct Px4Params {
     pub mag_decl_wmm: bool,
     /// Tell EKF2 the vehicle is a fixed-wing aircraft (`set_is_fixed_wing`).
     pub fixed_wing: bool,
+    /// Estimate the GNSS latency on line (`crate::latency`, the fit the `eskf` and
+    /// `thesis` use, on EKF2's attitude) and add it to `gnss_delay_s` (ours).
+    pub gnss_delay_auto: bool,
 }
 
 impl Default for Px4Params {
@@ -285,6 +295,7 @@ impl Default for Px4Params {
             use_mag: true,
             mag_decl_wmm: true,
             fixed_wing: false,
+            gnss_delay_auto: true,
         }
     }
 }
@@ -368,6 +379,7 @@ px4_param_table! {
     use_mag;
     mag_decl_wmm;
     fixed_wing;
+    gnss_delay_auto;
 }
 
 /// Event counters of the `px4` variant (diagnostics beyond [`NavState`]).
@@ -606,6 +618,10 @@ pub struct Px4Ekf {
     rest: RestDetector,
     /// Attitude errors EKF2 does not model, for the reported σ.
     unmodelled_att: crate::estimator::UnmodelledAttitude,
+    /// On-line GNSS latency fit (`gnss_delay_auto`).
+    latency: crate::latency::LatencyFit,
+    /// Fitted latency applied on top of `gnss_delay_s`, s.
+    latency_applied_s: f64,
 }
 
 impl core::fmt::Debug for Px4Ekf {
@@ -706,6 +722,8 @@ impl Px4Ekf {
             gnss_corr: None,
             rest: RestDetector::default(),
             unmodelled_att: Default::default(),
+            latency: crate::latency::LatencyFit::online(),
+            latency_applied_s: 0.0,
         }
     }
 
@@ -742,6 +760,29 @@ impl Px4Ekf {
         self.gnss_fuse_seen = t;
     }
 
+    /// Feed the latency fit a fix's velocity and, with `gnss_delay_auto`, apply its
+    /// estimate (clamped to `latency::MAX_APPLIED_S`) once it differs from the one in use
+    /// by 20 ms or more, as EKF2's GNSS delay on top of `gnss_delay_s`.
+    fn update_latency(&mut self, t_us: u64, vel_ne: [f64; 2]) {
+        self.latency.gnss(t_us, vel_ne);
+        self.gnss.latency_fit_s = self.latency.best();
+        if !self.params.gnss_delay_auto {
+            self.gnss.latency_s = Some(self.params.gnss_delay_s);
+            return;
+        }
+        if let Some(l) = self.latency.estimate() {
+            let l = l.clamp(0.0, crate::latency::MAX_APPLIED_S);
+            if (l - self.latency_applied_s).abs() >= 0.02 {
+                self.latency_applied_s = l;
+                if let Some(h) = self.ekf.as_mut() {
+                    h.0.params_mut()
+                        .set_gps_delay_ms(((self.params.gnss_delay_s + l) * 1000.0) as f32);
+                }
+            }
+        }
+        self.gnss.latency_s = Some(self.params.gnss_delay_s + self.latency_applied_s);
+    }
+
     /// True while an EKF2 instance is running (after the first IMU sample).
     pub fn is_running(&self) -> bool {
         self.ekf.is_some()
@@ -774,6 +815,7 @@ impl Px4Ekf {
     /// Write every parameter into EKF2.
     fn apply_params(&mut self) {
         let p = self.params;
+        let fitted_s = self.latency_applied_s;
         let Some(h) = self.ekf.as_mut() else {
             return;
         };
@@ -788,7 +830,13 @@ impl Px4Ekf {
             m.set_gps_vel_noise(p.gnss_vel_noise as f32);
             m.set_gps_pos_gate(p.gnss_pos_gate as f32);
             m.set_gps_vel_gate(p.gnss_vel_gate as f32);
-            m.set_gps_delay_ms((p.gnss_delay_s * 1000.0) as f32);
+            m.set_gps_delay_ms(((p.gnss_delay_s + fitted_s) * 1000.0) as f32);
+            // The observation buffers hold what the largest delay needs (EKF2 sizes them
+            // from `EKF2_DELAY_MAX`, 110 ms in the library: a longer GNSS delay fell off
+            // their end), room for the fitted latency included.
+            m.set_delay_max_ms(
+                ((p.gnss_delay_s + crate::latency::MAX_APPLIED_S) * 1000.0).max(110.0) as f32,
+            );
             m.set_required_nsats(p.gnss_min_sats.round() as i32);
             m.set_required_pdop(p.gnss_max_pdop as f32);
             m.set_required_eph_m(p.gnss_max_hacc as f32);
@@ -1248,6 +1296,15 @@ impl Estimator for Px4Ekf {
         // trapezoid above assumed between two samples), at their own times.
         let parts = ((dt / EKF2_PREDICT_S).ceil() as usize).clamp(1, MAX_IMU_PARTS);
         self.rest.update(t, w, f, dt);
+        let dv = [dv[0], dv[1], dv[2]];
+        if let Some(h) = self.ekf.as_ref() {
+            if h.0.attitude_valid() {
+                // The latency fit takes this interval's specific force in NED.
+                let q = h.0.quaternion().map(f64::from);
+                let dv_n = common::geo::quat_rotate(q, dv);
+                self.latency.imu(t, [dv_n[0], dv_n[1]]);
+            }
+        }
         if let Some(h) = self.ekf.as_ref() {
             let bg = d3(h.0.gyro_bias());
             let r = [0, 1, 2].map(|i| dth[i] / dt - bg[i]);
@@ -1334,6 +1391,7 @@ impl Estimator for Px4Ekf {
         };
         let vel = [vel_ne[0], vel_ne[1], vel_d];
         self.rest.gnss_speed(fix.t_us, vel_ne[0].hypot(vel_ne[1]));
+        self.update_latency(fix.t_us, vel_ne);
         // Accuracies a receiver did not report: from the DOPs with a 2 m / 3 m
         // range error, else 5 m / 8 m (the EKF2 requirement limits).
         let hacc = fix
@@ -1543,6 +1601,8 @@ mod tests {
         assert_eq!(e.params().gps_pos_gate(), 7.5);
         assert!((e.params().mag_noise() - 0.02).abs() < 1e-7);
         assert_eq!(e.params().gps_delay_ms(), 0.0);
+        // Room for the largest GNSS delay plus the fitted latency.
+        assert_eq!(e.params().delay_max_ms(), 400.0);
         assert_eq!(e.params().hgt_ref(), Some(HeightReference::Gnss));
         assert!(e.params().gps_control().contains(GnssControl::VPOS));
         assert!(matches!(
@@ -1557,7 +1617,7 @@ mod tests {
             f.set_param("nope", ParamValue::F64(1.0)),
             Err(ParamError::Unknown(..))
         ));
-        assert_eq!(f.params().len(), 39);
+        assert_eq!(f.params().len(), 40);
     }
 
     #[test]

@@ -82,7 +82,6 @@ const PENDING: &[(&str, &str, &str, &str)] = &[
     ("px4-octo-2015", "px4", "imu-50hz", "3σ"),
     ("px4-octo-2015", "px4", "intact", "3σ"),
     ("px4-octo-2015", "px4", "no-acc", "3σ"),
-    ("px4-octo-2015", "px4", "no-acc", "horiz"),
     ("px4-octo-2015", "px4", "no-baro", "3σ"),
     ("px4-octo-2015", "px4", "no-mag", "3σ"),
     ("px4-octo-2015", "px4", "no-nsv", "3σ"),

@@ -613,3 +613,27 @@ fn px4_learns_a_consumer_gyros_bias_at_rest() {
     let h = cell.heading_rms_deg.expect("heading in motion");
     assert!(h < 6.0, "heading RMS {h:.1}° from 20 s in motion");
 }
+
+/// A receiver stamping its fixes 0.2 s after their time of validity (the held-out car's):
+/// the variant fits the latency on line (`gnss_delay_auto`, the fit the other variants
+/// use, on EKF2's attitude) and gives it to EKF2 as its GNSS delay, whose observation
+/// buffers now hold it (`EKF2_DELAY_MAX` was the library's 110 ms). Before: latency
+/// unknown, horizontal RMS 4.20 m against the receiver's 2.08 m, 51 % inside 3σ.
+#[test]
+fn px4_fits_a_late_receivers_latency() {
+    let rec = degraded_support::simulated(
+        "sim car",
+        sim::ScenarioKind::Car,
+        sim::SensorGrade::Thesis,
+        7,
+        120.0,
+    );
+    let t: sensor_publisher::transform::Transform = "gnss_delay_s=0.2".parse().unwrap();
+    let (recs, _) = t.apply(&rec.records).unwrap();
+    let cell = degraded_support::run("px4", &recs);
+    let lat = cell.latency_s.expect("latency reported");
+    assert!((0.17..=0.25).contains(&lat), "latency used {lat} s");
+    let (h, rx) = (cell.h_rms_m.unwrap(), cell.receiver_h_rms_m.unwrap());
+    assert!(h <= rx, "horizontal {h:.2} m, receiver {rx:.2} m");
+    degraded_support::assert_honest(&cell, "px4 car, late receiver");
+}
