@@ -20,7 +20,8 @@
 //! [`LatencyFit::estimate`] also wants the last five windows to agree within 10 ms.
 //! An IMU slower than 50 Hz is not fitted. Fixed-size buffers: no allocation per sample.
 //!
-//! Used on line by the `eskf` (`gnss_delay_auto`) and the `thesis` filter, and by
+//! Used on line by the `eskf` (`gnss_delay_auto`), the `thesis` filter and the `px4`
+//! variant (on EKF2's attitude), and by
 //! `replay` for the whole file's figure (`Summary::gnss_latency_fit_s`).
 
 /// Largest fitted latency an estimator applies on line, s (`gnss_delay_auto`).
