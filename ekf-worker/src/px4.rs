@@ -911,6 +911,9 @@ impl Px4Ekf {
         self.mag_avg = Averager::default();
         self.rest = RestDetector::default();
         self.unmodelled_att = Default::default();
+        // A new time line (a restarted sensor clock): the fit's history is of the old
+        // one. What it found stays (a receiver's latency does not change with a restart).
+        self.latency.restart();
     }
 
     /// Accumulate EKF2's 8-bit reset counters into ours.
@@ -1296,7 +1299,6 @@ impl Estimator for Px4Ekf {
         // trapezoid above assumed between two samples), at their own times.
         let parts = ((dt / EKF2_PREDICT_S).ceil() as usize).clamp(1, MAX_IMU_PARTS);
         self.rest.update(t, w, f, dt);
-        let dv = [dv[0], dv[1], dv[2]];
         if let Some(h) = self.ekf.as_ref() {
             if h.0.attitude_valid() {
                 // The latency fit takes this interval's specific force in NED.
