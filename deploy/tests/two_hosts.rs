@@ -401,27 +401,23 @@ fn candump_times(p: &Path) -> Vec<f64> {
 }
 
 /// The test's directory, deleted at the end unless the test fails: then it stays (its
-/// path is printed first) with the logs, the recording and the candump of the run.
-struct KeepOnPanic(Option<tempfile::TempDir>);
+/// path is printed) with the logs, the recording and the candump of the run.
+struct KeepOnPanic(tempfile::TempDir);
 
 impl KeepOnPanic {
     fn path(&self) -> &Path {
-        self.0
-            .as_ref()
-            .map_or(Path::new("/nonexistent"), |t| t.path())
+        self.0.path()
     }
 }
 
 impl Drop for KeepOnPanic {
     fn drop(&mut self) {
         if std::thread::panicking() {
-            if let Some(t) = self.0.take() {
-                let kept = t.keep();
-                eprintln!(
-                    "two_hosts: failed; files and logs kept in {}",
-                    kept.display()
-                );
-            }
+            self.0.disable_cleanup(true);
+            eprintln!(
+                "two_hosts: failed; files and logs kept in {}",
+                self.0.path().display()
+            );
         }
     }
 }
@@ -432,7 +428,7 @@ fn two_hosts_one_radio() {
         return;
     }
     let t_start = Instant::now();
-    let tmp = KeepOnPanic(Some(tempfile::tempdir().unwrap()));
+    let tmp = KeepOnPanic(tempfile::tempdir().unwrap());
     let dir = tmp.path();
     let logs = dir.join("logs");
     std::fs::create_dir_all(&logs).unwrap();

@@ -57,7 +57,7 @@ use fuse::{Cov, ErrVec, BA, BG, BH, BM, GP, LT, MA, MN, N, POS, TH, VEL, WD};
 use ring::Ring;
 
 /// Standard gravity, m/s² (used only for alignment plausibility checks).
-const G0: f64 = 9.806_65;
+const G0: f64 = geo::STANDARD_GRAVITY;
 
 /// Capacity of the delayed-horizon IMU buffer (≥ 0.5 s at the 5 ms minimum period).
 const IMU_BUF: usize = 128;
@@ -589,7 +589,8 @@ impl ImuNoise {
 /// detector) still taken for rest, (m/s²)²: an idling piston engine shakes the IMU by
 /// 1–2.5 m/s² RMS while the vehicle stands still; manoeuvres show in the rate variance
 /// and in the mean specific force instead.
-const VIBRATION_VAR: f64 = 2.5 * 2.5;
+const VIBRATION_VAR: f64 =
+    crate::estimator::rest::VIBRATION_RMS_MPS2 * crate::estimator::rest::VIBRATION_RMS_MPS2;
 
 /// Low-passed IMU statistics for the stationary detector.
 #[derive(Debug, Clone, Copy)]

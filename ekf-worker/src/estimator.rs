@@ -8,6 +8,22 @@
 
 use common::msg::{BaroSample, GnssFix, ImuSample, MagSample, NavState};
 
+/// Bounds shared by the variants' rest tests: the `eskf` stationary detector and
+/// alignment, the `thesis` rest start and the `px4` vehicle-at-rest input (each test
+/// combines them with its own; one value here so that the variants agree on what rest is).
+pub mod rest {
+    /// GNSS speed (horizontal; the `thesis` takes the 3D one) under which the receiver
+    /// reports the vehicle at rest, m/s (a receiver's speed noise at rest is a few cm/s).
+    pub const SPEED_MPS: f64 = 0.5;
+    /// Largest spread of the specific force about its mean still taken for rest, m/s²
+    /// RMS: an idling piston engine shakes the IMU by 1–2.5 m/s² while the vehicle stands
+    /// still; manoeuvres show in the rate and in the mean specific force instead.
+    pub const VIBRATION_RMS_MPS2: f64 = 2.5;
+    /// Largest difference of the mean specific force's magnitude from gravity at rest,
+    /// m/s²: a raw consumer accelerometer's bias and scale error read 10.5 m/s² at rest.
+    pub const SPECIFIC_FORCE_TOL_MPS2: f64 = 1.2;
+}
+
 /// Why an input sample was not used.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
 pub enum InputError {

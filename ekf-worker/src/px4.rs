@@ -451,7 +451,7 @@ impl Averager {
 /// Largest spread of the specific force about its mean still taken for rest, m/s² RMS
 /// (an idling piston engine shakes the IMU by 1–2.5 m/s² while the vehicle stands still;
 /// the `eskf` variant's bound).
-const REST_VIBRATION_RMS: f64 = 2.5;
+const REST_VIBRATION_RMS: f64 = crate::estimator::rest::VIBRATION_RMS_MPS2;
 /// Largest spread of the angular rate about its mean still taken for rest, rad/s RMS per
 /// sample: sensor noise and an engine's vibration (the simulated consumer gyro beside an
 /// idling engine reads 0.021 rad/s). The mean rate is not tested: on a raw gyro it is the
@@ -462,9 +462,9 @@ const REST_RATE_RMS: f64 = 0.05;
 /// `eskf` allows 4 × its 0.3 m/s² bias prior). A steady horizontal acceleration barely
 /// changes the magnitude anyway (1 m/s²: +0.05 m/s²); the receiver and the fast means
 /// tell motion.
-const REST_FORCE_DEV: f64 = 1.2;
+const REST_FORCE_DEV: f64 = crate::estimator::rest::SPECIFIC_FORCE_TOL_MPS2;
 /// A receiver reporting a ground speed above this ends the rest, m/s.
-const REST_SPEED_MPS: f64 = 0.5;
+const REST_SPEED_MPS: f64 = crate::estimator::rest::SPEED_MPS;
 /// The IMU must look still this long before the vehicle is declared at rest, µs.
 const REST_HOLD_US: u64 = 1_000_000;
 /// Time constant of the rest detector's low-passed statistics, s.
@@ -481,8 +481,6 @@ const REST_ACCEL_STEP: f64 = 0.7;
 /// for rest and its roll/pitch without magnetometer went 0.6/0.9 → 2.1/2.7°); a 0.1 s mean
 /// of the consumer gyro's noise moves by 0.002 rad/s.
 const REST_RATE_STEP: f64 = 0.01;
-/// Standard gravity, m/s².
-const G0: f64 = 9.806_65;
 
 /// The vehicle-at-rest input that PX4's land detector gives EKF2
 /// (`vehicle_land_detected.at_rest` → `set_vehicle_at_rest`). EKF2 then fuses zero
@@ -540,7 +538,7 @@ impl RestDetector {
         self.f_var += (df2 - self.f_var) * a;
         self.w_var += (dw2 - self.w_var) * a;
         let f_norm = self.f.iter().map(|x| x * x).sum::<f64>().sqrt();
-        let still = (f_norm - G0).abs() < REST_FORCE_DEV
+        let still = (f_norm - common::geo::STANDARD_GRAVITY).abs() < REST_FORCE_DEV
             && self.f_var < REST_VIBRATION_RMS * REST_VIBRATION_RMS
             && self.w_var < REST_RATE_RMS * REST_RATE_RMS
             && sf2 < REST_ACCEL_STEP * REST_ACCEL_STEP
@@ -1306,8 +1304,6 @@ impl Estimator for Px4Ekf {
                 let dv_n = common::geo::quat_rotate(q, dv);
                 self.latency.imu(t, [dv_n[0], dv_n[1]]);
             }
-        }
-        if let Some(h) = self.ekf.as_ref() {
             let bg = d3(h.0.gyro_bias());
             let r = [0, 1, 2].map(|i| dth[i] / dt - bg[i]);
             self.unmodelled_att

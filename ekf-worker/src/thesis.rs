@@ -216,7 +216,7 @@ const CLOCK_RESTART_US: u64 = 1_000_000;
 /// Largest mean rate per axis at a rest start, rad/s (8.6 °/s: raw MEMS gyro biases).
 const REST_RATE_MAX_RAD_S: f64 = 0.15;
 /// Largest |f̄| − g at a rest start, m/s² (raw accelerometer bias and scale error).
-const REST_SPECIFIC_FORCE_TOL: f64 = 1.2;
+const REST_SPECIFIC_FORCE_TOL: f64 = crate::estimator::rest::SPECIFIC_FORCE_TOL_MPS2;
 
 /// Accelerometer/gyro averages for the initial levelling.
 #[derive(Debug, Clone, Copy, Default)]
@@ -787,17 +787,15 @@ impl ThesisEkf {
         // A fix without `vd` still gives the horizontal velocity (the vertical starts at
         // 0 within `init_sigma_vel`): before, such a fix started the filter at zero
         // velocity and never at rest.
-        let v_ned = match (fix.vel_n_mps, fix.vel_e_mps) {
-            (Some(n), Some(e)) => Vector3::new(n, e, fix.vel_d_mps.unwrap_or(0.0)),
-            _ => Vector3::zeros(),
-        };
+        let v_fix = fix_vel_ned(fix, 0.0);
+        let v_ned = v_fix.unwrap_or_else(Vector3::zeros);
         // At rest: GNSS speed near zero, |f̄| ≈ g and a mean rate a raw gyro's bias can
         // explain. Engine vibration is zero-mean, so the spread of |f| is reported but not
         // required to be small. The limits allow raw consumer MEMS (gyro biases to 5 °/s
         // per axis, accelerometer bias and scale to 0.7 m/s² on |f|): with 0.05 rad/s on
         // the rate's norm and 0.5 m/s² a unit with a +3 °/s bias (norm 0.09 rad/s) never
         // started at rest, its bias stayed unestimated and its tilt drifted.
-        let gnss_static = fix.vel_n_mps.is_some() && fix.vel_e_mps.is_some() && v_ned.norm() < 0.5;
+        let gnss_static = v_fix.is_some_and(|v| v.norm() < crate::estimator::rest::SPEED_MPS);
         self.static_init = gnss_static
             && (fn_ - self.g).abs() < REST_SPECIFIC_FORCE_TOL
             && mw.amax() < REST_RATE_MAX_RAD_S;
@@ -891,10 +889,7 @@ impl ThesisEkf {
     /// next updates read as a heading error — 12.6° on the circuit without `vd`.)
     fn align_heading(&mut self, course: f64, fix: &GnssFix) {
         let own = vel_ned(&self.x);
-        let v_n = match (fix.vel_n_mps, fix.vel_e_mps) {
-            (Some(n), Some(e)) => Vector3::new(n, e, fix.vel_d_mps.unwrap_or(own.z)),
-            _ => own,
-        };
+        let v_n = fix_vel_ned(fix, own.z).unwrap_or(own);
         self.x[I_YAW] = course;
         let c_nb = dcm_bn(self.x[I_ATT], self.x[I_ATT + 1], course).transpose();
         self.x.fixed_rows_mut::<3>(I_VEL).copy_from(&(c_nb * v_n));
@@ -1176,6 +1171,16 @@ impl ThesisEkf {
             _ => return None,
         })
     }
+}
+
+/// A fix's NED velocity when it gives the horizontal one, its vertical velocity `vd_unknown`
+/// when it gives none (m/s).
+fn fix_vel_ned(fix: &GnssFix, vd_unknown: f64) -> Option<Vector3<f64>> {
+    Some(Vector3::new(
+        fix.vel_n_mps?,
+        fix.vel_e_mps?,
+        fix.vel_d_mps.unwrap_or(vd_unknown),
+    ))
 }
 
 /// GNSS course (rad, from the velocity when the fix has no course) and horizontal speed.

@@ -12,7 +12,7 @@ use common::geo::CurvilinearNed as Origin;
 
 /// Horizontal speed under which a fix reports the vehicle at rest, m/s (a receiver's
 /// speed noise at rest is a few cm/s).
-pub(super) const REST_SPEED_MPS: f64 = 0.5;
+pub(super) const REST_SPEED_MPS: f64 = crate::estimator::rest::SPEED_MPS;
 
 /// Why a fix was not used (counted in [`crate::estimator::GnssRefusals`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

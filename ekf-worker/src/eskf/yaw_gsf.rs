@@ -25,7 +25,7 @@ use super::{euler_from_dcm, quat_exp, wrap_pi};
 /// Number of yaw hypotheses (EKF2 `N_MODELS_EKFGSF`).
 pub(crate) const MODELS: usize = 5;
 /// Gravity used to scale the tilt-correction gain, m/s².
-const G0: f64 = 9.806_65;
+const G0: f64 = common::geo::STANDARD_GRAVITY;
 /// Tilt correction gain of the attitude references, rad/s per unit of normalised
 /// specific-force error (EKF2 `_tilt_gain`).
 const TILT_GAIN: f64 = 0.2;

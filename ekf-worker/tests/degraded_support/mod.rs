@@ -348,39 +348,19 @@ pub fn run_estimator(mut est: Box<dyn Estimator>, recs: &[ReplayRecord]) -> Cell
     let mut last_imu_t = 0u64;
     let mut st: Option<NavState> = None;
     for r in recs {
-        let fed = match r {
+        match r {
             ReplayRecord::Imu(s) => {
                 imu_seen = true;
                 last_imu_t = s.t_us;
-                let _ = est.feed_imu(s);
-                true
             }
-            ReplayRecord::Gnss(g) => {
-                if first_fix.is_none() && g.fix as u8 >= FixType::Fix3D as u8 {
-                    first_fix = Some(g.t_us);
-                    cell.has_gnss = true;
-                }
-                let _ = est.feed_gnss(g);
-                true
+            ReplayRecord::Gnss(g) if first_fix.is_none() && g.fix as u8 >= FixType::Fix3D as u8 => {
+                first_fix = Some(g.t_us);
+                cell.has_gnss = true;
             }
-            ReplayRecord::Baro(b) => {
-                let _ = est.feed_baro(b);
-                true
-            }
-            ReplayRecord::BaroAlt(b) => {
-                let _ = est.feed_baro(&common::msg::BaroSample {
-                    t_us: b.t_us,
-                    pressure_pa: common::atmosphere::isa_pressure(b.h_m),
-                    temp_c: None,
-                });
-                true
-            }
-            ReplayRecord::Mag(m) => {
-                let _ = est.feed_mag(m);
-                true
-            }
-            ReplayRecord::Truth(_) | ReplayRecord::Airspeed(_) => false,
-        };
+            _ => {}
+        }
+        feed(est.as_mut(), r);
+        let fed = !matches!(r, ReplayRecord::Truth(_) | ReplayRecord::Airspeed(_));
         if fed {
             // Flags of the latest state matter only at GNSS and IMU epochs: look at the
             // state lazily, at reference rows and while waiting for the first fusion.
@@ -478,7 +458,7 @@ pub fn run_estimator(mut est: Box<dyn Estimator>, recs: &[ReplayRecord]) -> Cell
 }
 
 /// Feed one replay record to an estimator (truth and airspeed rows are not inputs; a
-/// barometric altitude goes in as its ISA pressure, as in [`run_estimator`]).
+/// barometric altitude goes in as its ISA pressure).
 pub fn feed(est: &mut dyn Estimator, r: &ReplayRecord) {
     let _ = match r {
         ReplayRecord::Imu(s) => est.feed_imu(s),
