@@ -592,6 +592,11 @@ impl ImuNoise {
 const VIBRATION_VAR: f64 =
     crate::estimator::rest::VIBRATION_RMS_MPS2 * crate::estimator::rest::VIBRATION_RMS_MPS2;
 
+/// The stationary detector must hold this long before a rest is declared, µs.
+const REST_HOLD_US: u64 = 1_000_000;
+/// The fix confirming a rest is at most this old, µs.
+const REST_FIX_AGE_US: u64 = 2_000_000;
+
 /// Low-passed IMU statistics for the stationary detector.
 #[derive(Debug, Clone, Copy)]
 struct StillDetector {
@@ -776,6 +781,8 @@ pub struct Eskf {
     last_zupt_us: u64,
     last_sideslip_us: u64,
     still: StillDetector,
+    /// Since when (IMU time, µs) the stationary detector has held.
+    still_since_us: Option<u64>,
     imu_noise: ImuNoise,
     // --- event times (sensor clock, µs) for the "last second" flags
     t_gnss_pos_fused: Option<u64>,
@@ -884,6 +891,7 @@ impl Eskf {
             moving_since: None,
             ever_gnss_aided: false,
             last_zupt_us: 0,
+            still_since_us: None,
             last_sideslip_us: 0,
             still: StillDetector::default(),
             imu_noise: ImuNoise::default(),
@@ -1013,6 +1021,7 @@ impl Eskf {
         self.frozen_run = 0;
         self.mag3d_fail_run = 0;
         self.still = StillDetector::default();
+        self.still_since_us = None;
         if !self.x.is_finite() {
             let keep = Nominal::default();
             self.x = keep;
@@ -1476,9 +1485,19 @@ impl Eskf {
     /// Zero-velocity pseudo-measurement while stationary before any GNSS aiding, or
     /// while GNSS only holds position and velocity because the heading is unknown
     /// (keeps velocity and tilt bounded on the ground; PX4 EKF2 `ZeroVelocityUpdate`).
+    ///
+    /// With GNSS aiding, at a receiver-confirmed rest ([`Eskf::at_rest_confirmed`]) as
+    /// well, as EKF2 does while its land detector reports the vehicle at rest: between
+    /// fixes the velocity, and through it the tilt, is held, which a slow receiver (1 Hz)
+    /// alone left to drift by 0.2 m/s and its position by 0.27 m on a SITL vehicle
+    /// standing still.
     fn fuse_zero_velocity(&mut self) {
         let gnss_aiding = self.ever_gnss_aided && self.yaw_source != YawSource::None;
-        if gnss_aiding || !self.static_aligned || !self.still.still() {
+        if gnss_aiding {
+            if !self.at_rest_confirmed() {
+                return;
+            }
+        } else if !self.static_aligned || !self.still.still() {
             return;
         }
         // The velocity the state holds is the receiver's while the heading is unknown: a
@@ -1498,6 +1517,22 @@ impl Eskf {
             fuse::fuse_scalar(&mut self.p, &mut dx, &h, -self.x.v[i], 0.2 * 0.2);
         }
         self.inject(&dx);
+    }
+
+    /// At rest, told by the IMU and confirmed by the receiver: the stationary detector has
+    /// held for [`REST_HOLD_US`] up to the fusion horizon, and the last fix fused, at most
+    /// [`REST_FIX_AGE_US`] before the horizon, reported a horizontal speed below
+    /// `estimator::rest::SPEED_MPS` (straight and level unaccelerated flight looks still
+    /// to the IMU alone).
+    fn at_rest_confirmed(&self) -> bool {
+        let t = self.t_filter_us;
+        self.still_since_us
+            .is_some_and(|s| s.saturating_add(REST_HOLD_US) <= t)
+            && self.gnss_prev.is_some_and(|m| {
+                t.saturating_sub(m.t_us) <= REST_FIX_AGE_US
+                    && m.vel_ne
+                        .is_some_and(|v| v[0].hypot(v[1]) < gnss::REST_SPEED_MPS)
+            })
     }
 
     /// Output predictor: the delayed state propagated through the buffered increments
@@ -1962,6 +1997,11 @@ impl Estimator for Eskf {
                 (Vector3::zeros(), Vector3::zeros())
             };
             self.still.update(&(w - bg), &(f - ba), dt);
+            self.still_since_us = if self.still.still() {
+                Some(self.still_since_us.unwrap_or(t))
+            } else {
+                None
+            };
             if self.params.imu_noise_auto {
                 self.imu_noise.update(&w, &f, dt);
             }

@@ -767,3 +767,25 @@ fn thesis_starts_at_rest_without_a_vertical_velocity() {
     );
     run_transformed(&rec, "thesis", "gyro_bias_dps=3", 2.0);
 }
+
+/// The `eskf` on the PX4 SITL mission log, the vehicle standing on the ground, its fixes
+/// cut to 1 Hz. With GNSS aiding, a rest the IMU tells and the receiver confirms fuses
+/// zero velocity (as EKF2 does while its land detector says "at rest"). Before, the
+/// velocity drifted by 0.2 m/s between the fixes and the position by 0.27 m (0.15 m RMS
+/// against PX4's estimate; the receiver reports 0.3 m and 0.25 m/s).
+#[test]
+fn eskf_holds_a_standing_vehicle_between_slow_fixes() {
+    let dir = degraded_support::shared_data().expect("../shared/data");
+    let rec = degraded_support::ulog(
+        &dir.join("px4-sitl-mission-events.ulg"),
+        "sitl-mission",
+        None,
+    );
+    let t: Transform = "gnss_hz=1".parse().unwrap();
+    let (recs, _) = t.apply(&rec.records).unwrap();
+    let c = degraded_support::run("eskf", &recs);
+    println!("{}", row(&rec.name, "eskf", "gnss_hz=1", &c, &[]));
+    let h = c.h_rms_m.expect("position valid");
+    assert!(h < 0.1, "horizontal {h:.3} m RMS");
+    assert_honest(&c, "gnss_hz=1");
+}

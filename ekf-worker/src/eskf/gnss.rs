@@ -553,6 +553,9 @@ impl Eskf {
         // p_ant = p + q{δθ} R l ≈ p + R l − [R l]× δθ.
         let h_th_p = -skew(&rl);
         let h_th_v = -skew(&vl);
+        // At a confirmed rest the latency is unobservable: `v δL` and `a δL` would be
+        // the noise and the tilt error, so the rows leave the latency out.
+        let lat_rows = !self.at_rest_confirmed();
         let row = |base: usize, i: usize, hth: &nalgebra::Matrix3<f64>| {
             let mut h = HRow::new();
             h.push(base + i, 1.0);
@@ -562,7 +565,9 @@ impl Eskf {
             for j in 0..3 {
                 h.push(TH + j, hth[(i, j)]);
             }
-            h.push(LT, if base == POS { -v_ant[i] } else { -a_n[i] });
+            if lat_rows {
+                h.push(LT, if base == POS { -v_ant[i] } else { -a_n[i] });
+            }
             h
         };
         let mut rat_p = [0.0; 3];
