@@ -780,6 +780,7 @@ pub struct Eskf {
     ever_gnss_aided: bool,
     last_zupt_us: u64,
     last_sideslip_us: u64,
+    last_zero_yaw_us: u64,
     still: StillDetector,
     /// Since when (IMU time, µs) the stationary detector has held.
     still_since_us: Option<u64>,
@@ -893,6 +894,7 @@ impl Eskf {
             last_zupt_us: 0,
             still_since_us: None,
             last_sideslip_us: 0,
+            last_zero_yaw_us: 0,
             still: StillDetector::default(),
             imu_noise: ImuNoise::default(),
             t_gnss_pos_fused: None,
@@ -1479,6 +1481,7 @@ impl Eskf {
             }
         }
         self.fuse_zero_velocity();
+        self.fuse_zero_innovation_heading();
         self.fuse_sideslip();
     }
 
@@ -1516,6 +1519,37 @@ impl Eskf {
             let h = fuse::HRow::unit(VEL + i, 1.0);
             fuse::fuse_scalar(&mut self.p, &mut dx, &h, -self.x.v[i], 0.2 * 0.2);
         }
+        self.inject(&dx);
+    }
+
+    /// While nothing observes the heading (no magnetometer, the yaw bank not yet
+    /// converged), a zero-innovation heading pseudo-measurement bounds the yaw variance
+    /// (PX4 EKF2 `controlZeroInnovationHeadingUpdate`: σ 0.5 rad at 5 Hz, only while the
+    /// yaw variance exceeds `mag_heading_noise`², 0.3 rad). The state does not move (the
+    /// innovation is zero); what it stops is the other updates turning an unknown yaw
+    /// through their correlations: the PX4 SITL log standing without its magnetometer had
+    /// its yaw turned by 50° in 10 s by the zero-velocity updates, and its tilt with it.
+    /// The heading stays unvouched (`HEADING_VALID` needs a yaw source).
+    fn fuse_zero_innovation_heading(&mut self) {
+        const OBS_VAR: f64 = 0.25;
+        const MAX_YAW_VAR: f64 = 0.3 * 0.3;
+        if !self.aligned || self.yaw_source != YawSource::None {
+            return;
+        }
+        if self.t_filter_us.saturating_sub(self.last_zero_yaw_us) < 200_000
+            || self.p[(TH + 2, TH + 2)] <= MAX_YAW_VAR
+        {
+            return;
+        }
+        self.last_zero_yaw_us = self.t_filter_us;
+        let mut dx = ErrVec::zeros();
+        fuse::fuse_scalar(
+            &mut self.p,
+            &mut dx,
+            &fuse::HRow::unit(TH + 2, 1.0),
+            0.0,
+            OBS_VAR,
+        );
         self.inject(&dx);
     }
 

@@ -65,7 +65,6 @@ const PENDING: &[(&str, &str, &str, &str)] = &[
     ("sim fixed-wing", "thesis", "gnss+0.2s", "horiz"),
     ("sim fixed-wing", "thesis", "gnss-1hz", "horiz"),
     ("sitl-mission", "eskf", "gnss-1hz", "horiz"),
-    ("sitl-mission", "eskf", "no-mag", "att"),
     // The `px4` variant (built with `--features px4`; CI runs it in `px4_sim` only): EKF2
     // vouches for headings it does not have (yaw outside 3σ: the octocopter — whose
     // reference is 12° off, EQUATIONS.md §9 — and the consumer unit's uncalibrated
@@ -788,4 +787,30 @@ fn eskf_holds_a_standing_vehicle_between_slow_fixes() {
     let h = c.h_rms_m.expect("position valid");
     assert!(h < 0.1, "horizontal {h:.3} m RMS");
     assert_honest(&c, "gnss_hz=1");
+}
+
+/// The `eskf` without a magnetometer on vehicles that stand (the PX4 SITL mission log on
+/// the ground) or barely turn (the 2016 flight controller's log, no receiver): the
+/// heading is unknown, so a zero-innovation heading update holds the yaw variance (as
+/// EKF2 does) and, at a receiver-confirmed rest, the zero-velocity update keeps the
+/// velocity (no reset to each fix). Before, the zero-velocity updates turned the
+/// unknown yaw by 50° in 10 s and the tilt with it, and each fix's velocity reset cut the
+/// correlation that levels the filter: SITL roll 1.11° RMS (drifting 0.06 °/s), the
+/// 2016 log 0.45°.
+#[test]
+fn eskf_levels_without_a_magnetometer_while_the_heading_is_unknown() {
+    let dir = degraded_support::shared_data().expect("../shared/data");
+    let t: Transform = "drop=mag".parse().unwrap();
+    for (f, lim) in [
+        ("px4-sitl-mission-events.ulg", 0.6),
+        ("px4-auav-x21-2016.ulg", 0.3),
+    ] {
+        let rec = degraded_support::ulog(&dir.join(f), f, None);
+        let (recs, _) = t.apply(&rec.records).unwrap();
+        let c = degraded_support::run("eskf", &recs);
+        println!("{}", row(f, "eskf", "drop=mag", &c, &[]));
+        let (r, p) = (c.roll_rms_deg.unwrap(), c.pitch_rms_deg.unwrap());
+        assert!(r <= lim && p <= lim, "{f}: roll/pitch {r:.2}/{p:.2}° RMS");
+        assert_honest(&c, f);
+    }
 }

@@ -520,8 +520,24 @@ impl Eskf {
             let aligned = vel.is_some_and(|v| self.gnss_yaw_alignment(m, &v));
             // Heading aligned now: position and velocity reset to the fix (counted);
             // still unknown: position and velocity held at the fix (the state follows
-            // the receiver with its σ, the attitude is left alone).
-            self.reset_to_gnss(m, vel, aligned);
+            // the receiver with its σ, the attitude is left alone). At a rest the
+            // receiver confirms, the velocity is the zero-velocity update's: a reset at
+            // every fix cut the velocity's correlation with the tilt and the gyro bias,
+            // through which the update levels the filter, and the PX4 SITL log standing
+            // without its magnetometer drifted in roll by 0.06 °/s (1.8° in 30 s).
+            let zupt_rest = !aligned
+                && self.static_aligned
+                && self
+                    .still_since_us
+                    .is_some_and(|s| s.saturating_add(super::REST_HOLD_US) <= self.t_filter_us)
+                && self.x.v.xy().norm() < REST_SPEED_MPS
+                && vel.is_some_and(|v| v.xy().norm() < REST_SPEED_MPS);
+            if zupt_rest {
+                self.reset_to_gnss(m, None, false);
+                self.t_gnss_vel_fused = Some(m.t_us);
+            } else {
+                self.reset_to_gnss(m, vel, aligned);
+            }
             self.need_gnss_reset = false;
             self.count_used(m.t_us);
             return;
