@@ -1525,7 +1525,7 @@ impl Eskf {
     /// While nothing observes the heading (no magnetometer, the yaw bank not yet
     /// converged), a zero-innovation heading pseudo-measurement bounds the yaw variance
     /// (PX4 EKF2 `controlZeroInnovationHeadingUpdate`: σ 0.5 rad at 5 Hz, only while the
-    /// yaw variance exceeds `mag_heading_noise`², 0.3 rad). The state does not move (the
+    /// yaw variance exceeds `EKF2_HEAD_NOISE`², 0.3 rad). The state does not move (the
     /// innovation is zero); what it stops is the other updates turning an unknown yaw
     /// through their correlations: the PX4 SITL log standing without its magnetometer had
     /// its yaw turned by 50° in 10 s by the zero-velocity updates, and its tilt with it.
