@@ -27,7 +27,13 @@ mod degraded_support;
 use degraded_support::{
     assert_honest, check, recordings, row, run, Cell, Check, Recording, HEADER,
 };
+use sensor_publisher::sim::{ScenarioKind, SensorGrade};
 use sensor_publisher::transform::{self, Transform};
+
+/// A simulator recording at the matrix's seed (7).
+fn sim(name: &str, kind: ScenarioKind, grade: SensorGrade, secs: f64) -> Recording {
+    degraded_support::simulated(name, kind, grade, 7, secs)
+}
 
 /// Cells the current filters fail, as `(recording, variant, transform, check)`; `*`
 /// matches any transform. Known bugs, not accepted results: measured on the filters of
@@ -267,12 +273,10 @@ fn degraded_input_matrix_full_table() {
 /// 3σ). It is a bias when the specific force did not turn with it.
 #[test]
 fn consumer_car_without_magnetometer_levels_at_rest_and_finds_heading_in_motion() {
-    use sensor_publisher::sim::{ScenarioKind, SensorGrade};
-    let rec = degraded_support::simulated(
+    let rec = sim(
         "car consumer",
         ScenarioKind::Car,
         SensorGrade::Consumer,
-        7,
         60.0,
     );
     for (transform, extra_dps) in [
@@ -361,12 +365,10 @@ fn consumer_car_at_rest_then_driving(rec: &Recording, transform: &str, extra_dps
 fn consumer_car_starting_in_motion_levels_with_an_honest_tilt() {
     use common::msg::NavFlags;
     use common::replay::ReplayRecord;
-    use sensor_publisher::sim::{ScenarioKind, SensorGrade};
-    let rec = degraded_support::simulated(
+    let rec = sim(
         "car consumer",
         ScenarioKind::Car,
         SensorGrade::Consumer,
-        7,
         75.0,
     );
     let t: Transform = "strip=acc,vd,nsv;drop=mag,baro;gnss_delay_s=0.2"
@@ -429,12 +431,10 @@ fn consumer_car_starting_in_motion_levels_with_an_honest_tilt() {
 /// with it 0.20 s found, 1.42 m, heading 0.72° RMS.
 #[test]
 fn a_late_receiver_behind_a_telemetry_rate_imu_is_found_by_the_latency_state() {
-    use sensor_publisher::sim::{ScenarioKind, SensorGrade};
-    let rec = degraded_support::simulated(
+    let rec = sim(
         "fw consumer",
         ScenarioKind::FixedWing,
         SensorGrade::Consumer,
-        7,
         120.0,
     );
     let c = run_transformed(
@@ -462,8 +462,7 @@ fn a_late_receiver_behind_a_telemetry_rate_imu_is_found_by_the_latency_state() {
 /// 100 %.
 #[test]
 fn car_with_a_late_receiver_without_accuracies_or_magnetometer() {
-    use sensor_publisher::sim::{ScenarioKind, SensorGrade};
-    let rec = degraded_support::simulated("car", ScenarioKind::Car, SensorGrade::Thesis, 7, 120.0);
+    let rec = sim("car", ScenarioKind::Car, SensorGrade::Thesis, 120.0);
     let t: Transform = "strip=acc,vd,nsv;drop=mag,baro;gyro_bias_dps=4,-3,2;gnss_delay_s=0.2"
         .parse()
         .unwrap();
@@ -505,12 +504,10 @@ fn point_sampled_telemetry_imu_at_10_hz() {
 /// 0.5 m/s² y bias tilts the start by 2.9° until the turns make it observable), 0.78°.
 #[test]
 fn consumer_fixed_wing_telemetry_at_10_hz_without_magnetometer() {
-    use sensor_publisher::sim::{ScenarioKind, SensorGrade};
-    let rec = degraded_support::simulated(
+    let rec = sim(
         "fixed-wing consumer",
         ScenarioKind::FixedWing,
         SensorGrade::Consumer,
-        7,
         120.0,
     );
     let c = run_transformed(&rec, "eskf", "strip=acc,vd;drop=mag;imu_sampled_hz=10", 2.5);
@@ -552,8 +549,7 @@ fn thesis_starts_at_rest_with_a_raw_gyro_bias() {
 fn a_1_hz_receiver_keeps_the_solution_valid() {
     use common::msg::{NavFlags, SolutionStatus};
     use common::replay::ReplayRecord;
-    use sensor_publisher::sim::{ScenarioKind, SensorGrade};
-    let rec = degraded_support::simulated("car", ScenarioKind::Car, SensorGrade::Thesis, 7, 60.0);
+    let rec = sim("car", ScenarioKind::Car, SensorGrade::Thesis, 60.0);
     let t: Transform = "gnss_hz=1".parse().unwrap();
     let (recs, _) = t.apply(&rec.records).unwrap();
     let mut e = ekf_worker::registry::create("eskf", "car").unwrap();
@@ -589,12 +585,10 @@ fn a_1_hz_receiver_keeps_the_solution_valid() {
 #[test]
 fn consumer_magnetometer_without_tilt_correction_keeps_an_honest_attitude() {
     use ekf_worker::estimator::ParamValue;
-    use sensor_publisher::sim::{ScenarioKind, SensorGrade};
-    let rec = degraded_support::simulated(
+    let rec = sim(
         "circuit consumer",
         ScenarioKind::Circuit,
         SensorGrade::Consumer,
-        7,
         120.0,
     );
     for transform in ["intact", "gnss_hz=1", "imu_hz=10"] {
@@ -626,12 +620,10 @@ fn uncalibrated_magnetometer_waits_for_the_gnss_heading() {
     use common::msg::NavFlags;
     use common::replay::ReplayRecord;
     use ekf_worker::estimator::{Estimator, ParamValue};
-    use sensor_publisher::sim::{ScenarioKind, SensorGrade};
-    let rec = degraded_support::simulated(
+    let rec = sim(
         "circuit consumer",
         ScenarioKind::Circuit,
         SensorGrade::Consumer,
-        7,
         120.0,
     );
     let mut e = ekf_worker::eskf::new("wait");
@@ -693,14 +685,7 @@ fn uncalibrated_magnetometer_waits_for_the_gnss_heading() {
 #[test]
 fn no_zero_velocity_against_a_receiver_reporting_motion() {
     use ekf_worker::estimator::ParamValue;
-    use sensor_publisher::sim::{ScenarioKind, SensorGrade};
-    let rec = degraded_support::simulated(
-        "circuit",
-        ScenarioKind::Circuit,
-        SensorGrade::Thesis,
-        7,
-        60.0,
-    );
+    let rec = sim("circuit", ScenarioKind::Circuit, SensorGrade::Thesis, 60.0);
     let t: Transform = "imu_hz=50".parse().unwrap();
     let (recs, _) = t.apply(&rec.records).unwrap();
     let mut est = ekf_worker::registry::create("eskf", "pull-away").unwrap();
@@ -722,11 +707,10 @@ fn no_zero_velocity_against_a_receiver_reporting_motion() {
 /// before, 47 % of the epochs flagged valid lay inside 3σ (roll).
 #[test]
 fn thesis_tilt_sigma_holds_an_uncalibrated_accelerometers_bias() {
-    let rec = degraded_support::simulated(
+    let rec = sim(
         "sim circuit consumer",
-        sensor_publisher::sim::ScenarioKind::Circuit,
-        sensor_publisher::sim::SensorGrade::Consumer,
-        7,
+        ScenarioKind::Circuit,
+        SensorGrade::Consumer,
         90.0,
     );
     let c = run("thesis", &rec.records);
@@ -741,11 +725,10 @@ fn thesis_tilt_sigma_holds_an_uncalibrated_accelerometers_bias() {
 /// the valid headings inside 3σ over the circuit's first 40 s).
 #[test]
 fn thesis_aligns_the_heading_without_a_vertical_velocity() {
-    let rec = degraded_support::simulated(
+    let rec = sim(
         "sim circuit",
-        sensor_publisher::sim::ScenarioKind::Circuit,
-        sensor_publisher::sim::SensorGrade::Thesis,
-        7,
+        ScenarioKind::Circuit,
+        SensorGrade::Thesis,
         40.0,
     );
     run_transformed(&rec, "thesis", "strip=vd", 2.0);
@@ -757,11 +740,10 @@ fn thesis_aligns_the_heading_without_a_vertical_velocity() {
 /// at zero velocity in motion): with +3 °/s on every gyro axis roll/pitch 2.86/4.41° RMS.
 #[test]
 fn thesis_starts_at_rest_without_a_vertical_velocity() {
-    let rec = degraded_support::simulated(
+    let rec = sim(
         "sim fixed-wing",
-        sensor_publisher::sim::ScenarioKind::FixedWing,
-        sensor_publisher::sim::SensorGrade::Thesis,
-        7,
+        ScenarioKind::FixedWing,
+        SensorGrade::Thesis,
         120.0,
     );
     run_transformed(&rec, "thesis", "gyro_bias_dps=3", 2.0);
