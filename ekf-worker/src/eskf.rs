@@ -592,6 +592,10 @@ impl ImuNoise {
 const VIBRATION_VAR: f64 =
     crate::estimator::rest::VIBRATION_RMS_MPS2 * crate::estimator::rest::VIBRATION_RMS_MPS2;
 
+/// The σ reported for a heading nothing has observed: that of an angle uniform on the
+/// circle, π/√3 rad (104°).
+const UNKNOWN_HEADING_SD_RAD: f64 = 1.813_799_364_234_217_8;
+
 /// The stationary detector must hold this long before a rest is declared, µs.
 const REST_HOLD_US: u64 = 1_000_000;
 /// The fix confirming a rest is at most this old, µs.
@@ -1754,10 +1758,18 @@ impl Eskf {
         let extra = self
             .unmodelled_att
             .variance(pr.att_floor_deg.to_radians(), pr.imu_scale_sd);
+        // Without a yaw source the heading is unknown, whatever the filter's `P_ψψ`
+        // (which the zero-innovation heading update holds near 0.3 rad for the filter's
+        // sake): reported as the σ of a heading uniform on the circle, π/√3.
+        let sd_yaw = if self.yaw_source == YawSource::None {
+            UNKNOWN_HEADING_SD_RAD
+        } else {
+            (var_yaw.max(0.0) + extra).sqrt()
+        };
         [
             (ph[(0, 0)].max(0.0) + extra).sqrt(),
             (ph[(1, 1)].max(0.0) + extra).sqrt(),
-            (var_yaw.max(0.0) + extra).sqrt(),
+            sd_yaw,
         ]
     }
 

@@ -775,10 +775,10 @@ fn eskf_holds_a_standing_vehicle_between_slow_fixes() {
 /// the ground) or barely turn (the 2016 flight controller's log, no receiver): the
 /// heading is unknown, so a zero-innovation heading update holds the yaw variance (as
 /// EKF2 does) and, at a receiver-confirmed rest, the zero-velocity update keeps the
-/// velocity (no reset to each fix). Before, the zero-velocity updates turned the
-/// unknown yaw by 50° in 10 s and the tilt with it, and each fix's velocity reset cut the
-/// correlation that levels the filter: SITL roll 1.11° RMS (drifting 0.06 °/s), the
-/// 2016 log 0.45°.
+/// velocity (no reset to each fix), and the heading is reported unknown. Before, the
+/// zero-velocity updates turned the unknown yaw by 50° in 10 s and the tilt with it, and
+/// each fix's velocity reset cut the correlation that levels the filter: SITL roll 1.11°
+/// RMS (drifting 0.06 °/s), the 2016 log 0.45°.
 #[test]
 fn eskf_levels_without_a_magnetometer_while_the_heading_is_unknown() {
     let dir = degraded_support::shared_data().expect("../shared/data");
@@ -794,5 +794,29 @@ fn eskf_levels_without_a_magnetometer_while_the_heading_is_unknown() {
         let (r, p) = (c.roll_rms_deg.unwrap(), c.pitch_rms_deg.unwrap());
         assert!(r <= lim && p <= lim, "{f}: roll/pitch {r:.2}/{p:.2}° RMS");
         assert_honest(&c, f);
+        // Nothing observes the heading on these logs: it is reported unknown (σ of a
+        // heading uniform on the circle, π/√3), not the 17–30° the filter's bounded
+        // yaw variance would say.
+        let mut e = ekf_worker::registry::create("eskf", "test").unwrap();
+        let mut n = 0;
+        for r in &recs {
+            degraded_support::feed(e.as_mut(), r);
+            if !matches!(r, common::replay::ReplayRecord::Imu(_)) {
+                continue;
+            }
+            let s = e.state();
+            if s.status == common::msg::SolutionStatus::Invalid {
+                continue;
+            }
+            assert!(!s.flags.has(common::msg::NavFlags::HEADING_VALID), "{f}");
+            let sd = s.sigma.att_rad[2];
+            assert!(
+                (sd - std::f64::consts::PI / 3f64.sqrt()).abs() < 1e-9,
+                "{f}: heading σ {:.1}° while unknown",
+                sd.to_degrees()
+            );
+            n += 1;
+        }
+        assert!(n > 1000, "{f}: {n} epochs");
     }
 }
