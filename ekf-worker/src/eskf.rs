@@ -1564,13 +1564,18 @@ impl Eskf {
     /// to the IMU alone).
     fn at_rest_confirmed(&self) -> bool {
         let t = self.t_filter_us;
-        self.still_since_us
-            .is_some_and(|s| s.saturating_add(REST_HOLD_US) <= t)
+        self.still_held()
             && self.gnss_prev.is_some_and(|m| {
                 t.saturating_sub(m.t_us) <= REST_FIX_AGE_US
                     && m.vel_ne
                         .is_some_and(|v| v[0].hypot(v[1]) < gnss::REST_SPEED_MPS)
             })
+    }
+
+    /// The stationary detector has held for [`REST_HOLD_US`] up to the fusion horizon.
+    fn still_held(&self) -> bool {
+        self.still_since_us
+            .is_some_and(|s| s.saturating_add(REST_HOLD_US) <= self.t_filter_us)
     }
 
     /// Output predictor: the delayed state propagated through the buffered increments

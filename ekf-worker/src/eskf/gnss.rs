@@ -527,9 +527,7 @@ impl Eskf {
             // without its magnetometer drifted in roll by 0.06 °/s (1.8° in 30 s).
             let zupt_rest = !aligned
                 && self.static_aligned
-                && self
-                    .still_since_us
-                    .is_some_and(|s| s.saturating_add(super::REST_HOLD_US) <= self.t_filter_us)
+                && self.still_held()
                 && self.x.v.xy().norm() < REST_SPEED_MPS
                 && vel.is_some_and(|v| v.xy().norm() < REST_SPEED_MPS);
             if zupt_rest {
