@@ -212,6 +212,10 @@ const DR_US: u64 = 2_000_000;
 const MAX_PITCH_RAD: f64 = 1.562_069_680_534_925_5;
 /// A time stamp this far behind the last one is a clock restart (re-initialise), µs.
 const CLOCK_RESTART_US: u64 = 1_000_000;
+/// Largest heading variance at which the specific force feeds the GNSS latency fit,
+/// rad² (3° 1σ, as the eskf's).
+const LATENCY_YAW_VAR: f64 =
+    (3.0 * core::f64::consts::PI / 180.0) * (3.0 * core::f64::consts::PI / 180.0);
 
 /// Largest mean rate per axis at a rest start, rad/s (8.6 °/s: raw MEMS gyro biases).
 const REST_RATE_MAX_RAD_S: f64 = 0.15;
@@ -1403,9 +1407,16 @@ impl Estimator for ThesisEkf {
                 self.advance_clock(t);
                 self.reinitialise();
             } else if let (true, Some((f0, w0))) = (self.running, self.last_u) {
-                // The latency fit takes this interval's specific force in NED.
-                let dv = dcm_bn(self.x[I_ATT], self.x[I_ATT + 1], self.x[I_YAW]) * f0 * dt;
-                self.latency.imu(t, [dv.x, dv.y]);
+                // The latency fit takes this interval's specific force in NED, resolved
+                // with this filter's attitude: while the heading is poor a window would
+                // compare the receiver's velocities with a rotated integral and bias the
+                // fit, so such stretches are left out (as the eskf does).
+                if self.p[(I_YAW, I_YAW)] < LATENCY_YAW_VAR {
+                    let dv = dcm_bn(self.x[I_ATT], self.x[I_ATT + 1], self.x[I_YAW]) * f0 * dt;
+                    self.latency.imu(t, [dv.x, dv.y]);
+                } else {
+                    self.latency.restart();
+                }
                 let b = Vector3::new(self.x[I_BIAS], self.x[I_BIAS + 1], self.x[I_BIAS + 2]);
                 self.unmodelled_att.add_rate((w0 - b).norm(), dt);
                 cov_changed = self.step(dt, &f0, &w0);

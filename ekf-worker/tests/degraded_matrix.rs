@@ -479,6 +479,30 @@ fn car_with_a_late_receiver_without_accuracies_or_magnetometer() {
     assert!(c.gnss_s.unwrap() <= 5.0);
 }
 
+/// The `thesis` filter behind a receiver that stamps its fixes 0.2 s late, on the
+/// simulated car (120 s). The filter starts with the heading of the first fixes' course
+/// (σ `init_sigma_yaw`) and fed the latency fit from the start: the windows resolved with
+/// that heading found 90 ms and the position stayed 3.73 m RMS from the truth against
+/// the receiver's 2.08 m. Fed only once the heading σ is below 3° (as the eskf's), the
+/// fit finds 0.22 s: 1.69 m.
+#[test]
+fn thesis_fits_a_late_receiver_once_its_heading_is_known() {
+    let rec = sim("car", ScenarioKind::Car, SensorGrade::Thesis, 120.0);
+    let t: Transform = "gnss_delay_s=0.2".parse().unwrap();
+    let (recs, _) = t.apply(&rec.records).unwrap();
+    let c = degraded_support::run("thesis", &recs);
+    println!(
+        "{}",
+        row("car, late receiver", "thesis", "gnss+0.2s", &c, &[])
+    );
+    let fit = c.latency_fit_s.expect("latency fitted");
+    assert!((fit - 0.2).abs() <= 0.03, "latency fit {fit} s");
+    assert_eq!(c.latency_s, Some(fit), "the fit is applied");
+    let (h, rx) = (c.h_rms_m.unwrap(), c.receiver_h_rms_m.unwrap());
+    assert!(h <= rx, "horizontal {h} m against the receiver's {rx} m");
+    assert_honest(&c, "thesis, late receiver");
+}
+
 /// A telemetry-rate IMU: the fmu-v5 log point-sampled at 10 Hz (`imu_sampled_hz=10`,
 /// as an autopilot streams `RAW_IMU`), its vibration and rotation between rows aliased
 /// into them. With the configured noise densities the filter trusted those rows: roll
