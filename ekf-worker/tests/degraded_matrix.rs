@@ -7,17 +7,22 @@
 //! late; GNSS at 1 Hz), through every estimator variant built in. Checks per cell
 //! (`degraded_support::check`): GNSS fused within 5 s, horizontal RMS ≤ 1.5 × intact (or
 //! ≤ the receiver's own error), roll/pitch ≤ 2 × intact (or ≤ 1°), heading ≤ 3° from
-//! 20 s in motion, ≥ 90 % of the epochs flagged valid inside 3σ.
+//! 20 s in motion, ≥ 90 % of the epochs flagged valid inside 3σ. The octocopter log's
+//! reference heading is its 2015 firmware's magnetometer heading, 12–17° from its own
+//! GNSS accelerations (EQUATIONS.md §9): it is not used; that recording's heading is
+//! checked against the GNSS accelerations instead, to their precision (±3.8° 1σ there;
+//! `degraded_support::heading_from_gnss`).
+//!
+//! ```text
+//! cargo test --workspace --features ekf-worker/px4 --test degraded_matrix \
+//!     degraded_input_matrix_full_table -- --include-ignored --nocapture
+//! ```
 //!
 //! `degraded_input_matrix` (CI) runs short recordings (40 s of each simulator scenario,
 //! the first 40 s of each real log) and asserts every check that the current filters
 //! meet; the cells they fail are listed in [`PENDING`] — known bugs, each to be removed
 //! from the list when fixed (the test says when a listed cell passes). The full table on
-//! whole recordings:
-//!
-//! ```text
-//! cargo test -p ekf-worker --test degraded_matrix -- --ignored --nocapture
-//! ```
+//! whole recordings is the command above (5–10 s after the build).
 //!
 //! (`UAVNAV_MATRIX_STRICT=1` makes the CI test assert the pending cells too.)
 
@@ -43,17 +48,6 @@ const PENDING: &[(&str, &str, &str, &str)] = &[
     ("auav-2016 (att)", "eskf", "imu-10hz", "att"),
     ("fmu-v5", "thesis", "gnss-1hz", "horiz"),
     ("fmu-v5", "thesis", "imu-10hz", "att"),
-    ("px4-octo-2015", "eskf", "gnss+0.2s", "3σ"),
-    ("px4-octo-2015", "eskf", "gnss-1hz", "3σ"),
-    ("px4-octo-2015", "eskf", "gyro+3dps", "3σ"),
-    ("px4-octo-2015", "eskf", "imu-10hz", "3σ"),
-    ("px4-octo-2015", "eskf", "imu-50hz", "3σ"),
-    ("px4-octo-2015", "eskf", "intact", "3σ"),
-    ("px4-octo-2015", "eskf", "no-acc", "3σ"),
-    ("px4-octo-2015", "eskf", "no-baro", "3σ"),
-    ("px4-octo-2015", "eskf", "no-mag", "3σ"),
-    ("px4-octo-2015", "eskf", "no-nsv", "3σ"),
-    ("px4-octo-2015", "eskf", "no-vd", "3σ"),
     ("px4-octo-2015", "thesis", "imu-10hz", "att"),
     ("sim car", "thesis", "*", "3σ"),
     ("sim car", "thesis", "gnss+0.2s", "horiz"),
@@ -72,25 +66,14 @@ const PENDING: &[(&str, &str, &str, &str)] = &[
     ("sim fixed-wing", "thesis", "gnss-1hz", "horiz"),
     ("sitl-mission", "eskf", "gnss-1hz", "horiz"),
     // The `px4` variant (built with `--features px4`; CI runs it in `px4_sim` only): EKF2
-    // vouches for headings it does not have (yaw outside 3σ: the octocopter — whose
-    // reference is 12° off, EQUATIONS.md §9 — and the consumer unit's uncalibrated
-    // magnetometer), does not model a 0.2 s late receiver, and never aligns a heading
-    // without a magnetometer on the SITL and fmu-v5 logs, which barely move.
+    // vouches for headings it does not have (yaw outside 3σ: the consumer unit's
+    // uncalibrated magnetometer), does not model a 0.2 s late receiver, and never aligns a
+    // heading without a magnetometer on the SITL and fmu-v5 logs, which barely move.
     // auav-2016 has no receiver to confirm a rest (`RestDetector` in src/px4.rs), so EKF2
     // never learns the +3 °/s there.
     ("auav-2016 (att)", "px4", "gyro+3dps", "3σ"),
     ("auav-2016 (att)", "px4", "gyro+3dps", "att"),
     ("fmu-v5", "px4", "no-mag", "horiz"),
-    ("px4-octo-2015", "px4", "gnss+0.2s", "3σ"),
-    ("px4-octo-2015", "px4", "gyro+3dps", "3σ"),
-    ("px4-octo-2015", "px4", "imu-10hz", "3σ"),
-    ("px4-octo-2015", "px4", "imu-50hz", "3σ"),
-    ("px4-octo-2015", "px4", "intact", "3σ"),
-    ("px4-octo-2015", "px4", "no-acc", "3σ"),
-    ("px4-octo-2015", "px4", "no-baro", "3σ"),
-    ("px4-octo-2015", "px4", "no-mag", "3σ"),
-    ("px4-octo-2015", "px4", "no-nsv", "3σ"),
-    ("px4-octo-2015", "px4", "no-vd", "3σ"),
     ("sim car", "px4", "*", "3σ"),
     ("sim car", "px4", "gnss+0.2s", "horiz"),
     ("sim circuit consumer", "px4", "*", "3σ"),
@@ -477,6 +460,52 @@ fn car_with_a_late_receiver_without_accuracies_or_magnetometer() {
     assert!(hdg <= 3.0, "heading {hdg}° RMS");
     assert_honest(&c, "late receiver");
     assert!(c.gnss_s.unwrap() <= 5.0);
+}
+
+/// The heading check of recordings without a reference heading
+/// (`degraded_support::heading_from_gnss`) on a synthetic vehicle accelerating in north
+/// and east: the resolved specific force turned by a 4° heading error, fixes at 5 Hz
+/// stamped 0.2 s late with 0.1 m/s of noise. It finds the 4° and the 0.2 s, and a σ that
+/// covers the error.
+#[test]
+fn heading_against_the_gnss_accelerations_finds_a_heading_error_and_the_latency() {
+    let (w1, w2, amp) = (0.7_f64, 0.45_f64, 1.0_f64);
+    let acc = |t: f64| [amp * (w1 * t).sin(), amp * (w2 * t + 1.0).cos()];
+    let vel = |t: f64| [-amp / w1 * (w1 * t).cos(), amp / w2 * (w2 * t + 1.0).sin()];
+    let err = 4.0_f64.to_radians();
+    let mut force = Vec::new();
+    for k in 0..12_000u64 {
+        let t = k as f64 * 0.01;
+        let a = acc(t);
+        // The estimator's heading is `err` too high: its resolved force is turned by −err.
+        let (c, s) = (err.cos(), err.sin());
+        force.push((k * 10_000, [c * a[0] + s * a[1], -s * a[0] + c * a[1]]));
+    }
+    let mut seed = 12345u64;
+    let mut noise = || {
+        seed = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        ((seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5) * 0.1 * 12f64.sqrt()
+    };
+    let fixes: Vec<(u64, [f64; 2])> = (1..590u64)
+        .map(|k| {
+            let tv = k as f64 * 0.2;
+            let v = vel(tv);
+            (k * 200_000 + 200_000, [v[0] + noise(), v[1] + noise()])
+        })
+        .collect();
+    let g = degraded_support::heading_from_gnss(&force, &fixes).expect("fitted");
+    assert!(
+        (g.latency_s - 0.2).abs() <= 0.02,
+        "latency {} s",
+        g.latency_s
+    );
+    assert!(
+        (g.offset_deg - 4.0).abs() <= 3.0 * g.sd_deg.max(0.1),
+        "{g:?}"
+    );
+    assert!(g.sd_deg < 2.0, "{g:?}");
 }
 
 /// The `thesis` filter behind a receiver that stamps its fixes 0.2 s late, on the

@@ -16,6 +16,9 @@
 //! - `roll_rms_deg`, `pitch_rms_deg`: over the epochs flagged `ATTITUDE_VALID`;
 //! - `heading_rms_deg`: yaw error RMS over every epoch that is not `Invalid` from 20 s
 //!   after the reference first moves faster than 5 m/s (None when it never does);
+//! - `heading_gnss`: where the reference has no heading (the octocopter log's is removed,
+//!   [`octocopter`]), the heading against the receiver's accelerations
+//!   ([`heading_from_gnss`]);
 //! - `honesty`: the smallest, over north, east, roll, pitch and yaw, of the fraction of
 //!   epochs flagged valid for that quantity whose error lies inside 3σ (with the count).
 //!
@@ -69,10 +72,21 @@ fn window(mut v: Vec<ReplayRecord>, len_s: Option<f64>) -> Vec<ReplayRecord> {
     v
 }
 
-/// The 2015 octocopter log (replay CSV v1).
+/// The 2015 octocopter log (replay CSV v1), its reference heading removed.
+///
+/// The log's reference is the 2015 firmware's estimate, whose heading is its
+/// magnetometer's: 12–17° from what the log's own GNSS accelerations and specific force
+/// say (EQUATIONS.md §9, pinned by `eskf_px4_log`), so it cannot judge a heading to 3°
+/// (nor its σ). Its roll, pitch and position stay; the heading is judged against the
+/// GNSS accelerations instead ([`heading_from_gnss`]).
 pub fn octocopter(dir: &Path, len_s: Option<f64>) -> Recording {
     let f = std::fs::File::open(dir.join("px4-octocopter-2015.csv")).expect("octocopter log");
-    let (recs, meta, _) = common::replay::read_all(std::io::BufReader::new(f)).expect("parse");
+    let (mut recs, meta, _) = common::replay::read_all(std::io::BufReader::new(f)).expect("parse");
+    for r in &mut recs {
+        if let ReplayRecord::Truth(t) = r {
+            t.yaw_deg = None;
+        }
+    }
     Recording {
         name: "px4-octo-2015".into(),
         records: window(recs, len_s),
@@ -192,6 +206,9 @@ pub struct Cell {
     pub pitch_rms_deg: Option<f64>,
     /// Heading RMS from 20 s after first > 5 m/s, deg.
     pub heading_rms_deg: Option<f64>,
+    /// Where the reference has no heading: the heading against the receiver's
+    /// accelerations from 10 s after the first fix ([`heading_from_gnss`]).
+    pub heading_gnss: Option<GnssHeading>,
     /// Smallest 3σ containment over the quantities flagged valid, and which.
     pub honesty: Option<(f64, &'static str)>,
     /// Horizontal RMS of the receiver's fixes against the reference, m.
@@ -334,6 +351,13 @@ pub fn run_estimator(mut est: Box<dyn Estimator>, recs: &[ReplayRecord]) -> Cell
         ..Default::default()
     };
     let t_motion = first_motion_us(recs);
+    // No reference heading: the heading is judged against the GNSS accelerations.
+    let ref_yaw = recs
+        .iter()
+        .any(|r| matches!(r, ReplayRecord::Truth(t) if t.yaw_deg.is_some()));
+    let gnss_heading = t_motion.is_some() && !ref_yaw;
+    let mut force_ne: Vec<(u64, [f64; 2])> = Vec::new();
+    let mut fixes: Vec<(u64, [f64; 2])> = Vec::new();
     let mut first_fix: Option<u64> = None;
     let mut origin: Option<(f64, f64)> = None;
     let (mut h, mut roll, mut pitch, mut yaw) = (
@@ -360,6 +384,25 @@ pub fn run_estimator(mut est: Box<dyn Estimator>, recs: &[ReplayRecord]) -> Cell
             _ => {}
         }
         feed(est.as_mut(), r);
+        // From 10 s after the first fix (as the availability): the window the heading
+        // RMS uses, 20 s after moving, is too short on a 70 s flight for this check.
+        if let (Some(t0), true) = (first_fix.map(|t| t + 10_000_000), gnss_heading) {
+            match r {
+                ReplayRecord::Imu(i) if i.t_us >= t0 => {
+                    let s = est.state();
+                    if s.status != SolutionStatus::Invalid {
+                        let (_, f) = i.rate_and_force();
+                        force_ne.push((i.t_us, horizontal_ned(&s, f)));
+                    }
+                }
+                ReplayRecord::Gnss(g) if g.fix.is_3d() => {
+                    if let (Some(n), Some(e)) = (g.vel_n_mps, g.vel_e_mps) {
+                        fixes.push((g.t_us, [n, e]));
+                    }
+                }
+                _ => {}
+            }
+        }
         let fed = !matches!(r, ReplayRecord::Truth(_) | ReplayRecord::Airspeed(_));
         if fed {
             // Flags of the latest state matter only at GNSS and IMU epochs: look at the
@@ -446,6 +489,7 @@ pub fn run_estimator(mut est: Box<dyn Estimator>, recs: &[ReplayRecord]) -> Cell
     cell.roll_rms_deg = roll.get();
     cell.pitch_rms_deg = pitch.get();
     cell.heading_rms_deg = yaw.get();
+    cell.heading_gnss = heading_from_gnss(&force_ne, &fixes);
     cell.availability = (avail_n > 0).then(|| avail_ok as f64 / avail_n as f64);
     let names = ["north", "east", "roll", "pitch", "yaw"];
     cell.honesty = ins
@@ -455,6 +499,118 @@ pub fn run_estimator(mut est: Box<dyn Estimator>, recs: &[ReplayRecord]) -> Cell
         .map(|(i, n)| (i.inside as f64 / i.n as f64, n))
         .min_by(|a, b| a.0.total_cmp(&b.0));
     cell
+}
+
+/// The horizontal (N, E) part of a body specific force resolved with a state's attitude.
+fn horizontal_ned(s: &NavState, f: [f64; 3]) -> [f64; 2] {
+    let (r, p, y) = (
+        s.roll_deg.to_radians(),
+        s.pitch_deg.to_radians(),
+        s.yaw_deg.to_radians(),
+    );
+    let (sr, cr, sp, cp, sy, cy) = (r.sin(), r.cos(), p.sin(), p.cos(), y.sin(), y.cos());
+    // C_bⁿ = R_z(ψ) R_y(θ) R_x(φ): the level frame first, then the heading.
+    let lx = cp * f[0] + sr * sp * f[1] + cr * sp * f[2];
+    let ly = cr * f[1] - sr * f[2];
+    [cy * lx - sy * ly, sy * lx + cy * ly]
+}
+
+/// The heading against the receiver's accelerations ([`heading_from_gnss`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GnssHeading {
+    /// Rotation that matches the estimator's resolved specific force to the receiver's
+    /// accelerations best, deg (the estimator's heading error, sign reversed).
+    pub offset_deg: f64,
+    /// Its standard deviation from the residuals, deg.
+    pub sd_deg: f64,
+    /// The receiver latency at which the match is best, s.
+    pub latency_s: f64,
+}
+
+/// Heading check without a reference heading: the horizontal acceleration of the vehicle
+/// is the horizontal specific force resolved in NED (gravity has no horizontal part), and
+/// the receiver measures it too, as the change of its velocity. For every fix with a
+/// neighbour on each side (≤ 2.5 s apart) the receiver's central difference `a_k` is set
+/// against the mean resolved specific force `f_k` over the same interval shifted by a
+/// receiver latency `L`; the heading rotation `δ = atan2(Σ f_k × a_k, Σ f_k · a_k)`
+/// matches them best (a heading error turns `f_k` about the vertical; any other error
+/// adds to both sums alike). `L` is the one of 0…0.6 s (10 ms steps) with the smallest
+/// misfit `Σ |a_k − R(δ) f_k|²` — the latency is a property of the recording, but a
+/// wrong one turns `δ` by the angle the acceleration turns in `L` (3.5° per 0.1 s on
+/// the octocopter log). Every other fix only, so that no velocity enters two
+/// differences and the σ of `δ` from the residuals holds. None with fewer than 30
+/// intervals or the best `L` at an end of the range.
+pub fn heading_from_gnss(
+    force_ne: &[(u64, [f64; 2])],
+    fixes: &[(u64, [f64; 2])],
+) -> Option<GnssHeading> {
+    if force_ne.len() < 10 || fixes.len() < 3 {
+        return None;
+    }
+    // Prefix sums of the force for interval means.
+    let mut cum = Vec::with_capacity(force_ne.len() + 1);
+    cum.push([0.0, 0.0]);
+    for (_, f) in force_ne {
+        let l = *cum.last().unwrap_or(&[0.0, 0.0]);
+        cum.push([l[0] + f[0], l[1] + f[1]]);
+    }
+    let idx = |t: f64| force_ne.partition_point(|(ti, _)| (*ti as f64) < t);
+    let fit = |lag_s: f64| -> Option<(f64, f64, f64)> {
+        let mut pairs = Vec::new();
+        // Fixes k−1, k+1 for every other k: no velocity in two differences, so the
+        // pairs' errors are independent for the σ below.
+        for w in fixes.windows(3).step_by(2) {
+            let (t0, t1) = (w[0].0 as f64, w[2].0 as f64);
+            let dt = (t1 - t0) * 1e-6;
+            if !(dt > 0.0 && dt <= 2.5) {
+                continue;
+            }
+            let a = [(w[2].1[0] - w[0].1[0]) / dt, (w[2].1[1] - w[0].1[1]) / dt];
+            let (i0, i1) = (idx(t0 - lag_s * 1e6), idx(t1 - lag_s * 1e6));
+            // The whole interval inside the collected force.
+            if i0 == 0 || i1 >= force_ne.len() || i1 < i0 + 3 {
+                continue;
+            }
+            let n = (i1 - i0) as f64;
+            let f = [(cum[i1][0] - cum[i0][0]) / n, (cum[i1][1] - cum[i0][1]) / n];
+            pairs.push((a, f));
+        }
+        if pairs.len() < 30 {
+            return None;
+        }
+        let ff: f64 = pairs.iter().map(|(_, f)| f[0] * f[0] + f[1] * f[1]).sum();
+        let (cross, dot) = pairs.iter().fold((0.0, 0.0), |(c, d), (a, f)| {
+            (c + f[0] * a[1] - f[1] * a[0], d + f[0] * a[0] + f[1] * a[1])
+        });
+        let d = cross.atan2(dot);
+        let (cd, sd) = (d.cos(), d.sin());
+        let misfit = pairs
+            .iter()
+            .map(|(a, f)| {
+                (a[0] - (cd * f[0] - sd * f[1])).powi(2) + (a[1] - (sd * f[0] + cd * f[1])).powi(2)
+            })
+            .sum::<f64>()
+            / pairs.len() as f64;
+        // σ of δ: the residual variance per component over Σ |f_k|² (least squares).
+        let sd = (misfit / 2.0 / ff).sqrt().to_degrees();
+        Some((d.to_degrees(), sd, misfit))
+    };
+    let grid: Vec<(f64, (f64, f64, f64))> = (0..=60)
+        .filter_map(|k| {
+            let l = k as f64 * 0.01;
+            fit(l).map(|x| (l, x))
+        })
+        .collect();
+    let (kb, (lb, (db, sd, _))) = grid
+        .iter()
+        .enumerate()
+        .min_by(|a, b| (a.1).1 .2.total_cmp(&(b.1).1 .2))
+        .map(|(k, x)| (k, *x))?;
+    (kb > 0 && kb + 1 < grid.len()).then_some(GnssHeading {
+        offset_deg: db,
+        sd_deg: sd,
+        latency_s: lb,
+    })
 }
 
 /// Feed one replay record to an estimator (truth and airspeed rows are not inputs; a
@@ -564,8 +720,16 @@ pub fn check(c: Check, cell: &Cell, intact: &Cell, transform: &Transform) -> Res
             }
             Ok(())
         }
-        Check::Heading => match cell.heading_rms_deg {
-            Some(x) if x > 3.0 => Err(format!("heading {x:.1}° > 3°")),
+        Check::Heading => match (cell.heading_rms_deg, cell.heading_gnss) {
+            (Some(x), _) if x > 3.0 => Err(format!("heading {x:.1}° > 3°")),
+            // No reference heading: fails when the GNSS accelerations show the heading
+            // more than 3° off at 2σ of their own precision (`heading_from_gnss`).
+            (None, Some(g)) if g.offset_deg.abs() > 3.0 + 2.0 * g.sd_deg => Err(format!(
+                "heading {:+.1}° ± {:.1}° from the GNSS accelerations (at {:.0} ms): > 3° at 2σ",
+                g.offset_deg,
+                g.sd_deg,
+                g.latency_s * 1e3
+            )),
             _ => Ok(()),
         },
         Check::Honesty => match cell.honesty {
@@ -592,7 +756,15 @@ pub fn row(rec: &str, variant: &str, tname: &str, c: &Cell, fails: &[Check]) -> 
         opt(c.availability.map(|x| 100.0 * x), 0),
         opt(c.roll_rms_deg, 2),
         opt(c.pitch_rms_deg, 2),
-        opt(c.heading_rms_deg, 2),
+        match (c.heading_rms_deg, c.heading_gnss) {
+            (None, Some(g)) => format!(
+                "{:+.1}±{:.1} vs GNSS acc. ({:.0} ms)",
+                g.offset_deg,
+                g.sd_deg,
+                g.latency_s * 1e3
+            ),
+            (x, _) => opt(x, 2),
+        },
         c.honesty
             .map_or("–".into(), |(x, q)| format!("{:.0} % ({q})", 100.0 * x)),
         if f.is_empty() {
