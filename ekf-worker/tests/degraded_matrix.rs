@@ -45,10 +45,8 @@ fn sim(name: &str, kind: ScenarioKind, grade: SensorGrade, secs: f64) -> Recordi
 /// this commit (40 s recordings) and listed so that the fixes can be tracked cell by
 /// cell; the test reports a listed cell that passes, so it can be removed.
 const PENDING: &[(&str, &str, &str, &str)] = &[
-    ("auav-2016 (att)", "eskf", "imu-10hz", "att"),
     ("fmu-v5", "thesis", "gnss-1hz", "horiz"),
     ("fmu-v5", "thesis", "imu-10hz", "att"),
-    ("px4-octo-2015", "thesis", "imu-10hz", "att"),
     ("sim car", "thesis", "*", "3σ"),
     ("sim car", "thesis", "gnss+0.2s", "horiz"),
     ("sim car", "thesis", "gnss-1hz", "hdg"),
@@ -506,6 +504,50 @@ fn heading_against_the_gnss_accelerations_finds_a_heading_error_and_the_latency(
         "{g:?}"
     );
     assert!(g.sd_deg < 2.0, "{g:?}");
+}
+
+/// The scorer compares a state with the reference at the state's own time: between two
+/// rows, each group of fields from the two nearest rows that have it (yaw across ±180°);
+/// a group the scored row lacks stays empty.
+#[test]
+fn the_reference_is_taken_at_the_states_time() {
+    let row = |t_us: u64, roll: f64, yaw: f64, lat: Option<f64>| common::replay::Truth {
+        t_us,
+        lat_deg: lat,
+        lon_deg: lat.map(|_| 14.0),
+        h_m: None,
+        vn: None,
+        ve: None,
+        vd: None,
+        roll_deg: Some(roll),
+        pitch_deg: Some(0.0),
+        yaw_deg: Some(yaw),
+    };
+    let hist: std::collections::VecDeque<_> = [
+        row(0, 0.0, 350.0, Some(50.0)),
+        row(50_000, 5.0, 355.0, None),
+        row(100_000, 10.0, 10.0, Some(50.001)),
+    ]
+    .into_iter()
+    .collect();
+    let r = degraded_support::reference_at(&hist, 75_000).unwrap();
+    assert!((r.roll_deg.unwrap() - 7.5).abs() < 1e-9);
+    assert!((degraded_support::wrap_deg(r.yaw_deg.unwrap()) - 2.5).abs() < 1e-9);
+    // Position from the rows at 0 and 100 ms (the 50 ms row has none).
+    assert!((r.lat_deg.unwrap() - 50.00075).abs() < 1e-9);
+    assert_eq!(r.h_m, None);
+    // Not older than the newest row: the row itself; older than every row: nothing.
+    assert_eq!(
+        degraded_support::reference_at(&hist, 100_000)
+            .unwrap()
+            .roll_deg,
+        Some(10.0)
+    );
+    let short: std::collections::VecDeque<_> = hist.iter().skip(1).copied().collect();
+    assert!(degraded_support::reference_at(&short, 10_000)
+        .unwrap()
+        .roll_deg
+        .is_none());
 }
 
 /// The `thesis` filter behind a receiver that stamps its fixes 0.2 s late, on the

@@ -22,9 +22,12 @@
 //! - `honesty`: the smallest, over north, east, roll, pitch and yaw, of the fraction of
 //!   epochs flagged valid for that quantity whose error lies inside 3σ (with the count).
 //!
-//! Errors are estimate minus reference at every reference row (the state after the
-//! records before it), horizontal position in a local frame at the first reference
-//! position.
+//! Errors are estimate minus reference at every reference row: the state after the
+//! records before it, against the reference interpolated to that state's own time
+//! (`reference_at`; with a 10 Hz IMU the state is up to 0.1 s older than the row, and the
+//! vehicle's motion in between is not the estimator's error — scored at the row, it had
+//! doubled the roll RMS on the fmu-v5 log: 0.97° against 0.38°). Horizontal position in a
+//! local frame at the first reference position.
 
 #![allow(dead_code)]
 
@@ -371,6 +374,7 @@ pub fn run_estimator(mut est: Box<dyn Estimator>, recs: &[ReplayRecord]) -> Cell
     let mut imu_seen = false;
     let mut last_imu_t = 0u64;
     let mut st: Option<NavState> = None;
+    let mut truth_hist: std::collections::VecDeque<Truth> = Default::default();
     for r in recs {
         match r {
             ReplayRecord::Imu(s) => {
@@ -425,11 +429,24 @@ pub fn run_estimator(mut est: Box<dyn Estimator>, recs: &[ReplayRecord]) -> Cell
             st = None;
             continue;
         }
-        let ReplayRecord::Truth(t) = r else { continue };
+        let ReplayRecord::Truth(row) = r else {
+            continue;
+        };
+        truth_hist.push_back(*row);
+        if truth_hist.len() > TRUTH_HIST {
+            truth_hist.pop_front();
+        }
         if !imu_seen {
             continue;
         }
         let s = st.get_or_insert_with(|| est.state());
+        // The reference at the state's own time (a 10 Hz IMU's state is up to 0.1 s older
+        // than the row; compared with the row, the vehicle's motion in between would count
+        // as error). Rows older than the buffer: not scored.
+        let Some(t) = reference_at(&truth_hist, s.t_us) else {
+            continue;
+        };
+        let t = &t;
         if s.status == SolutionStatus::Invalid {
             if let (Some(ff), Some(_)) = (first_fix, t.lat_deg) {
                 if t.t_us >= ff + 10_000_000 {
@@ -499,6 +516,75 @@ pub fn run_estimator(mut est: Box<dyn Estimator>, recs: &[ReplayRecord]) -> Cell
         .map(|(i, n)| (i.inside as f64 / i.n as f64, n))
         .min_by(|a, b| a.0.total_cmp(&b.0));
     cell
+}
+
+/// Reference rows kept for [`reference_at`] (≥ 1 s at the logs' rates).
+const TRUTH_HIST: usize = 512;
+
+/// The reference of the newest row (`hist.back()`) moved to `t_us`: each group of its
+/// fields (position, velocity, attitude) interpolated between the two rows around `t_us`
+/// that have that group (yaw across ±180°); a group the newest row lacks stays empty, and
+/// one whose rows do not reach back to `t_us` is left out. `t_us` not older than the
+/// row: the row as it is.
+pub fn reference_at(hist: &std::collections::VecDeque<Truth>, t_us: u64) -> Option<Truth> {
+    let row = *hist.back()?;
+    if t_us >= row.t_us {
+        return Some(row);
+    }
+    // The two rows around `t_us` that have the group `has`, and the fraction between.
+    let bracket = |has: &dyn Fn(&Truth) -> bool| -> Option<(Truth, Truth, f64)> {
+        let mut next = row;
+        for r in hist.iter().rev().skip(1) {
+            if !has(r) {
+                continue;
+            }
+            if r.t_us <= t_us {
+                let k = (t_us - r.t_us) as f64 / (next.t_us - r.t_us).max(1) as f64;
+                return Some((*r, next, k));
+            }
+            next = *r;
+        }
+        None
+    };
+    let lerp = |x: Option<f64>, y: Option<f64>, k: f64| Some(x? + (y? - x?) * k);
+    let mut out = Truth {
+        t_us,
+        lat_deg: None,
+        lon_deg: None,
+        h_m: None,
+        vn: None,
+        ve: None,
+        vd: None,
+        roll_deg: None,
+        pitch_deg: None,
+        yaw_deg: None,
+    };
+    if row.lat_deg.is_some() {
+        if let Some((a, b, k)) = bracket(&|r: &Truth| r.lat_deg.is_some()) {
+            out.lat_deg = lerp(a.lat_deg, b.lat_deg, k);
+            out.lon_deg = lerp(a.lon_deg, b.lon_deg, k);
+            out.h_m = lerp(a.h_m, b.h_m, k);
+        }
+    }
+    if row.vn.is_some() {
+        if let Some((a, b, k)) = bracket(&|r: &Truth| r.vn.is_some()) {
+            out.vn = lerp(a.vn, b.vn, k);
+            out.ve = lerp(a.ve, b.ve, k);
+            out.vd = lerp(a.vd, b.vd, k);
+        }
+    }
+    if row.roll_deg.is_some() || row.yaw_deg.is_some() {
+        let has = |r: &Truth| r.roll_deg.is_some() || r.yaw_deg.is_some();
+        if let Some((a, b, k)) = bracket(&has) {
+            out.roll_deg = lerp(a.roll_deg, b.roll_deg, k);
+            out.pitch_deg = lerp(a.pitch_deg, b.pitch_deg, k);
+            out.yaw_deg = match (a.yaw_deg, b.yaw_deg) {
+                (Some(x), Some(y)) => Some(x + wrap_deg(y - x) * k),
+                _ => None,
+            };
+        }
+    }
+    Some(out)
 }
 
 /// The horizontal (N, E) part of a body specific force resolved with a state's attitude.
