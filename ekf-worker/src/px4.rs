@@ -148,14 +148,15 @@ unsafe impl Send for Handle {}
 
 /// Parameters of the `px4` variant. Field names are the parameter names of
 /// [`Estimator::set_param`]; each maps to the EKF2 parameter named in its doc. Defaults
-/// are those of the EKF2 library (`EKF/common.h`) except four: `gnss_delay_s` is 0
+/// are those of the EKF2 library (`EKF/common.h`) except five: `gnss_delay_s` is 0
 /// (our GNSS time stamps are times of validity), `gnss_health_time_s` is 2 s, not 10 s
 /// (the fixes must still pass every quality check for that long; position is then valid
 /// within 5 s of the first usable fix, as for the other variants), and GNSS height is fused and is the
 /// height reference (`EKF2_GPS_CTRL` = 7, `EKF2_HGT_REF` = GNSS, the defaults of PX4's
 /// `ekf2` module parameters; the library's own are horizontal position and velocity only,
 /// with the barometer as reference, which leaves EKF2's altitude in the barometer's
-/// datum instead of on the ellipsoid).
+/// datum instead of on the ellipsoid); and `accel_bias_limit` is 0.8 m/s², not 0.4 (an
+/// uncalibrated consumer accelerometer's biases reach 0.5 m/s²).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Px4Params {
     /// Gyro noise, rad/s (`EKF2_GYR_NOISE`).
@@ -166,6 +167,10 @@ pub struct Px4Params {
     pub gyro_bias_noise: f64,
     /// Accelerometer bias process noise, m/s³ (`EKF2_ACC_B_NOISE`).
     pub accel_bias_noise: f64,
+    /// Largest accelerometer bias EKF2 estimates, per axis, m/s² (`EKF2_ABL_LIM`; the
+    /// library's 0.4 is below the 0.5 m/s² a raw consumer part has, so 0.8, the top of
+    /// PX4's range).
+    pub accel_bias_limit: f64,
     /// Lower bound of the GNSS position noise, m (`EKF2_GPS_P_NOISE`).
     pub gnss_pos_noise: f64,
     /// Lower bound of the GNSS velocity noise, m/s (`EKF2_GPS_V_NOISE`).
@@ -260,6 +265,7 @@ impl Default for Px4Params {
             accel_noise: 3.5e-1,
             gyro_bias_noise: 1.0e-3,
             accel_bias_noise: 1.0e-2,
+            accel_bias_limit: 0.8,
             gnss_pos_noise: 0.5,
             gnss_vel_noise: 0.5,
             gnss_pos_gate: 5.0,
@@ -343,6 +349,7 @@ px4_param_table! {
     accel_noise: 1e-2, 1.0;
     gyro_bias_noise: 0.0, 0.01;
     accel_bias_noise: 0.0, 0.01;
+    accel_bias_limit: 0.0, 0.8;
     gnss_pos_noise: 0.01, 10.0;
     gnss_vel_noise: 0.01, 5.0;
     gnss_pos_gate: 1.0, 100.0;
@@ -824,6 +831,7 @@ impl Px4Ekf {
             m.set_accel_noise(p.accel_noise as f32);
             m.set_gyro_bias_noise(p.gyro_bias_noise as f32);
             m.set_accel_bias_noise(p.accel_bias_noise as f32);
+            m.set_accel_bias_limit_m_s2(p.accel_bias_limit as f32);
             m.set_gps_pos_noise(p.gnss_pos_noise as f32);
             m.set_gps_vel_noise(p.gnss_vel_noise as f32);
             m.set_gps_pos_gate(p.gnss_pos_gate as f32);
@@ -1615,7 +1623,12 @@ mod tests {
             f.set_param("nope", ParamValue::F64(1.0)),
             Err(ParamError::Unknown(..))
         ));
-        assert_eq!(f.params().len(), 40);
+        assert_eq!(f.params().len(), 41);
+        assert!((e_abl(&f) - 0.8).abs() < 1e-6, "EKF2_ABL_LIM");
+    }
+
+    fn e_abl(f: &Px4Ekf) -> f32 {
+        f.ekf.as_ref().unwrap().0.params().accel_bias_limit_m_s2()
     }
 
     #[test]

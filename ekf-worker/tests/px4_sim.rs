@@ -614,6 +614,27 @@ fn px4_learns_a_consumer_gyros_bias_at_rest() {
     assert!(h < 6.0, "heading RMS {h:.1}° from 20 s in motion");
 }
 
+/// The consumer unit's raw accelerometer (biases 0.35/−0.5/0.45 m/s²) beyond the library's
+/// `EKF2_ABL_LIM` of 0.4 m/s², which clamps every axis: EKF2 could not take in the z and y
+/// biases, and the simulated circuit (120 s) read pitch 4.10° and heading 5.21° RMS. With
+/// the limit at PX4's top of range (0.8): pitch 1.55°, heading 2.88° (roll 2.22 → 3.69°:
+/// the y bias, free now, is not held where it is).
+#[test]
+fn px4_learns_a_consumer_accelerometers_bias_beyond_the_library_limit() {
+    let rec = degraded_support::simulated(
+        "sim circuit consumer",
+        sim::ScenarioKind::Circuit,
+        sim::SensorGrade::Consumer,
+        7,
+        120.0,
+    );
+    let cell = degraded_support::run("px4", &rec.records);
+    let p = cell.pitch_rms_deg.expect("pitch");
+    assert!(p < 2.5, "pitch RMS {p:.2}°");
+    let h = cell.heading_rms_deg.expect("heading in motion");
+    assert!(h <= 3.0, "heading RMS {h:.2}° from 20 s in motion");
+}
+
 /// A receiver stamping its fixes 0.2 s after their time of validity (the held-out car's):
 /// the variant fits the latency on line (`gnss_delay_auto`, the fit the other variants
 /// use, on EKF2's attitude) and gives it to EKF2 as its GNSS delay, whose observation
