@@ -305,6 +305,9 @@ struct GnssMeas {
     hacc_known: bool,
     vacc_known: bool,
     sacc_known: bool,
+    /// The velocity is valid this long before the position (derived from the positions,
+    /// `VelocityFromPositions`), s.
+    vel_lag_s: f64,
 }
 
 /// A buffered barometric altitude.
@@ -777,6 +780,10 @@ pub struct Eskf {
     mag_wait: Option<Vector3<f64>>,
     first_good_gnss_t: Option<u64>,
     gnss_report: GnssReport,
+    /// Velocity from the positions for receivers that report none.
+    vel_from_pos: crate::estimator::VelocityFromPositions,
+    /// Lag of the fix being accepted's derived velocity, s (0: the receiver's own).
+    gnss_vel_lag_s: f64,
     acc_adapt: gnss::AccAdapt,
     gsf: yaw_gsf::YawGsf,
     gsf_resets: u32,
@@ -890,6 +897,8 @@ impl Eskf {
             mag_wait: None,
             first_good_gnss_t: None,
             gnss_report: GnssReport::default(),
+            vel_from_pos: Default::default(),
+            gnss_vel_lag_s: 0.0,
             acc_adapt: gnss::AccAdapt::default(),
             gsf: yaw_gsf::YawGsf::default(),
             gsf_resets: 0,
@@ -2089,7 +2098,10 @@ impl Estimator for Eskf {
             self.mark_bad_input();
             return Err(InputError::Invalid(e.field));
         }
-        self.accept_gnss(fix)
+        let (fix, lag_s) = self.vel_from_pos.fill(fix);
+        self.gnss_report.vel_derived = self.vel_from_pos.derived;
+        self.gnss_vel_lag_s = lag_s;
+        self.accept_gnss(&fix)
     }
 
     fn feed_baro(&mut self, baro: &BaroSample) -> Result<(), InputError> {

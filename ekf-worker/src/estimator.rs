@@ -129,6 +129,9 @@ pub struct GnssReport {
     pub hacc_unknown: u32,
     /// Fixes without vertical velocity (horizontal velocity fused only).
     pub vd_unknown: u32,
+    /// Fixes without any velocity that were given one from the positions
+    /// (`VelocityFromPositions`).
+    pub vel_derived: u32,
     /// Fixes without a satellite count (the satellite check was skipped).
     pub nsv_unknown: u32,
     /// Horizontal position 1σ assumed for unknown accuracies at the end of the run
@@ -252,4 +255,210 @@ pub trait Estimator: Send {
     fn params(&self) -> Vec<(String, ParamValue)>;
     /// Set one parameter.
     fn set_param(&mut self, name: &str, value: ParamValue) -> Result<(), ParamError>;
+}
+
+/// Horizontal velocity for receivers that report none (an NMEA `GGA`-only receiver, a
+/// position-only bridge): the least-squares slope of the last second of 3-D fixes'
+/// positions ([`VelocityFromPositions::WINDOW_US`], at least three fixes over 0.4 s). The
+/// slope is the velocity at the window's mean time, about half a window before the fix;
+/// its σ (`sacc_mps`) is the slope's own (from the fit's residuals, at least
+/// [`VelocityFromPositions::MIN_POS_NOISE_M`] of position noise) plus that lag times
+/// [`VelocityFromPositions::ACCEL_TYPICAL_MPS2`]. Without it the yaw estimator bank, which
+/// needs a velocity, never aligns a heading, and the filters dead-reckon on an unknown one.
+#[derive(Debug, Clone, Default)]
+pub struct VelocityFromPositions {
+    frame: Option<common::geo::LocalNed>,
+    /// `(t_us, n_m, e_m)`, oldest first, at most `RING`.
+    ring: [(u64, f64, f64); Self::RING],
+    len: usize,
+    /// The last fix given a derived velocity.
+    last_emit_us: Option<u64>,
+    /// Fixes given a derived velocity.
+    pub derived: u32,
+}
+
+impl VelocityFromPositions {
+    const RING: usize = 32;
+    /// Window of the fit, µs.
+    pub(crate) const WINDOW_US: u64 = 1_000_000;
+    /// Least position noise assumed per fix, m.
+    pub(crate) const MIN_POS_NOISE_M: f64 = 0.05;
+    /// Acceleration the lag of the slope is costed at, m/s².
+    pub(crate) const ACCEL_TYPICAL_MPS2: f64 = 1.0;
+    /// Largest σ of a derived velocity given to the filters, m/s (the variants' speed
+    /// accuracy limit, `gnss_max_sacc`).
+    pub(crate) const MAX_SD_MPS: f64 = 1.0;
+
+    /// The fix as fed when it has a horizontal velocity (as N/E or ground speed and
+    /// course); without one, a copy with the derived velocity when the window allows, and
+    /// how long before the fix that velocity is valid, s (0 for the fix as fed).
+    pub fn fill(&mut self, fix: &GnssFix) -> (GnssFix, f64) {
+        let mut out = *fix;
+        if !(fix.fix.is_3d() && fix.lat_deg.is_finite() && fix.lon_deg.is_finite()) {
+            return (out, 0.0);
+        }
+        let frame = *self
+            .frame
+            .get_or_insert_with(|| common::geo::LocalNed::new(fix.lat_deg, fix.lon_deg, 0.0));
+        let ned = frame.to_ned(fix.lat_deg, fix.lon_deg, 0.0);
+        // Keep the window: drop fixes older than it and everything after a time step back.
+        if self.len > 0 && fix.t_us <= self.ring[self.len - 1].0 {
+            self.len = 0;
+        }
+        let keep_from = fix.t_us.saturating_sub(Self::WINDOW_US);
+        let first = self.ring[..self.len]
+            .iter()
+            .position(|r| r.0 >= keep_from)
+            .unwrap_or(self.len);
+        self.ring.copy_within(first..self.len, 0);
+        self.len -= first;
+        if self.len == Self::RING {
+            self.ring.copy_within(1..Self::RING, 0);
+            self.len -= 1;
+        }
+        self.ring[self.len] = (fix.t_us, ned[0], ned[1]);
+        self.len += 1;
+        let has_vel = fix.vel_n_mps.zip(fix.vel_e_mps).is_some()
+            || fix.ground_speed_mps.zip(fix.course_deg).is_some();
+        if has_vel || self.len < 3 {
+            return (out, 0.0);
+        }
+        // One velocity per window: two from overlapping windows share their fixes and
+        // errors, and fused as independent they would vouch for twice what they know.
+        if self.last_emit_us.is_some_and(|t| t > self.ring[0].0) {
+            return (out, 0.0);
+        }
+        let w = &self.ring[..self.len];
+        let span = (w[self.len - 1].0 - w[0].0) as f64 * 1e-6;
+        if span < 0.4 - 1e-6 {
+            return (out, 0.0);
+        }
+        let m = self.len as f64;
+        let t = |r: &(u64, f64, f64)| (r.0 - w[0].0) as f64 * 1e-6;
+        let tm = w.iter().map(t).sum::<f64>() / m;
+        let (nm, em) = (
+            w.iter().map(|r| r.1).sum::<f64>() / m,
+            w.iter().map(|r| r.2).sum::<f64>() / m,
+        );
+        let stt: f64 = w.iter().map(|r| (t(r) - tm).powi(2)).sum();
+        if stt <= 0.0 {
+            return (out, 0.0);
+        }
+        let vn = w.iter().map(|r| (t(r) - tm) * (r.1 - nm)).sum::<f64>() / stt;
+        let ve = w.iter().map(|r| (t(r) - tm) * (r.2 - em)).sum::<f64>() / stt;
+        // Residual position noise per axis, from both axes' fits.
+        let sse: f64 = w
+            .iter()
+            .map(|r| {
+                let dt = t(r) - tm;
+                (r.1 - nm - vn * dt).powi(2) + (r.2 - em - ve * dt).powi(2)
+            })
+            .sum();
+        let dof = (2.0 * (m - 2.0)).max(1.0);
+        let s_pos = (sse / dof).sqrt().max(Self::MIN_POS_NOISE_M);
+        let sd_slope = s_pos / stt.sqrt();
+        let lag_s = span - tm;
+        let sd = sd_slope.hypot(Self::ACCEL_TYPICAL_MPS2 * lag_s);
+        // Too uncertain (an acceleration inside the window, a noisy receiver): the fix
+        // goes in with its position only, not refused for a speed accuracy it never
+        // claimed.
+        if !(vn.is_finite() && ve.is_finite() && sd.is_finite()) || sd > Self::MAX_SD_MPS {
+            return (out, 0.0);
+        }
+        out.vel_n_mps = Some(vn);
+        out.vel_e_mps = Some(ve);
+        out.vel_d_mps = None;
+        out.sacc_mps = Some(sd);
+        self.derived = self.derived.saturating_add(1);
+        self.last_emit_us = Some(fix.t_us);
+        (out, lag_s)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use common::msg::FixType;
+
+    /// A position-only fix at `t_s` on a track moving north-east at (vn, ve) m/s with a
+    /// north acceleration `an`.
+    fn fix(t_s: f64, vn: f64, ve: f64, an: f64) -> GnssFix {
+        let r = 6_378_137.0;
+        let n = vn * t_s + 0.5 * an * t_s * t_s;
+        let e = ve * t_s;
+        GnssFix {
+            t_us: (t_s * 1e6).round() as u64,
+            fix: FixType::Fix3D,
+            lat_deg: 50.0 + (n / r).to_degrees(),
+            lon_deg: 14.0 + (e / (r * 50f64.to_radians().cos())).to_degrees(),
+            height_ellipsoid_m: 300.0,
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn velocity_from_positions_once_per_window_with_its_lag() {
+        let mut d = VelocityFromPositions::default();
+        let mut got = Vec::new();
+        for k in 0..=30 {
+            let t = k as f64 * 0.2;
+            let (f, lag) = d.fill(&fix(t, 10.0, -5.0, 0.0));
+            if let (Some(n), Some(e)) = (f.vel_n_mps, f.vel_e_mps) {
+                got.push((t, n, e, lag, f.sacc_mps.unwrap()));
+                assert_eq!(f.vel_d_mps, None);
+            }
+        }
+        // Not before three fixes over 0.4 s; then one per second (windows apart).
+        assert_eq!(got.first().map(|g| g.0), Some(0.4));
+        for w in got.windows(2) {
+            assert!(w[1].0 - w[0].0 >= 0.99, "{got:?}");
+        }
+        for (_, n, e, lag, sd) in &got {
+            assert!((n - 10.0).abs() < 0.02 && (e + 5.0).abs() < 0.02, "{n} {e}");
+            assert!(*lag > 0.19 && *lag <= 0.5, "lag {lag}");
+            assert!(
+                *sd >= VelocityFromPositions::ACCEL_TYPICAL_MPS2 * lag,
+                "sd {sd}"
+            );
+        }
+        assert_eq!(d.derived as usize, got.len());
+    }
+
+    #[test]
+    fn the_derived_velocity_is_the_one_half_a_window_back() {
+        // Accelerating at 2 m/s²: the slope is the velocity at the window's mean time.
+        let mut d = VelocityFromPositions::default();
+        let mut last = None;
+        for k in 0..=10 {
+            let t = k as f64 * 0.1;
+            let (f, lag) = d.fill(&fix(t, 5.0, 0.0, 2.0));
+            if let Some(n) = f.vel_n_mps {
+                last = Some((t, n, lag));
+            }
+        }
+        let (t, n, lag) = last.expect("a derived velocity");
+        // (The test's spherical Earth is 0.1 % off the ellipsoid the helper uses.)
+        assert!(
+            (n - (5.0 + 2.0 * (t - lag))).abs() < 0.01,
+            "{n} at {t} − {lag}"
+        );
+    }
+
+    #[test]
+    fn a_receivers_own_velocity_and_bad_fixes_are_left_alone() {
+        let mut d = VelocityFromPositions::default();
+        for k in 0..10 {
+            let mut f = fix(k as f64 * 0.2, 3.0, 0.0, 0.0);
+            f.vel_n_mps = Some(3.1);
+            f.vel_e_mps = Some(0.0);
+            let (g, lag) = d.fill(&f);
+            assert_eq!((g, lag), (f, 0.0));
+        }
+        // A 2-D fix, a time step back: nothing derived from them.
+        let mut f2 = fix(2.2, 3.0, 0.0, 0.0);
+        f2.fix = FixType::Fix2D;
+        assert_eq!(d.fill(&f2).0.vel_n_mps, None);
+        assert_eq!(d.fill(&fix(1.0, 3.0, 0.0, 0.0)).0.vel_n_mps, None);
+        assert_eq!(d.derived, 0);
+    }
 }

@@ -625,6 +625,8 @@ pub struct Px4Ekf {
     unmodelled_att: crate::estimator::UnmodelledAttitude,
     /// On-line GNSS latency fit (`gnss_delay_auto`).
     latency: crate::latency::LatencyFit,
+    /// Velocity from the positions for receivers that report none.
+    vel_from_pos: crate::estimator::VelocityFromPositions,
     /// Fitted latency applied on top of `gnss_delay_s`, s.
     latency_applied_s: f64,
 }
@@ -728,6 +730,7 @@ impl Px4Ekf {
             rest: RestDetector::default(),
             unmodelled_att: Default::default(),
             latency: crate::latency::LatencyFit::online(),
+            vel_from_pos: Default::default(),
             latency_applied_s: 0.0,
         }
     }
@@ -1367,6 +1370,11 @@ impl Estimator for Px4Ekf {
             }
         };
         self.last_gnss_t = Some(fix.t_us);
+        // A receiver that reports no velocity: one from its positions (EKF2 takes it at
+        // the fix's time; its speed accuracy covers the lag, `VelocityFromPositions`).
+        let (derived, _lag_s) = self.vel_from_pos.fill(fix);
+        self.gnss.vel_derived = self.vel_from_pos.derived;
+        let fix = &derived;
         // Horizontal velocity from N/E, else from ground speed and course.
         let vel_ne = match (
             fix.vel_n_mps.zip(fix.vel_e_mps),

@@ -316,6 +316,10 @@ pub struct ThesisEkf {
     last_gnss_us: Option<u64>,
     /// On-line GNSS latency fit (`gnss_delay_auto`).
     latency: crate::latency::LatencyFit,
+    /// Velocity from the positions for receivers that report none.
+    vel_from_pos: crate::estimator::VelocityFromPositions,
+    /// Lag of the fix being fused's derived velocity, s (0: the receiver's own).
+    gnss_vel_lag_s: f64,
     last_baro_us: Option<u64>,
     last_baro_pa: Option<f64>,
     t_gnss_fused: Option<u64>,
@@ -385,6 +389,8 @@ impl ThesisEkf {
             level: Level::default(),
             last_gnss_us: None,
             latency: crate::latency::LatencyFit::online(),
+            vel_from_pos: Default::default(),
+            gnss_vel_lag_s: 0.0,
             last_baro_us: None,
             last_baro_pa: None,
             t_gnss_fused: None,
@@ -971,11 +977,21 @@ impl ThesisEkf {
         if !self.prm.use_baro || !self.p0_valid {
             self.set_ratio(2, fu.ratio);
         }
-        // Velocity: h = C_bⁿ v_b (26), H from (33) with C_bⁿ inserted (ch. 5.2.1).
+        // Velocity: h = C_bⁿ v_b (26), H from (33) with C_bⁿ inserted (ch. 5.2.1). A
+        // velocity derived from the positions is valid `gnss_vel_lag_s` earlier still.
+        let dt_v = dt + self.gnss_vel_lag_s;
+        // NED acceleration C_bⁿ f_b + [0, 0, g] for the latency compensation.
+        let a_n = match (dt_v > 0.0, self.last_u) {
+            (true, Some((f, _))) => {
+                dcm_bn(self.x[I_ATT], self.x[I_ATT + 1], self.x[I_YAW]) * f
+                    + Vector3::new(0.0, 0.0, self.g)
+            }
+            _ => Vector3::zeros(),
+        };
         let mut vel_refused = false;
         if let (Some(vn), Some(ve), None) = (fix.vel_n_mps, fix.vel_e_mps, fix.vel_d_mps) {
             // Vertical velocity unknown: the two horizontal rows of (26)/(33) only.
-            let pred = vel_ned(&self.x);
+            let pred = vel_ned(&self.x) - a_n * dt_v;
             let nu = SVector::<f64, 2>::new(vn - pred.x, ve - pred.y);
             let hv = h_vel_ned(&self.x);
             let h = SMatrix::<f64, 2, NX>::from_fn(|i, j| hv[(i, j)]);
@@ -987,14 +1003,6 @@ impl ThesisEkf {
             self.set_ratio(1, fu.ratio);
         }
         if let Some(v) = fix.vel_ned_mps() {
-            // NED acceleration C_bⁿ f_b + [0, 0, g] for the latency compensation.
-            let a_n = match (dt > 0.0, self.last_u) {
-                (true, Some((f, _))) => {
-                    dcm_bn(self.x[I_ATT], self.x[I_ATT + 1], self.x[I_YAW]) * f
-                        + Vector3::new(0.0, 0.0, self.g)
-                }
-                _ => Vector3::zeros(),
-            };
             let pred = vel_ned(&self.x) - a_n * dt;
             let nu = SVector::<f64, 3>::new(v[0] - pred.x, v[1] - pred.y, v[2] - pred.z);
             let h = h_vel_ned(&self.x);
@@ -1462,6 +1470,11 @@ impl Estimator for ThesisEkf {
         if let (Some(vn), Some(ve)) = (fix.vel_n_mps, fix.vel_e_mps) {
             self.latency.gnss(fix.t_us, [vn, ve]);
         }
+        // A receiver that reports no velocity: one from its positions.
+        let (derived, lag_s) = self.vel_from_pos.fill(fix);
+        self.gnss_report.vel_derived = self.vel_from_pos.derived;
+        self.gnss_vel_lag_s = lag_s;
+        let fix = &derived;
         self.advance_clock(fix.t_us);
         if !fix.fix.is_3d() {
             self.gnss_report.refused.no_3d_fix += 1;

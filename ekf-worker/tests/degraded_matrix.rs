@@ -63,6 +63,39 @@ const PENDING: &[(&str, &str, &str, &str)] = &[
     ("sim fixed-wing", "thesis", "gnss+0.2s", "horiz"),
     ("sim fixed-wing", "thesis", "gnss-1hz", "horiz"),
     ("sitl-mission", "eskf", "gnss-1hz", "horiz"),
+    // A receiver with no velocity at all (`no-vel`): each variant gets one velocity per
+    // second from the positions (`estimator::VelocityFromPositions`, valid half a second
+    // before the fix; the eskf and the thesis filter predict it back, EKF2 cannot), and the
+    // simulator's receiver has 0.54 m of white noise per fix, so the velocity is good to
+    // 0.6–0.8 m/s only: the position is near the receiver's own, not better.
+    ("sitl-mission", "thesis", "no-vel", "horiz"),
+    ("sitl-mission", "eskf", "no-vel", "horiz"),
+    ("sitl-mission", "px4", "no-vel", "horiz"),
+    ("sitl-groundtruth", "thesis", "no-vel", "horiz"),
+    ("fmu-v5", "thesis", "no-vel", "horiz"),
+    ("fmu-v5", "thesis", "no-vel", "att"),
+    ("fmu-v5", "thesis", "no-vel", "3σ"),
+    ("fmu-v5", "px4", "no-vel", "horiz"),
+    ("sim circuit", "thesis", "no-vel", "horiz"),
+    ("sim circuit", "thesis", "no-vel", "att"),
+    ("sim circuit", "thesis", "no-vel", "3σ"),
+    ("sim circuit", "px4", "no-vel", "horiz"),
+    ("sim car", "thesis", "no-vel", "horiz"),
+    ("sim car", "thesis", "no-vel", "hdg"),
+    ("sim car", "eskf", "no-vel", "horiz"),
+    ("sim car", "px4", "no-vel", "horiz"),
+    ("sim fixed-wing", "thesis", "no-vel", "horiz"),
+    ("sim fixed-wing", "thesis", "no-vel", "att"),
+    ("sim fixed-wing", "eskf", "no-vel", "horiz"),
+    ("sim fixed-wing", "eskf", "no-vel", "hdg"),
+    ("sim fixed-wing", "px4", "no-vel", "horiz"),
+    ("sim fixed-wing", "px4", "no-vel", "att"),
+    ("sim fixed-wing", "px4", "no-vel", "hdg"),
+    ("sim circuit consumer", "thesis", "no-vel", "horiz"),
+    ("sim circuit consumer", "thesis", "no-vel", "att"),
+    ("sim circuit consumer", "thesis", "no-vel", "3σ"),
+    ("sim circuit consumer", "eskf", "no-vel", "3σ"),
+    ("sim circuit consumer", "px4", "no-vel", "horiz"),
     // The `px4` variant (built with `--features px4`; CI runs it in `px4_sim` only): EKF2
     // vouches for headings it does not have (yaw outside 3σ: the consumer unit's
     // uncalibrated magnetometer), does not model a 0.2 s late receiver, and never aligns a
@@ -548,6 +581,27 @@ fn the_reference_is_taken_at_the_states_time() {
         .unwrap()
         .roll_deg
         .is_none());
+}
+
+/// A receiver that reports positions only (an NMEA `GGA` stream: no velocity, no
+/// accuracies, no satellite count), on the simulated car without magnetometer or
+/// barometer (120 s). The yaw estimator bank needs a velocity: without one the heading
+/// was never found (98.7° RMS from 20 s in motion), the position 5.74 m RMS against the
+/// receiver's 0.97 m with 78 % of it inside 3σ. With a velocity from the positions (one
+/// per second, valid half a second before its fix and predicted back to it): 0.82 m,
+/// heading 1.25°.
+#[test]
+fn a_receiver_without_velocity_gets_one_from_its_positions() {
+    let rec = sim("car", ScenarioKind::Car, SensorGrade::Thesis, 120.0);
+    let t: Transform = "strip=vel,acc,nsv;drop=mag,baro".parse().unwrap();
+    let (recs, _) = t.apply(&rec.records).unwrap();
+    let c = degraded_support::run("eskf", &recs);
+    println!("{}", row("car, positions only", "eskf", "no-vel", &c, &[]));
+    let (h, rx) = (c.h_rms_m.unwrap(), c.receiver_h_rms_m.unwrap());
+    assert!(h <= rx, "horizontal {h} m against the receiver's {rx} m");
+    let hdg = c.heading_rms_deg.unwrap();
+    assert!(hdg <= 3.0, "heading {hdg}° RMS");
+    assert_honest(&c, "positions only");
 }
 
 /// The `thesis` filter behind a receiver that stamps its fixes 0.2 s late, on the

@@ -624,6 +624,7 @@ pub fn matrix() -> Vec<(&'static str, Transform)> {
         ("intact", Transform::default()),
         ("no-acc", t("strip=acc")),
         ("no-vd", t("strip=vd")),
+        ("no-vel", t("strip=vel")),
         ("no-nsv", t("strip=nsv")),
         ("no-mag", t("drop=mag")),
         ("no-baro", t("drop=baro")),

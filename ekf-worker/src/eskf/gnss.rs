@@ -334,6 +334,7 @@ impl Eskf {
             hacc_known: fix.hacc_m.is_some(),
             vacc_known: fix.vacc_m.is_some(),
             sacc_known: fix.sacc_mps.is_some(),
+            vel_lag_s: self.gnss_vel_lag_s,
         };
         if self.gnss_buf.push(m) {
             self.counters.buffer_overflow += 1;
@@ -492,7 +493,7 @@ impl Eskf {
             .map(|ne| Vector3::new(ne[0], ne[1], m.vel_d.unwrap_or(self.x.v.z)));
         if let Some(v) = vel {
             if self.gsf.is_running() {
-                self.gsf.fuse_velocity(m.t_us, &v, m.sacc);
+                self.gsf.fuse_velocity(m.t_us, &v, m.sacc, m.vel_lag_s);
             }
             // Straight and level unaccelerated flight looks like rest to the IMU alone:
             // a receiver reporting motion ends the static assumption (no zero-velocity
@@ -620,7 +621,8 @@ impl Eskf {
         let sl = super::LATENCY_NOISE_FACTOR * self.latency_sd_s();
         let vel_var = |i: usize| m.sacc * m.sacc + (a_n[i] * sl).powi(2);
         if let Some(v) = vel {
-            nu_v = v - (v_ant - a_n * lat);
+            // A velocity derived from the positions is valid `vel_lag_s` earlier still.
+            nu_v = v - (v_ant - a_n * (lat + m.vel_lag_s));
             for i in 0..n_vel {
                 let h = row(VEL, i, &h_th_v);
                 let hph = h.quad(&self.p);

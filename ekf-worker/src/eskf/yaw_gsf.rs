@@ -62,7 +62,13 @@ struct Model {
     x: Vector3<f64>,
     p: Matrix3<f64>,
     w: f64,
+    /// This model's horizontal NED acceleration, low-passed over `ACC_TAU_S`, m/s²: a
+    /// velocity valid some time before the present is compared with `v − a·lag`.
+    acc: [f64; 2],
 }
+
+/// Time constant of the models' acceleration for a lagged velocity, s.
+const ACC_TAU_S: f64 = 0.25;
 
 impl Default for Model {
     fn default() -> Self {
@@ -72,6 +78,7 @@ impl Default for Model {
             x: Vector3::zeros(),
             p: Matrix3::identity(),
             w: 1.0 / MODELS as f64,
+            acc: [0.0; 2],
         }
     }
 }
@@ -196,6 +203,10 @@ impl YawGsf {
             // The yaw itself follows the reference (already rotated above).
             m.x.x += dv_n.x;
             m.x.y += dv_n.y;
+            let ka = (dt / (ACC_TAU_S + dt)).min(1.0);
+            let dtc = dt.max(1e-4);
+            m.acc[0] += (dv_n.x / dtc - m.acc[0]) * ka;
+            m.acc[1] += (dv_n.y / dtc - m.acc[1]) * ka;
             // F = [[1,0,−Δv_E],[0,1,Δv_N],[0,0,1]].
             let mut f = Matrix3::identity();
             f[(0, 2)] = -dv_n.y;
@@ -208,8 +219,10 @@ impl YawGsf {
         }
     }
 
-    /// Fuse one GNSS velocity (NED, m/s; 1σ per horizontal axis `sd`) at time `t_us`.
-    pub(crate) fn fuse_velocity(&mut self, t_us: u64, v: &Vector3<f64>, sd: f64) {
+    /// Fuse one GNSS velocity (NED, m/s; 1σ per horizontal axis `sd`) at time `t_us`,
+    /// valid `lag_s` before it (a velocity derived from positions; each model compares
+    /// it with its own velocity less its own acceleration times the lag).
+    pub(crate) fn fuse_velocity(&mut self, t_us: u64, v: &Vector3<f64>, sd: f64, lag_s: f64) {
         if !self.ahrs_init {
             return;
         }
@@ -250,7 +263,10 @@ impl YawGsf {
         }
         let mut dens = [0.0; MODELS];
         for (i, m) in self.m.iter_mut().enumerate() {
-            let nu = Vector2::new(v.x - m.x.x, v.y - m.x.y);
+            let nu = Vector2::new(
+                v.x - (m.x.x - m.acc[0] * lag_s),
+                v.y - (m.x.y - m.acc[1] * lag_s),
+            );
             let s = Matrix2::new(
                 m.p[(0, 0)] + var,
                 m.p[(0, 1)],
@@ -354,7 +370,7 @@ mod tests {
             if t >= next_gnss {
                 let yaw_t = yaw0 + wz * t;
                 let v = Vector3::new(speed * yaw_t.cos(), speed * yaw_t.sin(), 0.0);
-                g.fuse_velocity((t * 1e6) as u64, &v, 0.3);
+                g.fuse_velocity((t * 1e6) as u64, &v, 0.3, 0.0);
                 next_gnss += 0.2;
             }
         }
@@ -391,7 +407,7 @@ mod tests {
                     t += dt;
                     if t >= next_gnss {
                         let v = Vector3::new(speed * yaw0.cos(), speed * yaw0.sin(), 0.0);
-                        g.fuse_velocity((t * 1e6) as u64, &v, 0.3);
+                        g.fuse_velocity((t * 1e6) as u64, &v, 0.3, 0.0);
                         next_gnss += 0.1;
                     }
                 }
@@ -426,7 +442,7 @@ mod tests {
             t += dt;
             if t >= next_gnss {
                 let v = Vector3::new(speed * yaw0.cos(), speed * yaw0.sin(), 0.0);
-                g.fuse_velocity((t * 1e6) as u64, &v, sd);
+                g.fuse_velocity((t * 1e6) as u64, &v, sd, 0.0);
                 next_gnss += 0.1;
             }
             each(g, t);

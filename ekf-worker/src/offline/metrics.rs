@@ -430,6 +430,7 @@ impl Summary {
                 ("accuracy", g.hacc_unknown),
                 ("vd", g.vd_unknown),
                 ("nsv", g.nsv_unknown),
+                ("velocity (derived from the positions)", g.vel_derived),
             ]
             .iter()
             .filter(|(_, n)| *n > 0)
