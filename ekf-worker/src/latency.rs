@@ -6,9 +6,11 @@
 //! accuracy refinement can tell. The latency is observable from the data alone: the
 //! receiver's velocities `v_k` must follow the horizontal NED velocity of the strapdown
 //! specific force, `c(t) = ∫ (R f̂)_{NE} dt`, shifted by the right `L`:
-//! `v_k = v₀ + c(T_k − L)` over a window of fixes (gravity has no horizontal part, so
-//! tilt errors enter only at second order, and the fit does not depend on how the
-//! filter fused the fixes). [`LatencyFit`] keeps `c` for the last seconds and, for every
+//! `v_k = v₀ + c(T_k − L)` over a window of fixes (the fit does not depend on how the
+//! filter fused the fixes; a tilt error δθ of the attitude used puts `g·δθ` of gravity
+//! into the horizontal — 0.17 m/s² per degree — which the windows of two seconds and the
+//! significance test below keep from passing for latency: on the simulated circuit a
+//! test at 9 instead of 25 residual variances took such errors for 50–80 ms). [`LatencyFit`] keeps `c` for the last seconds and, for every
 //! window of fixes (up to [`WINDOW_S`] long), the squared misfit of
 //! `v_k − c(T_k − L)` about its window mean on a grid of `L`: a wrong `L` leaves
 //! `(L − L₀)(a(T_k) − ā)`, so any change of the horizontal acceleration within a window

@@ -2,7 +2,7 @@
 //! available — the real logs in `../shared/data` and `ground-station/tests/data`, and
 //! simulator runs (circuit, car, fixed-wing with a 10 Hz IMU, circuit with consumer-grade
 //! MEMS) — intact and under each input transform of
-//! `sensor_publisher::transform::matrix()` (accuracies, `vd`, `nsv` stripped;
+//! `sensor_publisher::transform::matrix()` (accuracies, `vd`, the whole velocity, `nsv` stripped;
 //! magnetometer, barometer dropped; IMU at 50 and 10 Hz; +3 °/s gyro bias; GNSS 0.2 s
 //! late; GNSS at 1 Hz), through every estimator variant built in. Checks per cell
 //! (`degraded_support::check`): GNSS fused within 5 s, horizontal RMS ≤ 1.5 × intact (or
