@@ -2098,10 +2098,7 @@ impl Estimator for Eskf {
             self.mark_bad_input();
             return Err(InputError::Invalid(e.field));
         }
-        let (fix, lag_s) = self.vel_from_pos.fill(fix);
-        self.gnss_report.vel_derived = self.vel_from_pos.derived;
-        self.gnss_vel_lag_s = lag_s;
-        self.accept_gnss(&fix)
+        self.accept_gnss(fix)
     }
 
     fn feed_baro(&mut self, baro: &BaroSample) -> Result<(), InputError> {

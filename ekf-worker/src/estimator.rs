@@ -265,7 +265,7 @@ pub trait Estimator: Send {
 /// [`VelocityFromPositions::MIN_POS_NOISE_M`] of position noise) plus that lag times
 /// [`VelocityFromPositions::ACCEL_TYPICAL_MPS2`]. Without it the yaw estimator bank, which
 /// needs a velocity, never aligns a heading, and the filters dead-reckon on an unknown one.
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone)]
 pub struct VelocityFromPositions {
     frame: Option<common::geo::LocalNed>,
     /// `(t_us, n_m, e_m)`, oldest first, at most `RING`.
@@ -273,26 +273,35 @@ pub struct VelocityFromPositions {
     len: usize,
     /// The last fix given a derived velocity.
     last_emit_us: Option<u64>,
-    /// Fixes given a derived velocity.
-    pub derived: u32,
+}
+
+impl Default for VelocityFromPositions {
+    fn default() -> Self {
+        Self {
+            frame: None,
+            ring: [(0, 0.0, 0.0); Self::RING],
+            len: 0,
+            last_emit_us: None,
+        }
+    }
 }
 
 impl VelocityFromPositions {
-    const RING: usize = 32;
+    const RING: usize = 64;
     /// Window of the fit, µs.
     pub(crate) const WINDOW_US: u64 = 1_000_000;
     /// Least position noise assumed per fix, m.
     pub(crate) const MIN_POS_NOISE_M: f64 = 0.05;
     /// Acceleration the lag of the slope is costed at, m/s².
     pub(crate) const ACCEL_TYPICAL_MPS2: f64 = 1.0;
-    /// Largest σ of a derived velocity given to the filters, m/s (the variants' speed
-    /// accuracy limit, `gnss_max_sacc`).
+    /// Largest σ of a derived velocity for a filter without a speed-accuracy limit of
+    /// its own (the others pass their `gnss_max_sacc`), m/s.
     pub(crate) const MAX_SD_MPS: f64 = 1.0;
 
     /// The fix as fed when it has a horizontal velocity (as N/E or ground speed and
     /// course); without one, a copy with the derived velocity when the window allows, and
     /// how long before the fix that velocity is valid, s (0 for the fix as fed).
-    pub fn fill(&mut self, fix: &GnssFix) -> (GnssFix, f64) {
+    pub fn fill(&mut self, fix: &GnssFix, max_sd_mps: f64) -> (GnssFix, f64) {
         let mut out = *fix;
         if !(fix.fix.is_3d() && fix.lat_deg.is_finite() && fix.lon_deg.is_finite()) {
             return (out, 0.0);
@@ -301,10 +310,15 @@ impl VelocityFromPositions {
             .frame
             .get_or_insert_with(|| common::geo::LocalNed::new(fix.lat_deg, fix.lon_deg, 0.0));
         let ned = frame.to_ned(fix.lat_deg, fix.lon_deg, 0.0);
-        // Keep the window: drop fixes older than it and everything after a time step back.
-        if self.len > 0 && fix.t_us <= self.ring[self.len - 1].0 {
-            self.len = 0;
+        // A repeated stamp: nothing new. A step back in time: a new time line.
+        if self.len > 0 && fix.t_us == self.ring[self.len - 1].0 {
+            return (out, 0.0);
         }
+        if self.len > 0 && fix.t_us < self.ring[self.len - 1].0 {
+            self.len = 0;
+            self.last_emit_us = None;
+        }
+        // Keep the window: drop fixes older than it.
         let keep_from = fix.t_us.saturating_sub(Self::WINDOW_US);
         let first = self.ring[..self.len]
             .iter()
@@ -325,7 +339,7 @@ impl VelocityFromPositions {
         }
         // One velocity per window: two from overlapping windows share their fixes and
         // errors, and fused as independent they would vouch for twice what they know.
-        if self.last_emit_us.is_some_and(|t| t > self.ring[0].0) {
+        if self.last_emit_us.is_some_and(|t| t >= self.ring[0].0) {
             return (out, 0.0);
         }
         let w = &self.ring[..self.len];
@@ -362,14 +376,13 @@ impl VelocityFromPositions {
         // Too uncertain (an acceleration inside the window, a noisy receiver): the fix
         // goes in with its position only, not refused for a speed accuracy it never
         // claimed.
-        if !(vn.is_finite() && ve.is_finite() && sd.is_finite()) || sd > Self::MAX_SD_MPS {
+        if !(vn.is_finite() && ve.is_finite() && sd.is_finite()) || sd > max_sd_mps {
             return (out, 0.0);
         }
         out.vel_n_mps = Some(vn);
         out.vel_e_mps = Some(ve);
         out.vel_d_mps = None;
         out.sacc_mps = Some(sd);
-        self.derived = self.derived.saturating_add(1);
         self.last_emit_us = Some(fix.t_us);
         (out, lag_s)
     }
@@ -379,6 +392,12 @@ impl VelocityFromPositions {
 mod tests {
     use super::*;
     use common::msg::FixType;
+
+    impl VelocityFromPositions {
+        fn fill_t(&mut self, f: &GnssFix) -> (GnssFix, f64) {
+            self.fill(f, 1.0)
+        }
+    }
 
     /// A position-only fix at `t_s` on a track moving north-east at (vn, ve) m/s with a
     /// north acceleration `an`.
@@ -402,7 +421,7 @@ mod tests {
         let mut got = Vec::new();
         for k in 0..=30 {
             let t = k as f64 * 0.2;
-            let (f, lag) = d.fill(&fix(t, 10.0, -5.0, 0.0));
+            let (f, lag) = d.fill_t(&fix(t, 10.0, -5.0, 0.0));
             if let (Some(n), Some(e)) = (f.vel_n_mps, f.vel_e_mps) {
                 got.push((t, n, e, lag, f.sacc_mps.unwrap()));
                 assert_eq!(f.vel_d_mps, None);
@@ -421,7 +440,6 @@ mod tests {
                 "sd {sd}"
             );
         }
-        assert_eq!(d.derived as usize, got.len());
     }
 
     #[test]
@@ -431,7 +449,7 @@ mod tests {
         let mut last = None;
         for k in 0..=10 {
             let t = k as f64 * 0.1;
-            let (f, lag) = d.fill(&fix(t, 5.0, 0.0, 2.0));
+            let (f, lag) = d.fill_t(&fix(t, 5.0, 0.0, 2.0));
             if let Some(n) = f.vel_n_mps {
                 last = Some((t, n, lag));
             }
@@ -451,14 +469,28 @@ mod tests {
             let mut f = fix(k as f64 * 0.2, 3.0, 0.0, 0.0);
             f.vel_n_mps = Some(3.1);
             f.vel_e_mps = Some(0.0);
-            let (g, lag) = d.fill(&f);
+            let (g, lag) = d.fill(&f, 1.0);
             assert_eq!((g, lag), (f, 0.0));
         }
         // A 2-D fix, a time step back: nothing derived from them.
         let mut f2 = fix(2.2, 3.0, 0.0, 0.0);
         f2.fix = FixType::Fix2D;
-        assert_eq!(d.fill(&f2).0.vel_n_mps, None);
-        assert_eq!(d.fill(&fix(1.0, 3.0, 0.0, 0.0)).0.vel_n_mps, None);
-        assert_eq!(d.derived, 0);
+        assert_eq!(d.fill(&f2, 1.0).0.vel_n_mps, None);
+        assert_eq!(d.fill_t(&fix(1.0, 3.0, 0.0, 0.0)).0.vel_n_mps, None);
+    }
+
+    #[test]
+    fn a_new_time_line_derives_again_and_a_repeated_stamp_changes_nothing() {
+        let mut d = VelocityFromPositions::default();
+        let n = (0..=10)
+            .filter(|k| d.fill_t(&fix(100.0 + *k as f64 * 0.2, 4.0, 0.0, 0.0)).1 > 0.0)
+            .count();
+        assert!(n >= 1);
+        // The same stamp again: no velocity, and the window is kept.
+        assert_eq!(d.fill_t(&fix(102.0, 4.0, 0.0, 0.0)).1, 0.0);
+        // The clock restarts at 0: velocities again within the new time line's first
+        // second (the old emission time does not block them).
+        let again = (0..=5).any(|k| d.fill_t(&fix(k as f64 * 0.2, 4.0, 0.0, 0.0)).1 > 0.0);
+        assert!(again);
     }
 }

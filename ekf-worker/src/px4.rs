@@ -1372,8 +1372,10 @@ impl Estimator for Px4Ekf {
         self.last_gnss_t = Some(fix.t_us);
         // A receiver that reports no velocity: one from its positions (EKF2 takes it at
         // the fix's time; its speed accuracy covers the lag, `VelocityFromPositions`).
-        let (derived, _lag_s) = self.vel_from_pos.fill(fix);
-        self.gnss.vel_derived = self.vel_from_pos.derived;
+        let (derived, lag_s) = self.vel_from_pos.fill(fix, self.params.gnss_max_sacc);
+        if lag_s > 0.0 {
+            self.gnss.vel_derived = self.gnss.vel_derived.saturating_add(1);
+        }
         let fix = &derived;
         // Horizontal velocity from N/E, else from ground speed and course.
         let vel_ne = match (
@@ -1405,7 +1407,11 @@ impl Estimator for Px4Ekf {
         };
         let vel = [vel_ne[0], vel_ne[1], vel_d];
         self.rest.gnss_speed(fix.t_us, vel_ne[0].hypot(vel_ne[1]));
-        self.update_latency(fix.t_us, vel_ne);
+        // (Not a derived velocity: half a second old by construction, the fit would
+        // take its lag for latency.)
+        if lag_s == 0.0 {
+            self.update_latency(fix.t_us, vel_ne);
+        }
         // Accuracies a receiver did not report: from the DOPs with a 2 m / 3 m
         // range error, else 5 m / 8 m (the EKF2 requirement limits).
         let hacc = fix

@@ -32,6 +32,7 @@ use common::msg::{
 };
 use nalgebra::{SMatrix, SVector, Vector3};
 
+use crate::estimator::VelocityFromPositions;
 use crate::estimator::{Estimator, GnssReport, InputError, ParamError, ParamValue};
 use model::{
     baro_model, dcm_bn, h_vel_ned, p0_from, vel_ned, wrap_angle, wrap_pi, AttitudeTerms,
@@ -317,7 +318,7 @@ pub struct ThesisEkf {
     /// On-line GNSS latency fit (`gnss_delay_auto`).
     latency: crate::latency::LatencyFit,
     /// Velocity from the positions for receivers that report none.
-    vel_from_pos: crate::estimator::VelocityFromPositions,
+    vel_from_pos: VelocityFromPositions,
     /// Lag of the fix being fused's derived velocity, s (0: the receiver's own).
     gnss_vel_lag_s: f64,
     last_baro_us: Option<u64>,
@@ -1419,7 +1420,7 @@ impl Estimator for ThesisEkf {
                 // with this filter's attitude: while the heading is poor a window would
                 // compare the receiver's velocities with a rotated integral and bias the
                 // fit, so such stretches are left out (as the eskf does).
-                if self.p[(I_YAW, I_YAW)] < LATENCY_YAW_VAR {
+                if self.heading_aligned && self.p[(I_YAW, I_YAW)] < LATENCY_YAW_VAR {
                     let dv = dcm_bn(self.x[I_ATT], self.x[I_ATT + 1], self.x[I_YAW]) * f0 * dt;
                     self.latency.imu(t, [dv.x, dv.y]);
                 } else {
@@ -1471,8 +1472,12 @@ impl Estimator for ThesisEkf {
             self.latency.gnss(fix.t_us, [vn, ve]);
         }
         // A receiver that reports no velocity: one from its positions.
-        let (derived, lag_s) = self.vel_from_pos.fill(fix);
-        self.gnss_report.vel_derived = self.vel_from_pos.derived;
+        let (derived, lag_s) = self
+            .vel_from_pos
+            .fill(fix, VelocityFromPositions::MAX_SD_MPS);
+        if lag_s > 0.0 {
+            self.gnss_report.vel_derived = self.gnss_report.vel_derived.saturating_add(1);
+        }
         self.gnss_vel_lag_s = lag_s;
         let fix = &derived;
         self.advance_clock(fix.t_us);

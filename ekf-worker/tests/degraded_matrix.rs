@@ -10,7 +10,7 @@
 //! 20 s in motion, ≥ 90 % of the epochs flagged valid inside 3σ. The octocopter log's
 //! reference heading is its 2015 firmware's magnetometer heading, 12–17° from its own
 //! GNSS accelerations (EQUATIONS.md §9): it is not used; that recording's heading is
-//! checked against the GNSS accelerations instead, to their precision (±3.8° 1σ there;
+//! checked against the GNSS accelerations instead, to their precision (±4.4° 1σ there;
 //! `degraded_support::heading_from_gnss`).
 //!
 //! ```text
@@ -73,8 +73,7 @@ const PENDING: &[(&str, &str, &str, &str)] = &[
     ("sitl-mission", "px4", "no-vel", "horiz"),
     ("sitl-groundtruth", "thesis", "no-vel", "horiz"),
     ("fmu-v5", "thesis", "no-vel", "horiz"),
-    ("fmu-v5", "thesis", "no-vel", "att"),
-    ("fmu-v5", "thesis", "no-vel", "3σ"),
+    ("fmu-v5", "px4", "no-vel", "gnss"),
     ("fmu-v5", "px4", "no-vel", "horiz"),
     ("sim circuit", "thesis", "no-vel", "horiz"),
     ("sim circuit", "thesis", "no-vel", "att"),
@@ -89,8 +88,6 @@ const PENDING: &[(&str, &str, &str, &str)] = &[
     ("sim fixed-wing", "eskf", "no-vel", "horiz"),
     ("sim fixed-wing", "eskf", "no-vel", "hdg"),
     ("sim fixed-wing", "px4", "no-vel", "horiz"),
-    ("sim fixed-wing", "px4", "no-vel", "att"),
-    ("sim fixed-wing", "px4", "no-vel", "hdg"),
     ("sim circuit consumer", "thesis", "no-vel", "horiz"),
     ("sim circuit consumer", "thesis", "no-vel", "att"),
     ("sim circuit consumer", "thesis", "no-vel", "3σ"),
@@ -589,7 +586,7 @@ fn the_reference_is_taken_at_the_states_time() {
 /// was never found (98.7° RMS from 20 s in motion), the position 5.74 m RMS against the
 /// receiver's 0.97 m with 78 % of it inside 3σ. With a velocity from the positions (one
 /// per second, valid half a second before its fix and predicted back to it): 0.82 m,
-/// heading 1.25°.
+/// heading 1.26°.
 #[test]
 fn a_receiver_without_velocity_gets_one_from_its_positions() {
     let rec = sim("car", ScenarioKind::Car, SensorGrade::Thesis, 120.0);

@@ -173,7 +173,10 @@ impl Eskf {
     /// Feed the on-line latency fit (`crate::latency`) and adopt its estimate when it
     /// differs from the latency in use by 20 ms or more (`gnss_delay_auto`).
     fn update_latency(&mut self, fix: &GnssFix) {
-        let (Some(vn), Some(ve)) = (fix.vel_n_mps, fix.vel_e_mps) else {
+        // A velocity derived from the positions is half a second old by construction:
+        // the fit would take its lag for latency.
+        let (Some(vn), Some(ve), true) = (fix.vel_n_mps, fix.vel_e_mps, self.gnss_vel_lag_s == 0.0)
+        else {
             return;
         };
         self.latency.gnss(fix.t_us, [vn, ve]);
@@ -252,6 +255,14 @@ impl Eskf {
         if fix.utc.is_some() {
             self.last_utc = fix.utc;
         }
+        // A receiver that reports no velocity: one from its positions, valid `lag_s`
+        // before the fix (EQUATIONS.md §15).
+        let (derived, lag_s) = self.vel_from_pos.fill(fix, self.params.gnss_max_sacc);
+        if lag_s > 0.0 {
+            self.gnss_report.vel_derived = self.gnss_report.vel_derived.saturating_add(1);
+        }
+        self.gnss_vel_lag_s = lag_s;
+        let fix = &derived;
         self.update_latency(fix);
         // Time of validity; a latency that grew since the last fix must not put this
         // one before it.

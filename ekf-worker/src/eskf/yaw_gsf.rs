@@ -254,6 +254,8 @@ impl YawGsf {
                 let (_, _, y0) = euler_from_dcm(&r);
                 m.q = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), wrap_pi(yaw - y0)) * m.q;
                 m.x = Vector3::new(v.x, v.y, yaw);
+                // The acceleration was resolved with the old yaw.
+                m.acc = [0.0; 2];
                 m.p = Matrix3::from_diagonal(&Vector3::new(var, var, (0.5 * inc).powi(2)));
                 m.w = 1.0 / MODELS as f64;
             }

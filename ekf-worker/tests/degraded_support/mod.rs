@@ -520,15 +520,20 @@ pub fn run_estimator(mut est: Box<dyn Estimator>, recs: &[ReplayRecord]) -> Cell
 
 /// Reference rows kept for [`reference_at`] (≥ 1 s at the logs' rates).
 const TRUTH_HIST: usize = 512;
+/// Oldest state [`reference_at`] moves the reference back to (a 10 Hz IMU's interval and
+/// some), µs.
+const MAX_STATE_AGE_US: u64 = 250_000;
 
 /// The reference of the newest row (`hist.back()`) moved to `t_us`: each group of its
 /// fields (position, velocity, attitude) interpolated between the two rows around `t_us`
 /// that have that group (yaw across ±180°); a group the newest row lacks stays empty, and
 /// one whose rows do not reach back to `t_us` is left out. `t_us` not older than the
-/// row: the row as it is.
+/// row, or older than `MAX_STATE_AGE_US` (stale): the row as it is.
 pub fn reference_at(hist: &std::collections::VecDeque<Truth>, t_us: u64) -> Option<Truth> {
     let row = *hist.back()?;
-    if t_us >= row.t_us {
+    // Not older than the row, or stale (an IMU gap: the state has not moved, and that is
+    // its error): the row as it is.
+    if t_us >= row.t_us || row.t_us - t_us > MAX_STATE_AGE_US {
         return Some(row);
     }
     // The two rows around `t_us` that have the group `has`, and the fraction between.
@@ -623,9 +628,9 @@ pub struct GnssHeading {
 /// adds to both sums alike). `L` is the one of 0…0.6 s (10 ms steps) with the smallest
 /// misfit `Σ |a_k − R(δ) f_k|²` — the latency is a property of the recording, but a
 /// wrong one turns `δ` by the angle the acceleration turns in `L` (3.5° per 0.1 s on
-/// the octocopter log). Every other fix only, so that no velocity enters two
-/// differences and the σ of `δ` from the residuals holds. None with fewer than 30
-/// intervals or the best `L` at an end of the range.
+/// the octocopter log). The σ of `δ` comes from every third pair only, whose errors are
+/// independent (no velocity in two differences). None with fewer than 30 intervals or
+/// the best `L` at an end of the range.
 pub fn heading_from_gnss(
     force_ne: &[(u64, [f64; 2])],
     fixes: &[(u64, [f64; 2])],
@@ -641,11 +646,12 @@ pub fn heading_from_gnss(
         cum.push([l[0] + f[0], l[1] + f[1]]);
     }
     let idx = |t: f64| force_ne.partition_point(|(ti, _)| (*ti as f64) < t);
-    let fit = |lag_s: f64| -> Option<(f64, f64, f64)> {
+    // `step`: 1 uses every fix (the latency and the rotation), 3 every third (k−1, k+1:
+    // no velocity in two differences, so that the pairs' errors are independent for the
+    // σ, which is then that of the subset's rotation: conservative for all pairs').
+    let fit = |lag_s: f64, step: usize| -> Option<(f64, f64, f64)> {
         let mut pairs = Vec::new();
-        // Fixes k−1, k+1 for every other k: no velocity in two differences, so the
-        // pairs' errors are independent for the σ below.
-        for w in fixes.windows(3).step_by(2) {
+        for w in fixes.windows(3).step_by(step) {
             let (t0, t1) = (w[0].0 as f64, w[2].0 as f64);
             let dt = (t1 - t0) * 1e-6;
             if !(dt > 0.0 && dt <= 2.5) {
@@ -684,14 +690,15 @@ pub fn heading_from_gnss(
     let grid: Vec<(f64, (f64, f64, f64))> = (0..=60)
         .filter_map(|k| {
             let l = k as f64 * 0.01;
-            fit(l).map(|x| (l, x))
+            fit(l, 1).map(|x| (l, x))
         })
         .collect();
-    let (kb, (lb, (db, sd, _))) = grid
+    let (kb, (lb, (db, _, _))) = grid
         .iter()
         .enumerate()
         .min_by(|a, b| (a.1).1 .2.total_cmp(&(b.1).1 .2))
         .map(|(k, x)| (k, *x))?;
+    let (_, sd, _) = fit(lb, 3)?;
     (kb > 0 && kb + 1 < grid.len()).then_some(GnssHeading {
         offset_deg: db,
         sd_deg: sd,
