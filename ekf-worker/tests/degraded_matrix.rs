@@ -585,8 +585,8 @@ fn the_reference_is_taken_at_the_states_time() {
 /// barometer (120 s). The yaw estimator bank needs a velocity: without one the heading
 /// was never found (98.7° RMS from 20 s in motion), the position 5.74 m RMS against the
 /// receiver's 0.97 m with 78 % of it inside 3σ. With a velocity from the positions (one
-/// per second, valid half a second before its fix and predicted back to it): 0.82 m,
-/// heading 1.26°.
+/// per second, valid half a second before its fix and predicted back to it): 0.95 m,
+/// heading 0.94°, 100 %.
 #[test]
 fn a_receiver_without_velocity_gets_one_from_its_positions() {
     let rec = sim("car", ScenarioKind::Car, SensorGrade::Thesis, 120.0);
