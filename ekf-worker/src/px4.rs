@@ -769,8 +769,9 @@ impl Px4Ekf {
     }
 
     /// Feed the latency fit a fix's velocity and, with `gnss_delay_auto`, apply its
-    /// estimate (clamped to `latency::MAX_APPLIED_S`) once it differs from the one in use
-    /// by 20 ms or more, as EKF2's GNSS delay on top of `gnss_delay_s`.
+    /// estimate (clamped to `latency::MAX_APPLIED_S`) as EKF2's GNSS delay once it
+    /// differs from the one in use by 20 ms or more (kept as the part beyond
+    /// `gnss_delay_s`, which may be negative).
     fn update_latency(&mut self, t_us: u64, vel_ne: [f64; 2]) {
         self.latency.gnss(t_us, vel_ne);
         self.gnss.latency_fit_s = self.latency.best();
@@ -779,7 +780,9 @@ impl Px4Ekf {
             return;
         }
         if let Some(l) = self.latency.estimate() {
-            let l = l.clamp(0.0, crate::latency::MAX_APPLIED_S);
+            // The fit measures the whole latency from the stamps: it replaces
+            // `gnss_delay_s` (added to it, a user's 0.2 s and a fitted 0.2 s made 0.4 s).
+            let l = l.clamp(0.0, crate::latency::MAX_APPLIED_S) - self.params.gnss_delay_s;
             if (l - self.latency_applied_s).abs() >= 0.02 {
                 self.latency_applied_s = l;
                 if let Some(h) = self.ekf.as_mut() {

@@ -79,6 +79,11 @@ pub struct ThesisParams {
     /// fix's time of validity (`p − v Δt`, `v − a Δt`) instead of comparing them with
     /// the current state (off: the thesis had no time stamps, interpretation I-10).
     pub gnss_delay_comp: bool,
+    /// The receiver's GNSS latency, s: a fix stamped `t` is valid at `t − gnss_delay_s`,
+    /// and it is predicted forward by it as `gnss_delay_comp` does (0: stamps are times
+    /// of validity; with `gnss_delay_auto`, the fitted latency replaces it once
+    /// observable). The `eskf`'s and `px4`'s parameter of the same name.
+    pub gnss_delay_s: f64,
     /// Estimate the GNSS latency on line (`crate::latency`) and predict each fix
     /// forward by it, as `gnss_delay_comp` does, once it is observable and at least
     /// 20 ms (clamped to `latency::MAX_APPLIED_S`; an extension of the thesis, which had
@@ -143,6 +148,7 @@ impl Default for ThesisParams {
             use_heading: true,
             gating: false,
             gnss_delay_comp: false,
+            gnss_delay_s: 0.0,
             gnss_delay_auto: true,
             gate_sigma: 5.0,
             init_sigma_att: 3f64.to_radians(),
@@ -186,6 +192,7 @@ const PARAM_NAMES: &[&str] = &[
     "use_heading",
     "gating",
     "gnss_delay_comp",
+    "gnss_delay_s",
     "gnss_delay_auto",
     "gate_sigma",
     "init_sigma_att_deg",
@@ -204,6 +211,10 @@ const PARAM_NAMES: &[&str] = &[
     "accel_bias_sd",
 ];
 
+/// Time constant of the low-passed NED acceleration of the latency compensation, s (the
+/// `eskf`'s: a first-order low-pass lags by `τ`, the mean over a typical latency `2τ` by
+/// as much).
+const LATENCY_ACCEL_TAU_S: f64 = 0.1;
 /// Recency window of the "… in the last second" flags, µs.
 const RECENT_US: u64 = 1_000_000;
 /// Without a GNSS fusion for this long the solution is dead reckoning, µs.
@@ -310,6 +321,9 @@ pub struct ThesisEkf {
     last_imu_us: Option<u64>,
     /// `u_{k−1}`: specific force, rate.
     last_u: Option<(Vector3<f64>, Vector3<f64>)>,
+    /// Kinematic NED acceleration `C_bⁿ f + g`, low-passed over [`LATENCY_ACCEL_TAU_S`]
+    /// (the latency compensation's `a`), m/s².
+    accel_n_lp: Option<Vector3<f64>>,
     /// The covariance interval not yet propagated (I-19).
     cov: Option<CovInterval>,
     t_us: u64,
@@ -385,6 +399,7 @@ impl ThesisEkf {
             level_f_err: 0.0,
             last_imu_us: None,
             last_u: None,
+            accel_n_lp: None,
             cov: None,
             t_us: 0,
             level: Level::default(),
@@ -465,6 +480,7 @@ impl ThesisEkf {
         self.ned = None;
         self.last_imu_us = None;
         self.last_u = None;
+        self.accel_n_lp = None;
         self.cov = None;
         self.level = Level::default();
         self.x = StateVec::zeros();
@@ -914,22 +930,22 @@ impl ThesisEkf {
             self.p[(I_VEL + i, I_VEL + i)] = sv;
         }
         self.heading_aligned = true;
+        // Resolved with the old heading: start the mean again.
+        self.accel_n_lp = None;
         self.resets.attitude = self.resets.attitude.saturating_add(1);
     }
 
-    /// The fitted GNSS latency applied to the fixes, s (`gnss_delay_auto`): the
-    /// on-line fit once observable and at least 20 ms, else 0.
+    /// The GNSS latency applied to the fixes, s: with `gnss_delay_auto`, the on-line
+    /// fit once observable (the whole latency from the stamps, so it replaces
+    /// `gnss_delay_s`; below 20 ms, none), else `gnss_delay_s`; at most
+    /// `latency::MAX_APPLIED_S`.
     fn fitted_latency(&self) -> f64 {
-        if !self.prm.gnss_delay_auto {
-            return 0.0;
-        }
-        self.latency.estimate().map_or(0.0, |l| {
-            if l >= 0.02 {
-                l.min(crate::latency::MAX_APPLIED_S)
-            } else {
-                0.0
-            }
-        })
+        let l = match (self.prm.gnss_delay_auto, self.latency.estimate()) {
+            (true, Some(l)) if l >= 0.02 => l,
+            (true, Some(_)) => 0.0,
+            _ => self.prm.gnss_delay_s,
+        };
+        l.min(crate::latency::MAX_APPLIED_S)
     }
 
     fn fuse_gnss(&mut self, fix: &GnssFix) {
@@ -981,12 +997,9 @@ impl ThesisEkf {
         // Velocity: h = C_bⁿ v_b (26), H from (33) with C_bⁿ inserted (ch. 5.2.1). A
         // velocity derived from the positions is valid `gnss_vel_lag_s` earlier still.
         let dt_v = dt + self.gnss_vel_lag_s;
-        // NED acceleration C_bⁿ f_b + [0, 0, g] for the latency compensation.
-        let a_n = match (dt_v > 0.0, self.last_u) {
-            (true, Some((f, _))) => {
-                dcm_bn(self.x[I_ATT], self.x[I_ATT + 1], self.x[I_YAW]) * f
-                    + Vector3::new(0.0, 0.0, self.g)
-            }
+        // NED acceleration C_bⁿ f_b + [0, 0, g], low-passed, for the latency compensation.
+        let a_n = match (dt_v > 0.0, self.accel_n_lp) {
+            (true, Some(a)) => a,
             _ => Vector3::zeros(),
         };
         let mut vel_refused = false;
@@ -1165,6 +1178,7 @@ impl ThesisEkf {
             "use_heading" => ParamValue::Bool(p.use_heading),
             "gating" => ParamValue::Bool(p.gating),
             "gnss_delay_comp" => ParamValue::Bool(p.gnss_delay_comp),
+            "gnss_delay_s" => f(p.gnss_delay_s),
             "gnss_delay_auto" => ParamValue::Bool(p.gnss_delay_auto),
             "gate_sigma" => f(p.gate_sigma),
             "init_sigma_att_deg" => f(p.init_sigma_att.to_degrees()),
@@ -1429,6 +1443,14 @@ impl Estimator for ThesisEkf {
                 let b = Vector3::new(self.x[I_BIAS], self.x[I_BIAS + 1], self.x[I_BIAS + 2]);
                 self.unmodelled_att.add_rate((w0 - b).norm(), dt);
                 cov_changed = self.step(dt, &f0, &w0);
+                // The latency compensation's acceleration: one sample's vibration, at a
+                // phase the receiver's rate can hold fixed, biased the velocity 1.3 m/s
+                // (the simulated circuit at 0.2 s); the mean over about a latency does not.
+                let a = dcm_bn(self.x[I_ATT], self.x[I_ATT + 1], self.x[I_YAW]) * f0
+                    + Vector3::new(0.0, 0.0, self.g);
+                let k = (dt / LATENCY_ACCEL_TAU_S).min(1.0);
+                let lp = self.accel_n_lp.get_or_insert(a);
+                *lp += (a - *lp) * k;
             }
         }
         self.advance_clock(t);
@@ -1667,6 +1689,9 @@ impl Estimator for ThesisEkf {
                 if !v.is_finite() || v < 0.0 {
                     return invalid("must be finite and non-negative");
                 }
+                if name == "gnss_delay_s" && v > crate::latency::MAX_APPLIED_S {
+                    return invalid("must be at most 0.4 s");
+                }
                 if name == "cov_dt_s" {
                     if v > 0.1 {
                         return invalid("must be at most 0.1 s");
@@ -1687,6 +1712,7 @@ impl Estimator for ThesisEkf {
                         | "att_floor_deg"
                         | "imu_scale_sd"
                         | "accel_bias_sd"
+                        | "gnss_delay_s"
                 );
                 if positive && v == 0.0 {
                     return invalid("must be positive");
@@ -1718,6 +1744,7 @@ impl Estimator for ThesisEkf {
                     "att_floor_deg" => p.att_floor = v.to_radians(),
                     "imu_scale_sd" => p.imu_scale_sd = v,
                     "accel_bias_sd" => p.accel_bias_sd = v,
+                    "gnss_delay_s" => p.gnss_delay_s = v,
                     _ => return Err(ParamError::Unknown(name.to_string())),
                 }
                 Ok(())

@@ -625,6 +625,32 @@ fn thesis_fits_a_late_receiver_once_its_heading_is_known() {
     assert_honest(&c, "thesis, late receiver");
 }
 
+/// A receiver 0.2 s late whose latency the user gives (`gnss_delay_s`), on the simulated
+/// circuit (engine vibration on the IMU, 45 m/s). The thesis filter predicted each fix
+/// forward with one IMU sample's acceleration, whose vibration the 10 Hz fixes met at a
+/// fixed phase: its velocity sat 1.3 m/s off (120 s: 6.4 m, 8 m north, 29 % inside 3σ;
+/// these 70 s: 4.7 m, 51 %). With the acceleration's mean over about a latency: 0.81 m.
+#[test]
+fn thesis_predicts_a_late_fix_forward_with_the_mean_acceleration() {
+    let rec = sim("circuit", ScenarioKind::Circuit, SensorGrade::Thesis, 70.0);
+    let t: Transform = "gnss_delay_s=0.2".parse().unwrap();
+    let (recs, _) = t.apply(&rec.records).unwrap();
+    use ekf_worker::estimator::ParamValue;
+    let mut est = ekf_worker::registry::create("thesis", "late").unwrap();
+    est.set_param("gnss_delay_s", ParamValue::F64(0.2)).unwrap();
+    est.set_param("gnss_delay_auto", ParamValue::Bool(false))
+        .unwrap();
+    let c = degraded_support::run_estimator(est, &recs);
+    println!(
+        "{}",
+        row("circuit, 0.2 s given", "thesis", "gnss+0.2s", &c, &[])
+    );
+    assert_eq!(c.latency_s, Some(0.2), "the user's latency is used");
+    let (h, rx) = (c.h_rms_m.unwrap(), c.receiver_h_rms_m.unwrap());
+    assert!(h <= 1.5, "horizontal {h} m (receiver {rx} m)");
+    assert_honest(&c, "thesis, late receiver, latency given");
+}
+
 /// A telemetry-rate IMU: the fmu-v5 log point-sampled at 10 Hz (`imu_sampled_hz=10`,
 /// as an autopilot streams `RAW_IMU`), its vibration and rotation between rows aliased
 /// into them. With the configured noise densities the filter trusted those rows: roll

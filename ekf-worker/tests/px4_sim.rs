@@ -635,6 +635,36 @@ fn px4_learns_a_consumer_accelerometers_bias_beyond_the_library_limit() {
     assert!(h <= 3.0, "heading RMS {h:.2}° from 20 s in motion");
 }
 
+/// The `px4` variant's fitted latency is the whole latency from the stamps; it was added
+/// to the user's `gnss_delay_s`: a user's 0.2 s and a fitted 0.19 s made EKF2 wait
+/// 0.38 s on the simulated car 0.2 s late (3.6 m against 0.6 m, 57 % inside 3σ).
+#[test]
+fn px4_fitted_latency_replaces_the_users_not_adds_to_it() {
+    let rec = degraded_support::simulated(
+        "car",
+        sim::ScenarioKind::Car,
+        sim::SensorGrade::Thesis,
+        7,
+        120.0,
+    );
+    let t: sensor_publisher::transform::Transform = "gnss_delay_s=0.2".parse().unwrap();
+    let (recs, _) = t.apply(&rec.records).unwrap();
+    let mut est = ekf_worker::registry::create("px4", "late").unwrap();
+    est.set_param("gnss_delay_s", ParamValue::F64(0.2)).unwrap();
+    let c = degraded_support::run_estimator(est, &recs);
+    println!(
+        "{}",
+        degraded_support::row("car, 0.2 s given + fit", "px4", "gnss+0.2s", &c, &[])
+    );
+    let fit = c.latency_fit_s.expect("latency fitted");
+    let used = c.latency_s.unwrap();
+    assert!((fit - 0.2).abs() <= 0.03, "latency fit {fit} s");
+    assert!((used - 0.2).abs() <= 0.03, "latency used {used} s");
+    let h = c.h_rms_m.unwrap();
+    assert!(h <= 1.0, "horizontal {h} m");
+    degraded_support::assert_honest(&c, "px4, late receiver, latency given and fitted");
+}
+
 /// A receiver stamping its fixes 0.2 s after their time of validity (the held-out car's):
 /// the variant fits the latency on line (`gnss_delay_auto`, the fit the other variants
 /// use, on EKF2's attitude) and gives it to EKF2 as its GNSS delay, whose observation

@@ -113,5 +113,7 @@ fn gnss_latency_on_arrival_and_compensated() {
         rms[0], rms[1]
     );
     assert!(rms[1] < rms[0], "{rms:?}");
-    assert!(rms[0] < 15.0 && rms[1] < 6.0, "{rms:?}");
+    // Compensated with one IMU sample's acceleration (its engine vibration at the fixes'
+    // phase): 2.4 m; with its mean over about a latency (`LATENCY_ACCEL_TAU_S`): 0.76 m.
+    assert!(rms[0] < 15.0 && rms[1] < 1.2, "{rms:?}");
 }
