@@ -22,6 +22,11 @@
 //! [`LatencyFit::estimate`] also wants the last five windows to agree within 10 ms.
 //! An IMU slower than 50 Hz is not fitted. Fixed-size buffers: no allocation per sample.
 //!
+//! Estimators without a latency state of their own (the `thesis` filter, the `px4`
+//! variant) act on [`LatencyFit::estimate_nonzero`] instead: a minimum at 50 ms or more
+//! with every latency ≤ 0 rejected by the same test, precise or not (smooth turns tell a
+//! latency to about ±40 ms only, but applying nothing keeps all of it).
+//!
 //! Used on line by the `eskf` (`gnss_delay_auto`), the `thesis` filter and the `px4`
 //! variant (on EKF2's attitude), and by
 //! `replay` for the whole file's figure (`Summary::gnss_latency_fit_s`).
@@ -58,6 +63,8 @@ const SIDE_S: f64 = 0.1;
 const MAX_RESIDUAL_MPS: f64 = 0.3;
 /// Misfit increase, in residual variances, of the significance test.
 const SIGNIFICANCE: f64 = 25.0;
+/// Smallest latency [`LatencyFit::nonzero`] reports, s.
+const MIN_NONZERO_S: f64 = 0.05;
 
 type Fix = (u64, [f64; 2]);
 
@@ -101,6 +108,8 @@ pub struct LatencyFit {
     dof: u32,
     last_best: Option<f64>,
     streak: u32,
+    last_nonzero: Option<f64>,
+    streak_nonzero: u32,
 }
 
 impl LatencyFit {
@@ -126,6 +135,8 @@ impl LatencyFit {
             dof: 0,
             last_best: None,
             streak: 0,
+            last_nonzero: None,
+            streak_nonzero: 0,
         }
     }
 
@@ -305,6 +316,14 @@ impl LatencyFit {
                     _ => self.streak = 0,
                 }
                 self.last_best = b;
+                let nz = self.nonzero();
+                match (nz, self.last_nonzero) {
+                    (Some(x), Some(y)) if (x - y).abs() <= 0.0101 => {
+                        self.streak_nonzero = self.streak_nonzero.saturating_add(1)
+                    }
+                    _ => self.streak_nonzero = 0,
+                }
+                self.last_nonzero = nz;
             }
         }
     }
@@ -315,15 +334,72 @@ impl LatencyFit {
         (self.streak + 1 >= STABLE_WINDOWS).then_some(self.last_best?)
     }
 
+    /// [`LatencyFit::nonzero`] once the last five windows agreed on it within 10 ms — the
+    /// figure for a filter with no latency state of its own (the `thesis` and `px4`
+    /// variants), which otherwise applies none.
+    pub fn estimate_nonzero(&self) -> Option<f64> {
+        (self.streak_nonzero + 1 >= STABLE_WINDOWS).then_some(self.last_nonzero?)
+    }
+
     /// Close the open window and evaluate what the history allows (end of a file).
     pub fn finish(&mut self) {
         self.close_window();
         self.evaluate_pending();
     }
 
+    /// The accumulated misfit on the grid, `(latency s, squared misfit m²/s²)` (a
+    /// diagnostic: the curve [`LatencyFit::best`] judges).
+    pub fn misfit_curve(&self) -> impl Iterator<Item = (f64, f64)> + '_ {
+        (0..self.n).map(|k| (self.latency(k), self.sse[k]))
+    }
+
     /// Degrees of freedom in the fit (fixes beyond the first of each window).
     pub fn dof(&self) -> u32 {
         self.dof
+    }
+
+    /// The best-fitting latency when [`LatencyFit::best`] has one, or when no latency of
+    /// zero or less fits: the minimum is at [`MIN_NONZERO_S`] or more, inside the grid,
+    /// and every latency ≤ 0 fits worse by `SIGNIFICANCE` residual variances (zero
+    /// rejected at 5σ, where `best` wants every latency 0.1 s or more away rejected so).
+    /// On the simulated circuit 0.2 s late, whose smooth turns tell the latency to about
+    /// ±40 ms in 80 s (zero fits 22–27 variances worse, ±0.1 s only 5–7), `best` never
+    /// decides; the minimum was at 0.195 s, and on time-stamped fixes at −0.03…−0.05 s
+    /// (zero 3 variances worse: nothing applied). Imprecise, but 40 ms of error leave a
+    /// fifth of the 0.2 s an estimator without a latency state would otherwise keep.
+    pub fn nonzero(&self) -> Option<f64> {
+        if let Some(b) = self.best() {
+            return Some(b);
+        }
+        let (kb, sb, var) = self.minimum()?;
+        let lb = self.latency(kb);
+        if lb < MIN_NONZERO_S {
+            return None;
+        }
+        let zero_rejected = (0..self.n)
+            .filter(|&k| self.latency(k) <= 1e-9)
+            .all(|k| (self.sse[k] - sb) >= SIGNIFICANCE * var);
+        zero_rejected.then_some(lb)
+    }
+
+    /// The grid index of the least misfit, that misfit and the residual variance per
+    /// component, when enough data are in, the minimum is inside the grid and the
+    /// residual is plausible (see [`LatencyFit::best`]).
+    fn minimum(&self) -> Option<(usize, f64, f64)> {
+        if self.dof < MIN_DOF || self.n < 3 {
+            return None;
+        }
+        let (kb, sb) = (0..self.n)
+            .map(|k| (k, self.sse[k]))
+            .min_by(|a, b| a.1.total_cmp(&b.1))?;
+        if kb == 0 || kb + 1 == self.n {
+            return None;
+        }
+        let var = sb / (2.0 * f64::from(self.dof));
+        if var <= 0.0 || !var.is_finite() || var > MAX_RESIDUAL_MPS * MAX_RESIDUAL_MPS {
+            return None;
+        }
+        Some((kb, sb, var))
     }
 
     /// The best-fitting latency, s, once it is observable (module docs); `None` before.
@@ -417,6 +493,31 @@ mod tests {
                 "imu {imu_hz} Hz gnss {gnss_hz} Hz: {l} s for {lat} s"
             );
         }
+    }
+
+    /// Weak excitation (0.3 m/s², 70 s): the minimum is near the latency but ±0.1 s are
+    /// not rejected, so `best` has nothing; `nonzero` has it, zero being rejected, and
+    /// nothing nonzero on time-stamped fixes.
+    #[test]
+    fn a_clear_latency_on_weak_motion_is_nonzero_though_not_precise() {
+        let mut f = LatencyFit::online();
+        run(&mut f, 100.0, 10.0, 0.2, 0.3, 70.0);
+        assert_eq!(f.best(), None);
+        let l = f.nonzero().expect("zero rejected");
+        assert!((l - 0.2).abs() <= 0.03, "{l} s");
+        assert_eq!(f.estimate_nonzero(), Some(l));
+        let mut z = LatencyFit::online();
+        run(&mut z, 100.0, 10.0, 0.0, 0.3, 70.0);
+        // Time-stamped: nothing, or (once `best` decides) a latency of about zero.
+        assert!(
+            z.nonzero().is_none_or(|l| l.abs() <= 0.02),
+            "{:?}",
+            z.nonzero()
+        );
+        // No motion at all: nothing either way.
+        let mut s = LatencyFit::online();
+        run(&mut s, 100.0, 10.0, 0.2, 0.0, 60.0);
+        assert_eq!(s.nonzero(), None);
     }
 
     #[test]

@@ -30,12 +30,15 @@
 //!   0 none … 6 RTK fixed). Our `t_us` is the fix's time of validity, so EKF2's GNSS
 //!   delay (`EKF2_GPS_DELAY`, 110 ms in PX4) defaults to 0 here. A receiver that stamps
 //!   its fixes late: the on-line latency fit the other variants use (`crate::latency`,
-//!   on EKF2's attitude; `gnss_delay_auto`) adds what it finds to EKF2's GNSS delay, and
-//!   EKF2's observation buffers (`EKF2_DELAY_MAX`, the library's 110 ms) are sized for
-//!   `gnss_delay_s` plus the largest fitted latency (`latency::MAX_APPLIED_S`, 0.4 s).
-//!   The simulated car with fixes 0.2 s late: 215 ms found, horizontal RMS 4.20 →
-//!   1.40 m (the receiver's 2.08 m). On the circuit's smooth turns the fit finds nothing
-//!   (a heading error and a latency misfit alike there) and the latency stays unknown.
+//!   on EKF2's attitude; `gnss_delay_auto`) gives EKF2 the latency it finds as its GNSS
+//!   delay (replacing `gnss_delay_s`, the user's figure until then: the fit measures the
+//!   whole latency from the stamps), and EKF2's observation buffers (`EKF2_DELAY_MAX`,
+//!   the library's 110 ms) are sized for `gnss_delay_s` plus the largest fitted latency
+//!   (`latency::MAX_APPLIED_S`, 0.4 s). EKF2 has no latency state, so the fit is applied
+//!   once zero latency is rejected (`LatencyFit::estimate_nonzero`), precise or not. The
+//!   simulated car with fixes 0.2 s late: 195 ms, horizontal RMS 4.20 → 0.94 m (the
+//!   receiver's 2.08 m); on the circuit's smooth turns 250 ms, late in the run (6.47 →
+//!   2.98 m against 2.94 m).
 //! - **Barometer**: static pressure → ISA pressure altitude
 //!   ([`common::atmosphere::isa_altitude`]); EKF2 estimates the offset to GNSS height
 //!   with its own baro bias estimator.
@@ -774,12 +777,12 @@ impl Px4Ekf {
     /// `gnss_delay_s`, which may be negative).
     fn update_latency(&mut self, t_us: u64, vel_ne: [f64; 2]) {
         self.latency.gnss(t_us, vel_ne);
-        self.gnss.latency_fit_s = self.latency.best();
+        self.gnss.latency_fit_s = self.latency.nonzero();
         if !self.params.gnss_delay_auto {
             self.gnss.latency_s = Some(self.params.gnss_delay_s);
             return;
         }
-        if let Some(l) = self.latency.estimate() {
+        if let Some(l) = self.latency.estimate_nonzero() {
             // The fit measures the whole latency from the stamps: it replaces
             // `gnss_delay_s` (added to it, a user's 0.2 s and a fitted 0.2 s made 0.4 s).
             let l = l.clamp(0.0, crate::latency::MAX_APPLIED_S) - self.params.gnss_delay_s;

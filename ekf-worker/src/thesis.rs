@@ -940,7 +940,7 @@ impl ThesisEkf {
     /// `gnss_delay_s`; below 20 ms, none), else `gnss_delay_s`; at most
     /// `latency::MAX_APPLIED_S`.
     fn fitted_latency(&self) -> f64 {
-        let l = match (self.prm.gnss_delay_auto, self.latency.estimate()) {
+        let l = match (self.prm.gnss_delay_auto, self.latency.estimate_nonzero()) {
             (true, Some(l)) if l >= 0.02 => l,
             (true, Some(_)) => 0.0,
             _ => self.prm.gnss_delay_s,
@@ -1553,7 +1553,7 @@ impl Estimator for ThesisEkf {
     fn gnss_report(&self) -> GnssReport {
         let mut r = self.gnss_report;
         r.latency_s = Some(self.fitted_latency());
-        r.latency_fit_s = self.latency.best();
+        r.latency_fit_s = self.latency.nonzero();
         r
     }
 
