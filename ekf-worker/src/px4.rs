@@ -151,15 +151,19 @@ unsafe impl Send for Handle {}
 
 /// Parameters of the `px4` variant. Field names are the parameter names of
 /// [`Estimator::set_param`]; each maps to the EKF2 parameter named in its doc. Defaults
-/// are those of the EKF2 library (`EKF/common.h`) except five: `gnss_delay_s` is 0
+/// are those of the EKF2 library (`EKF/common.h`) except six: `gnss_delay_s` is 0
 /// (our GNSS time stamps are times of validity), `gnss_health_time_s` is 2 s, not 10 s
 /// (the fixes must still pass every quality check for that long; position is then valid
 /// within 5 s of the first usable fix, as for the other variants), and GNSS height is fused and is the
 /// height reference (`EKF2_GPS_CTRL` = 7, `EKF2_HGT_REF` = GNSS, the defaults of PX4's
 /// `ekf2` module parameters; the library's own are horizontal position and velocity only,
 /// with the barometer as reference, which leaves EKF2's altitude in the barometer's
-/// datum instead of on the ellipsoid); and `accel_bias_limit` is 0.8 m/s², not 0.4 (an
-/// uncalibrated consumer accelerometer's biases reach 0.5 m/s²).
+/// datum instead of on the ellipsoid); `accel_bias_limit` is 0.8 m/s², not 0.4 (an
+/// uncalibrated consumer accelerometer's biases reach 0.5 m/s²); and `mag_check` is on
+/// (`EKF2_MAG_CHECK` = 1, the field-strength check PX4's module enables: the library's 0
+/// let EKF2 align its heading 19° off from the simulated consumer unit's uncalibrated
+/// magnetometer, 45 µT of hard iron, and vouch for it at σ 5.7° for the 28 s before
+/// take-off).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Px4Params {
     /// Gyro noise, rad/s (`EKF2_GYR_NOISE`).
@@ -251,6 +255,11 @@ pub struct Px4Params {
     pub use_baro: bool,
     /// Fuse the magnetometer (`EKF2_MAG_TYPE` automatic, or none).
     pub use_mag: bool,
+    /// Check the magnetometer's field strength against the world model's (or 0.45 ±
+    /// 0.40 G before a position) and use it only while it matches within
+    /// `EKF2_MAG_CHK_STR` (0.2 G) (`EKF2_MAG_CHECK` bit 0; the library's default is no
+    /// check).
+    pub mag_check: bool,
     /// Take the declination from EKF2's world magnetic model (`EKF2_DECL_TYPE` bits 0
     /// and 1) instead of `mag_declination_deg`.
     pub mag_decl_wmm: bool,
@@ -302,6 +311,7 @@ impl Default for Px4Params {
             gnss_height_ref: true,
             use_baro: true,
             use_mag: true,
+            mag_check: true,
             mag_decl_wmm: true,
             fixed_wing: false,
             gnss_delay_auto: true,
@@ -387,6 +397,7 @@ px4_param_table! {
     gnss_height_ref;
     use_baro;
     use_mag;
+    mag_check;
     mag_decl_wmm;
     fixed_wing;
     gnss_delay_auto;
@@ -560,6 +571,13 @@ impl RestDetector {
         };
     }
 
+    /// `| |f̄| − g |` of the slow mean, m/s²: at rest, the accelerometer's error on the
+    /// vertical axis (bias and scale).
+    fn force_err(&self) -> f64 {
+        let n = self.f.iter().map(|x| x * x).sum::<f64>().sqrt();
+        (n - common::geo::STANDARD_GRAVITY).abs()
+    }
+
     fn gnss_speed(&mut self, t_us: u64, speed_mps: f64) {
         self.last_fix = Some((t_us, speed_mps));
     }
@@ -626,6 +644,9 @@ pub struct Px4Ekf {
     rest: RestDetector,
     /// Attitude errors EKF2 does not model, for the reported σ.
     unmodelled_att: crate::estimator::UnmodelledAttitude,
+    /// The accelerometer's error on the vertical axis at the last rest, m/s²
+    /// ([`RestDetector::force_err`]; kept through re-initialisations: the unit's).
+    rest_force_err_mps2: f64,
     /// On-line GNSS latency fit (`gnss_delay_auto`).
     latency: crate::latency::LatencyFit,
     /// Velocity from the positions for receivers that report none.
@@ -732,6 +753,7 @@ impl Px4Ekf {
             gnss_corr: None,
             rest: RestDetector::default(),
             unmodelled_att: Default::default(),
+            rest_force_err_mps2: 0.0,
             latency: crate::latency::LatencyFit::online(),
             vel_from_pos: Default::default(),
             latency_applied_s: 0.0,
@@ -885,6 +907,11 @@ impl Px4Ekf {
                 MagDeclinationControl::USE_GEO_DECL | MagDeclinationControl::SAVE_GEO_DECL
             } else {
                 MagDeclinationControl::SAVE_GEO_DECL
+            });
+            m.set_mag_check_mask(if p.mag_check {
+                ekf2::MagCheckControl::STRENGTH
+            } else {
+                ekf2::MagCheckControl::empty()
             });
             m.set_mag_fusion_type(if p.use_mag {
                 MagFusionType::Auto
@@ -1107,7 +1134,22 @@ impl Px4Ekf {
                     self.params.att_floor_deg.to_radians(),
                     self.params.imu_scale_sd,
                 );
-                Self::attitude_sigmas(e, yaw).map(|x| (x * x + extra).sqrt())
+                // The tilt an accelerometer bias beyond EKF2's prior holds (thesis I-22,
+                // Groves 2013 §5.6.2: b/g): EKF2 takes the biases to be within
+                // `EKF2_ABIAS_INIT` (0.2 m/s²) and its tilt σ shrinks to that; a rest that
+                // shows a larger error on the vertical axis marks an uncalibrated unit,
+                // whose horizontal biases EKF2 may never learn (the consumer circuit: roll
+                // 3.8° off at σ 1.15° for 120 s, its y bias learned 0.1 m/s² the wrong way).
+                let b0 = f64::from(e.params().accel_bias_init());
+                let eb = self.rest_force_err_mps2;
+                let tilt_ba =
+                    (eb * eb - b0 * b0).max(0.0) / (common::geo::STANDARD_GRAVITY.powi(2));
+                let s = Self::attitude_sigmas(e, yaw);
+                [
+                    (s[0] * s[0] + extra + tilt_ba).sqrt(),
+                    (s[1] * s[1] + extra + tilt_ba).sqrt(),
+                    (s[2] * s[2] + extra).sqrt(),
+                ]
             },
             gyro_bias_rad_s: e.gyro_bias_variance().map(sd),
             accel_bias_mps2: e.accel_bias_variance().map(sd),
@@ -1327,6 +1369,9 @@ impl Estimator for Px4Ekf {
                 .add_rate((r[0] * r[0] + r[1] * r[1] + r[2] * r[2]).sqrt(), dt);
         }
         let at_rest = self.rest.at_rest(t);
+        if at_rest {
+            self.rest_force_err_mps2 = self.rest.force_err();
+        }
         let k = parts as f64;
         let (dth_k, dv_k, dt_k) = (dth.map(|x| x / k), dv.map(|x| x / k), dt / k);
         if let Some(h) = self.ekf.as_mut() {
@@ -1643,8 +1688,14 @@ mod tests {
             f.set_param("nope", ParamValue::F64(1.0)),
             Err(ParamError::Unknown(..))
         ));
-        assert_eq!(f.params().len(), 41);
+        assert_eq!(f.params().len(), 42);
         assert!((e_abl(&f) - 0.8).abs() < 1e-6, "EKF2_ABL_LIM");
+        // PX4's module default, not the library's 0: the field-strength check.
+        let e = &f.ekf.as_ref().unwrap().0;
+        assert_eq!(e.params().mag_check_mask(), ekf2::MagCheckControl::STRENGTH);
+        f.set_param("mag_check", ParamValue::Bool(false)).unwrap();
+        let e = &f.ekf.as_ref().unwrap().0;
+        assert!(e.params().mag_check_mask().is_empty());
     }
 
     fn e_abl(f: &Px4Ekf) -> f32 {

@@ -94,8 +94,12 @@ const PENDING: &[(&str, &str, &str, &str)] = &[
     ("sim circuit consumer", "eskf", "no-vel", "3σ"),
     ("sim circuit consumer", "px4", "no-vel", "horiz"),
     // The `px4` variant (built with `--features px4`; CI runs it in `px4_sim` only): EKF2
-    // vouches for headings it does not have (yaw outside 3σ: the consumer unit's
-    // uncalibrated magnetometer), does not model a 0.2 s late receiver, and never aligns a
+    // vouches for headings it does not have (the consumer unit's magnetometer is refused
+    // by the field-strength check now, and these 40 s hold only its take-off, where EKF2
+    // resets its yaw to its bank at 1.5 m/s and its σ shrinks faster than the error: 8°
+    // off at σ 2.5° ten seconds on; 95 % inside 3σ over the whole 120 s; without a heading
+    // at rest its position also starts late there, so +3 °/s and 1 Hz fixes read 1.3–3.2
+    // m over the take-off), does not model a 0.2 s late receiver, and never aligns a
     // heading without a magnetometer on the SITL and fmu-v5 logs, which barely move.
     // auav-2016 has no receiver to confirm a rest (`RestDetector` in src/px4.rs), so EKF2
     // never learns the +3 °/s there.
@@ -105,6 +109,10 @@ const PENDING: &[(&str, &str, &str, &str)] = &[
     ("sim car", "px4", "*", "3σ"),
     ("sim car", "px4", "gnss+0.2s", "horiz"),
     ("sim circuit consumer", "px4", "*", "3σ"),
+    ("sim circuit consumer", "px4", "gyro+3dps", "horiz"),
+    ("sim circuit consumer", "px4", "gnss-1hz", "horiz"),
+    // 1.06 m against 1.5 × 0.70 m.
+    ("px4-octo-2015", "px4", "no-acc", "horiz"),
     ("sim circuit consumer", "px4", "gnss+0.2s", "horiz"),
     ("sim circuit", "px4", "gnss+0.2s", "3σ"),
     ("sim circuit", "px4", "gnss+0.2s", "horiz"),

@@ -618,7 +618,8 @@ fn px4_learns_a_consumer_gyros_bias_at_rest() {
 /// `EKF2_ABL_LIM` of 0.4 m/s², which clamps every axis: EKF2 could not take in the z and y
 /// biases, and the simulated circuit (120 s) read pitch 4.10° and heading 5.21° RMS. With
 /// the limit at PX4's top of range (0.8): pitch 1.55°, heading 2.88° (roll 2.22 → 3.69°:
-/// the y bias, free now, is not held where it is).
+/// the y bias, free now, is not held where it is; with `mag_check`, the heading from
+/// motion only: pitch 1.77°, heading 1.70°).
 #[test]
 fn px4_learns_a_consumer_accelerometers_bias_beyond_the_library_limit() {
     let rec = degraded_support::simulated(
@@ -663,6 +664,33 @@ fn px4_fitted_latency_replaces_the_users_not_adds_to_it() {
     let h = c.h_rms_m.unwrap();
     assert!(h <= 1.0, "horizontal {h} m");
     degraded_support::assert_honest(&c, "px4, late receiver, latency given and fitted");
+}
+
+/// The consumer unit (raw accelerometer biases 0.35/−0.5/0.45 m/s², 45 µT of hard iron)
+/// on the simulated circuit, 120 s: EKF2 levelled 3.8° off in roll and held it at σ
+/// 1.15° (its accelerometer-bias prior, `EKF2_ABIAS_INIT` 0.2 m/s²; the y bias was never
+/// learned), and aligned its heading 19° off from the magnetometer at σ 5.7° for the 28 s
+/// before take-off: 23 % of the roll epochs inside 3σ. Now the roll/pitch σ hold the tilt
+/// of the accelerometer error a rest shows beyond that prior (0.7 m/s² on |f|: 4°), and
+/// EKF2's field-strength check (`mag_check`) refuses the magnetometer, so the heading
+/// waits for motion: ≥ 90 % of every quantity inside 3σ, heading 1.7° RMS in motion.
+#[test]
+fn px4_vouches_only_for_what_an_uncalibrated_unit_gives() {
+    let rec = degraded_support::simulated(
+        "sim circuit consumer",
+        sim::ScenarioKind::Circuit,
+        sim::SensorGrade::Consumer,
+        7,
+        120.0,
+    );
+    let cell = degraded_support::run("px4", &rec.records);
+    println!(
+        "{}",
+        degraded_support::row("consumer circuit", "px4", "intact", &cell, &[])
+    );
+    degraded_support::assert_honest(&cell, "px4, consumer circuit");
+    let h = cell.heading_rms_deg.expect("heading in motion");
+    assert!(h <= 3.0, "heading RMS {h:.2}° from 20 s in motion");
 }
 
 /// A receiver stamping its fixes 0.2 s after their time of validity (the held-out car's):
