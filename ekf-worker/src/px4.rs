@@ -92,7 +92,9 @@
 //! variances (roll/pitch σ: EKF2's NED rotation variances resolved into the heading
 //! frame; yaw σ: EKF2's yaw variance; both plus the attitude errors no EKF2 state
 //! absorbs, `att_floor_deg` and `imu_scale_sd` as for the other variants, EQUATIONS.md
-//! §17; position σ: EKF2's variance plus the receiver's
+//! §17, and for roll/pitch the tilt of an accelerometer error a rest shows beyond EKF2's
+//! bias prior, `(e² − EKF2_ABIAS_INIT²)/g²` with `e = | |f̄| − g |`, as the thesis
+//! filter's I-22; position σ: EKF2's variance plus the receiver's
 //! slowly varying error, `gnss_corr_sd_ne`/`gnss_corr_sd_d` or the fix's accuracies),
 //! innovation test ratios from EKF2's aid-source status (`innovation² / (gate² · innovation variance)`, the same definition as ours),
 //! EKF2's reset counters accumulated into ours. Validity comes from EKF2:
