@@ -383,8 +383,10 @@ impl LatencyFit {
     }
 
     /// The grid index of the least misfit, that misfit and the residual variance per
-    /// component, when enough data are in, the minimum is inside the grid and the
-    /// residual is plausible (see [`LatencyFit::best`]).
+    /// component `s² = SSE_min / (2 · dof)`, when enough data are in, the minimum is
+    /// inside the grid (one at an end lies outside it) and the residual is plausible (a
+    /// misfit above any receiver's velocity noise means the model does not hold: IMU too
+    /// slow to integrate, wrong specific force).
     fn minimum(&self) -> Option<(usize, f64, f64)> {
         if self.dof < MIN_DOF || self.n < 3 {
             return None;
@@ -404,26 +406,11 @@ impl LatencyFit {
 
     /// The best-fitting latency, s, once it is observable (module docs); `None` before.
     pub fn best(&self) -> Option<f64> {
-        if self.dof < MIN_DOF || self.n < 3 {
-            return None;
-        }
-        let (kb, sb) = (0..self.n)
-            .map(|k| (k, self.sse[k]))
-            .min_by(|a, b| a.1.total_cmp(&b.1))?;
-        // A minimum at an end of the grid lies outside it.
-        if kb == 0 || kb + 1 == self.n {
-            return None;
-        }
         // Significance: every latency at least a tenth of a second away fits worse by
         // `SIGNIFICANCE` times the residual variance per component, `s² = SSE_min /
         // (2 · dof)` (an F test of one parameter, strict: windows are correlated). A
         // second minimum elsewhere (too little motion to tell) fails it.
-        let var = sb / (2.0 * f64::from(self.dof));
-        // A misfit above any receiver's velocity noise means the model does not hold
-        // (IMU too slow to integrate, wrong specific force): nothing to report.
-        if var <= 0.0 || !var.is_finite() || var > MAX_RESIDUAL_MPS * MAX_RESIDUAL_MPS {
-            return None;
-        }
+        let (kb, sb, var) = self.minimum()?;
         let side = ((SIDE_S / self.step_s).round() as usize).max(1);
         let curved = (0..self.n)
             .filter(|k| k.abs_diff(kb) >= side)

@@ -596,19 +596,24 @@ fn px4_attitude_sigma_keeps_the_unmodelled_gyro_errors() {
     );
 }
 
+/// The simulated circuit on the consumer unit (matrix seed 7), `secs` long.
+fn consumer_circuit(secs: f64) -> degraded_support::Recording {
+    degraded_support::simulated(
+        "sim circuit consumer",
+        sim::ScenarioKind::Circuit,
+        sim::SensorGrade::Consumer,
+        7,
+        secs,
+    )
+}
+
 /// The consumer unit's raw gyro (biases 2.9/−3.6/4.0 °/s, beside an idling engine) is
 /// taken for rest too: EKF2 then learns its vertical bias (3.8 °/s) before the take-off.
 /// Without the rest input it had learned 1.3 °/s with σ 0.06 °/s and its heading drifted
 /// to 111° RMS off from 20 s in motion, flagged valid.
 #[test]
 fn px4_learns_a_consumer_gyros_bias_at_rest() {
-    let rec = degraded_support::simulated(
-        "sim circuit consumer",
-        sim::ScenarioKind::Circuit,
-        sim::SensorGrade::Consumer,
-        7,
-        90.0,
-    );
+    let rec = consumer_circuit(90.0);
     let cell = degraded_support::run("px4", &rec.records);
     let h = cell.heading_rms_deg.expect("heading in motion");
     assert!(h < 6.0, "heading RMS {h:.1}° from 20 s in motion");
@@ -622,13 +627,7 @@ fn px4_learns_a_consumer_gyros_bias_at_rest() {
 /// motion only: pitch 1.77°, heading 1.70°).
 #[test]
 fn px4_learns_a_consumer_accelerometers_bias_beyond_the_library_limit() {
-    let rec = degraded_support::simulated(
-        "sim circuit consumer",
-        sim::ScenarioKind::Circuit,
-        sim::SensorGrade::Consumer,
-        7,
-        120.0,
-    );
+    let rec = consumer_circuit(120.0);
     let cell = degraded_support::run("px4", &rec.records);
     let p = cell.pitch_rms_deg.expect("pitch");
     assert!(p < 2.5, "pitch RMS {p:.2}°");
@@ -676,13 +675,7 @@ fn px4_fitted_latency_replaces_the_users_not_adds_to_it() {
 /// waits for motion: ≥ 90 % of every quantity inside 3σ, heading 1.7° RMS in motion.
 #[test]
 fn px4_vouches_only_for_what_an_uncalibrated_unit_gives() {
-    let rec = degraded_support::simulated(
-        "sim circuit consumer",
-        sim::ScenarioKind::Circuit,
-        sim::SensorGrade::Consumer,
-        7,
-        120.0,
-    );
+    let rec = consumer_circuit(120.0);
     let cell = degraded_support::run("px4", &rec.records);
     println!(
         "{}",
