@@ -404,6 +404,46 @@ impl LatencyFit {
         Some((kb, sb, var))
     }
 
+    /// 1σ of the error of the latency `applied_s` that an estimator without a latency
+    /// state applies, s: the latency is taken as `N(prior_s, prior_sd_s²)` (the
+    /// receiver's latency as given, `gnss_delay_s`, and the `eskf`'s latency prior
+    /// `gnss_delay_sd_s`) combined with the fit's `N(L̂, σ̂²)` once it has a minimum
+    /// (`σ̂² = s² / κ`, `κ` the misfit's curvature over ±[`SIDE_S`], `s²` the residual
+    /// variance: the least-squares variance of one parameter), and the error is
+    /// `√((L̄ − applied)² + σ²)` of that combination. An estimator that fuses fixes
+    /// `δL` late holds its position about `v δL` behind (`EQUATIONS-thesis.md` I-23).
+    /// On the simulated circuit 0.2 s late before anything was applied: 0.2 s; on
+    /// time-stamped fixes, whose minimum is at −0.03…−0.05 s, about 0.05 s.
+    pub fn error_sd(&self, applied_s: f64, prior_s: f64, prior_sd_s: f64) -> f64 {
+        let prior_var = prior_sd_s.max(1e-3).powi(2);
+        let (mean, var) = match self.fit_normal() {
+            Some((l, v)) => {
+                let w = 1.0 / prior_var + 1.0 / v;
+                ((prior_s / prior_var + l / v) / w, 1.0 / w)
+            }
+            None => (prior_s, prior_var),
+        };
+        ((mean - applied_s).powi(2) + var).sqrt()
+    }
+
+    /// The fit as a normal distribution of the latency, `(L̂ s, σ̂² s²)`, from the
+    /// misfit's minimum and its curvature ([`LatencyFit::error_sd`]).
+    fn fit_normal(&self) -> Option<(f64, f64)> {
+        let (kb, sb, var) = self.minimum()?;
+        let side = ((SIDE_S / self.step_s).round() as usize).max(1);
+        let lb = self.latency(kb);
+        let (mut kappa, mut m) = (0.0, 0.0);
+        for k in [kb.saturating_sub(side), (kb + side).min(self.n - 1)] {
+            let dl = self.latency(k) - lb;
+            if dl.abs() > 1e-9 {
+                kappa += (self.sse[k] - sb) / (dl * dl);
+                m += 1.0;
+            }
+        }
+        let kappa = kappa / m;
+        (kappa.is_finite() && kappa > 0.0).then(|| (lb, var / kappa))
+    }
+
     /// The best-fitting latency, s, once it is observable (module docs); `None` before.
     pub fn best(&self) -> Option<f64> {
         // Significance: every latency at least a tenth of a second away fits worse by
@@ -505,6 +545,26 @@ mod tests {
         let mut s = LatencyFit::online();
         run(&mut s, 100.0, 10.0, 0.2, 0.0, 60.0);
         assert_eq!(s.nonzero(), None);
+    }
+
+    /// The latency error σ an estimator reports: the prior's before the fit has data, the
+    /// distance to the fit's minimum when a late receiver's latency is not applied, and
+    /// the fit's precision (much less than the prior's) once it is.
+    #[test]
+    fn the_latency_error_sigma_follows_the_fit() {
+        let mut f = LatencyFit::online();
+        assert!((f.error_sd(0.0, 0.0, 0.1) - 0.1).abs() < 1e-12);
+        assert!((f.error_sd(0.2, 0.0, 0.1) - 0.2f64.hypot(0.1)).abs() < 1e-12);
+        run(&mut f, 100.0, 10.0, 0.2, 1.0, 60.0);
+        let l = f.nonzero().expect("latency found");
+        let late = f.error_sd(0.0, 0.0, 0.1);
+        assert!(late >= 0.15, "0.2 s late, none applied: σ {late} s");
+        let applied = f.error_sd(l, 0.0, 0.1);
+        assert!(applied <= 0.03, "the fit applied: σ {applied} s");
+        let mut z = LatencyFit::online();
+        run(&mut z, 100.0, 10.0, 0.0, 1.0, 60.0);
+        let on_time = z.error_sd(0.0, 0.0, 0.1);
+        assert!(on_time <= 0.03, "time-stamped fixes: σ {on_time} s");
     }
 
     #[test]

@@ -95,7 +95,9 @@
 //! §17, and for roll/pitch the tilt of an accelerometer error a rest shows beyond EKF2's
 //! bias prior, `(e² − EKF2_ABIAS_INIT²)/g²` with `e = | |f̄| − g |`, as the thesis
 //! filter's I-22; position σ: EKF2's variance plus the receiver's
-//! slowly varying error, `gnss_corr_sd_ne`/`gnss_corr_sd_d` or the fix's accuracies),
+//! slowly varying error, `gnss_corr_sd_ne`/`gnss_corr_sd_d` or the fix's accuracies,
+//! and `v σ_L` of the latency's error, `gnss_delay_sd_s` and the fit, as the thesis
+//! filter's I-23),
 //! innovation test ratios from EKF2's aid-source status (`innovation² / (gate² · innovation variance)`, the same definition as ours),
 //! EKF2's reset counters accumulated into ours. Validity comes from EKF2:
 //! `ATTITUDE_VALID` = EKF2 attitude valid with roll and pitch σ < 5°, `HEADING_VALID` = yaw
@@ -190,6 +192,11 @@ pub struct Px4Params {
     pub gnss_vel_gate: f64,
     /// GNSS delay subtracted from the fix time, s (`EKF2_GPS_DELAY`).
     pub gnss_delay_s: f64,
+    /// 1σ of the receiver's latency about `gnss_delay_s` before the fit has measured
+    /// it, s (ours; the `eskf`'s and `thesis`'s parameter): EKF2 has no latency state,
+    /// so the reported position σ keeps `v δL` of the latency error
+    /// (`LatencyFit::error_sd`; EQUATIONS-thesis.md I-23).
+    pub gnss_delay_sd_s: f64,
     /// Minimum satellites (`EKF2_REQ_NSATS`).
     pub gnss_min_sats: f64,
     /// Maximum PDOP (`EKF2_REQ_PDOP`).
@@ -285,6 +292,7 @@ impl Default for Px4Params {
             gnss_pos_gate: 5.0,
             gnss_vel_gate: 5.0,
             gnss_delay_s: 0.0,
+            gnss_delay_sd_s: 0.1,
             gnss_min_sats: 6.0,
             gnss_max_pdop: 2.0,
             gnss_max_hacc: 5.0,
@@ -370,6 +378,7 @@ px4_param_table! {
     gnss_pos_gate: 1.0, 100.0;
     gnss_vel_gate: 1.0, 100.0;
     gnss_delay_s: 0.0, 0.3;
+    gnss_delay_sd_s: 0.0, 0.5;
     gnss_min_sats: 4.0, 12.0;
     gnss_max_pdop: 1.5, 5.0;
     gnss_max_hacc: 2.0, 100.0;
@@ -655,6 +664,9 @@ pub struct Px4Ekf {
     vel_from_pos: crate::estimator::VelocityFromPositions,
     /// Fitted latency applied on top of `gnss_delay_s`, s.
     latency_applied_s: f64,
+    /// 1σ of the error of the latency EKF2 is given, s (`LatencyFit::error_sd`, at the
+    /// last fix with a velocity).
+    latency_err_sd_s: f64,
 }
 
 impl core::fmt::Debug for Px4Ekf {
@@ -759,6 +771,7 @@ impl Px4Ekf {
             latency: crate::latency::LatencyFit::online(),
             vel_from_pos: Default::default(),
             latency_applied_s: 0.0,
+            latency_err_sd_s: params.gnss_delay_sd_s,
         }
     }
 
@@ -804,6 +817,11 @@ impl Px4Ekf {
         self.gnss.latency_fit_s = self.latency.nonzero();
         if !self.params.gnss_delay_auto {
             self.gnss.latency_s = Some(self.params.gnss_delay_s);
+            self.latency_err_sd_s = self.latency.error_sd(
+                self.params.gnss_delay_s,
+                self.params.gnss_delay_s,
+                self.params.gnss_delay_sd_s,
+            );
             return;
         }
         if let Some(l) = self.latency.estimate_nonzero() {
@@ -818,7 +836,13 @@ impl Px4Ekf {
                 }
             }
         }
-        self.gnss.latency_s = Some(self.params.gnss_delay_s + self.latency_applied_s);
+        let applied = self.params.gnss_delay_s + self.latency_applied_s;
+        self.gnss.latency_s = Some(applied);
+        self.latency_err_sd_s = self.latency.error_sd(
+            applied,
+            self.params.gnss_delay_s,
+            self.params.gnss_delay_sd_s,
+        );
     }
 
     /// True while an EKF2 instance is running (after the first IMU sample).
@@ -1119,12 +1143,19 @@ impl Px4Ekf {
         // measurement model averaged (added in quadrature, as the `thesis` variant does):
         // on the simulated circuit EKF2's own east σ held 64 % of the errors inside 3σ.
         let (c_ne, c_d) = self.gnss_corr.unwrap_or((0.0, 0.0));
-        let sd_plus = |v: f32, c: f64| sd(v).hypot(c);
+        // EKF2 has no latency state: fixes fused δL late hold the position v δL behind
+        // (EQUATIONS-thesis.md I-23).
+        let lat = if self.gnss_corr.is_some() {
+            st.vel_ned_mps.map(|v| v * self.latency_err_sd_s)
+        } else {
+            [0.0; 3]
+        };
+        let sd_plus = |v: f32, c: f64, l: f64| sd(v).hypot(c).hypot(l);
         st.sigma = NavSigma {
             pos_ned_m: [
-                sd_plus(pv[0], c_ne),
-                sd_plus(pv[1], c_ne),
-                sd_plus(pv[2], c_d),
+                sd_plus(pv[0], c_ne, lat[0]),
+                sd_plus(pv[1], c_ne, lat[1]),
+                sd_plus(pv[2], c_d, lat[2]),
             ],
             vel_ned_mps: [sd(vv[0]), sd(vv[1]), sd(vv[2])],
             att_rad: {
@@ -1690,7 +1721,7 @@ mod tests {
             f.set_param("nope", ParamValue::F64(1.0)),
             Err(ParamError::Unknown(..))
         ));
-        assert_eq!(f.params().len(), 42);
+        assert_eq!(f.params().len(), 43);
         assert!((e_abl(&f) - 0.8).abs() < 1e-6, "EKF2_ABL_LIM");
         // PX4's module default, not the library's 0: the field-strength check.
         let e = &f.ekf.as_ref().unwrap().0;

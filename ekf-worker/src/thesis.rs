@@ -89,6 +89,10 @@ pub struct ThesisParams {
     /// 20 ms (clamped to `latency::MAX_APPLIED_S`; an extension of the thesis, which had
     /// no time stamps).
     pub gnss_delay_auto: bool,
+    /// 1σ of the receiver's latency about `gnss_delay_s` before the fit has measured
+    /// it, s (the `eskf`'s parameter of the same name): the reported position σ keeps
+    /// `v δL` of the latency error (I-23).
+    pub gnss_delay_sd_s: f64,
     /// Gate size in standard deviations; also normalises the reported test ratios.
     pub gate_sigma: f64,
     /// Initial σ of roll and pitch, rad.
@@ -150,6 +154,7 @@ impl Default for ThesisParams {
             gnss_delay_comp: false,
             gnss_delay_s: 0.0,
             gnss_delay_auto: true,
+            gnss_delay_sd_s: 0.1,
             gate_sigma: 5.0,
             init_sigma_att: 3f64.to_radians(),
             init_sigma_yaw: 5f64.to_radians(),
@@ -194,6 +199,7 @@ const PARAM_NAMES: &[&str] = &[
     "gnss_delay_comp",
     "gnss_delay_s",
     "gnss_delay_auto",
+    "gnss_delay_sd_s",
     "gate_sigma",
     "init_sigma_att_deg",
     "init_sigma_yaw_deg",
@@ -331,6 +337,9 @@ pub struct ThesisEkf {
     last_gnss_us: Option<u64>,
     /// On-line GNSS latency fit (`gnss_delay_auto`).
     latency: crate::latency::LatencyFit,
+    /// 1σ of the error of the latency applied, s (`LatencyFit::error_sd`, at the last
+    /// fix; I-23).
+    latency_err_sd_s: f64,
     /// Velocity from the positions for receivers that report none.
     vel_from_pos: VelocityFromPositions,
     /// Lag of the fix being fused's derived velocity, s (0: the receiver's own).
@@ -405,6 +414,7 @@ impl ThesisEkf {
             level: Level::default(),
             last_gnss_us: None,
             latency: crate::latency::LatencyFit::online(),
+            latency_err_sd_s: prm.gnss_delay_sd_s,
             vel_from_pos: Default::default(),
             gnss_vel_lag_s: 0.0,
             last_baro_us: None,
@@ -1180,6 +1190,7 @@ impl ThesisEkf {
             "gnss_delay_comp" => ParamValue::Bool(p.gnss_delay_comp),
             "gnss_delay_s" => f(p.gnss_delay_s),
             "gnss_delay_auto" => ParamValue::Bool(p.gnss_delay_auto),
+            "gnss_delay_sd_s" => f(p.gnss_delay_sd_s),
             "gate_sigma" => f(p.gate_sigma),
             "init_sigma_att_deg" => f(p.init_sigma_att.to_degrees()),
             "init_sigma_yaw_deg" => f(p.init_sigma_yaw.to_degrees()),
@@ -1493,6 +1504,11 @@ impl Estimator for ThesisEkf {
         if let (Some(vn), Some(ve)) = (fix.vel_n_mps, fix.vel_e_mps) {
             self.latency.gnss(fix.t_us, [vn, ve]);
         }
+        self.latency_err_sd_s = self.latency.error_sd(
+            self.fitted_latency(),
+            self.prm.gnss_delay_s,
+            self.prm.gnss_delay_sd_s,
+        );
         // A receiver that reports no velocity: one from its positions.
         let (derived, lag_s) = self
             .vel_from_pos
@@ -1614,6 +1630,12 @@ impl Estimator for ThesisEkf {
         // I-20: the receiver's slowly varying error, which the filter's white `R` does
         // not model, stays in the position (added in quadrature).
         let (c_ne, c_d) = self.gnss_corr.unwrap_or((0.0, 0.0));
+        // I-23: fixes fused δL late hold the position v δL behind the vehicle.
+        let lat = if self.gnss_corr.is_some() {
+            vn * self.latency_err_sd_s
+        } else {
+            Vector3::zeros()
+        };
         // I-21: attitude errors no state absorbs (alignment, gyro scale in turns).
         let att_extra = self
             .unmodelled_att
@@ -1622,9 +1644,9 @@ impl Estimator for ThesisEkf {
         let tilt_ba = (self.prm.accel_bias_sd.max(self.level_f_err) / self.g.max(1.0)).powi(2);
         s.sigma = NavSigma {
             pos_ned_m: [
-                sq(d[I_POS] + c_ne * c_ne),
-                sq(d[I_POS + 1] + c_ne * c_ne),
-                sq(d[I_POS + 2] + c_d * c_d),
+                sq(d[I_POS] + c_ne * c_ne + lat.x * lat.x),
+                sq(d[I_POS + 1] + c_ne * c_ne + lat.y * lat.y),
+                sq(d[I_POS + 2] + c_d * c_d + lat.z * lat.z),
             ],
             vel_ned_mps: [sq(pv[(0, 0)]), sq(pv[(1, 1)]), sq(pv[(2, 2)])],
             att_rad: [
@@ -1692,6 +1714,9 @@ impl Estimator for ThesisEkf {
                 if name == "gnss_delay_s" && v > crate::latency::MAX_APPLIED_S {
                     return invalid("must be at most 0.4 s");
                 }
+                if name == "gnss_delay_sd_s" && v > 0.5 {
+                    return invalid("must be at most 0.5 s");
+                }
                 if name == "cov_dt_s" {
                     if v > 0.1 {
                         return invalid("must be at most 0.1 s");
@@ -1713,6 +1738,7 @@ impl Estimator for ThesisEkf {
                         | "imu_scale_sd"
                         | "accel_bias_sd"
                         | "gnss_delay_s"
+                        | "gnss_delay_sd_s"
                 );
                 if positive && v == 0.0 {
                     return invalid("must be positive");
@@ -1745,6 +1771,7 @@ impl Estimator for ThesisEkf {
                     "imu_scale_sd" => p.imu_scale_sd = v,
                     "accel_bias_sd" => p.accel_bias_sd = v,
                     "gnss_delay_s" => p.gnss_delay_s = v,
+                    "gnss_delay_sd_s" => p.gnss_delay_sd_s = v,
                     _ => return Err(ParamError::Unknown(name.to_string())),
                 }
                 Ok(())

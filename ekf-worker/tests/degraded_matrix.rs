@@ -54,9 +54,7 @@ const PENDING: &[(&str, &str, &str, &str)] = &[
     // which the yaw bank gives at 28 s; until then the position is the 0.2 s late
     // receiver's during the take-off (1.42 m against 1.5 × 0.90 m; the whole 120 s pass).
     ("sim circuit consumer", "eskf", "gnss+0.2s", "horiz"),
-    ("sim circuit consumer", "thesis", "gnss+0.2s", "3σ"),
     ("sim circuit consumer", "thesis", "gnss+0.2s", "horiz"),
-    ("sim circuit", "thesis", "gnss+0.2s", "3σ"),
     ("sim circuit", "thesis", "gnss+0.2s", "horiz"),
     ("sim fixed-wing", "thesis", "*", "3σ"),
     ("sim fixed-wing", "thesis", "*", "hdg"),
@@ -114,7 +112,6 @@ const PENDING: &[(&str, &str, &str, &str)] = &[
     // 1.06 m against 1.5 × 0.70 m.
     ("px4-octo-2015", "px4", "no-acc", "horiz"),
     ("sim circuit consumer", "px4", "gnss+0.2s", "horiz"),
-    ("sim circuit", "px4", "gnss+0.2s", "3σ"),
     ("sim circuit", "px4", "gnss+0.2s", "horiz"),
     ("sim fixed-wing", "px4", "gnss+0.2s", "horiz"),
     ("sitl-mission", "px4", "no-mag", "horiz"),
