@@ -340,6 +340,8 @@ pub struct ThesisEkf {
     /// 1σ of the error of the latency applied, s (`LatencyFit::error_sd`, at the last
     /// fix; I-23).
     latency_err_sd_s: f64,
+    /// The fitted latency applied (`gnss_delay_auto`), s; `None` before the fit decided.
+    latency_applied_s: Option<f64>,
     /// Velocity from the positions for receivers that report none.
     vel_from_pos: VelocityFromPositions,
     /// Lag of the fix being fused's derived velocity, s (0: the receiver's own).
@@ -415,6 +417,7 @@ impl ThesisEkf {
             last_gnss_us: None,
             latency: crate::latency::LatencyFit::online(),
             latency_err_sd_s: prm.gnss_delay_sd_s,
+            latency_applied_s: None,
             vel_from_pos: Default::default(),
             gnss_vel_lag_s: 0.0,
             last_baro_us: None,
@@ -950,12 +953,20 @@ impl ThesisEkf {
     /// `gnss_delay_s`; below 20 ms, none), else `gnss_delay_s`; at most
     /// `latency::MAX_APPLIED_S`.
     fn fitted_latency(&self) -> f64 {
-        let l = match (self.prm.gnss_delay_auto, self.latency.estimate_nonzero()) {
-            (true, Some(l)) if l >= 0.02 => l,
-            (true, Some(_)) => 0.0,
+        let l = match (self.prm.gnss_delay_auto, self.latency_applied_s) {
+            (true, Some(l)) => l,
             _ => self.prm.gnss_delay_s,
         };
         l.min(crate::latency::MAX_APPLIED_S)
+    }
+
+    /// With `gnss_delay_auto`, apply the fit's latency whenever it decides (below 20 ms:
+    /// none), and hold it while it does not: an estimate that stops agreeing from window
+    /// to window (a window 10 ms off the last) does not drop it back to `gnss_delay_s`.
+    fn update_latency(&mut self) {
+        if let (true, Some(l)) = (self.prm.gnss_delay_auto, self.latency.estimate_nonzero()) {
+            self.latency_applied_s = Some(if l >= 0.02 { l } else { 0.0 });
+        }
     }
 
     fn fuse_gnss(&mut self, fix: &GnssFix) {
@@ -1504,6 +1515,7 @@ impl Estimator for ThesisEkf {
         if let (Some(vn), Some(ve)) = (fix.vel_n_mps, fix.vel_e_mps) {
             self.latency.gnss(fix.t_us, [vn, ve]);
         }
+        self.update_latency();
         self.latency_err_sd_s = self.latency.error_sd(
             self.fitted_latency(),
             self.prm.gnss_delay_s,

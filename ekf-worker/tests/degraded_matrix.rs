@@ -630,6 +630,39 @@ fn thesis_fits_a_late_receiver_once_its_heading_is_known() {
     assert_honest(&c, "thesis, late receiver");
 }
 
+/// The `thesis` filter holds the latency its fit decided while later windows disagree:
+/// it followed `LatencyFit::estimate_nonzero`, which is `None` whenever a window lands
+/// 10 ms off the last, so on the consumer circuit 0.2 s late the latency applied fell
+/// back to 0 (the whole 0.2 s, 9 m at 45 m/s) between decisions — 20 fixes — and ended the file at 0
+/// with the fit at 0.33 s.
+#[test]
+fn thesis_holds_a_fitted_latency_between_decisions() {
+    let rec = sim(
+        "circuit consumer",
+        ScenarioKind::Circuit,
+        SensorGrade::Consumer,
+        120.0,
+    );
+    let t: Transform = "gnss_delay_s=0.2".parse().unwrap();
+    let (recs, _) = t.apply(&rec.records).unwrap();
+    let mut e = ekf_worker::registry::create("thesis", "late").unwrap();
+    let (mut applied, mut dropped) = (None, 0);
+    for r in &recs {
+        degraded_support::feed(e.as_mut(), r);
+        if let common::replay::ReplayRecord::Gnss(_) = r {
+            let l = e.gnss_report().latency_s.unwrap_or(0.0);
+            if l > 0.0 {
+                applied = Some(l);
+            } else if applied.is_some() {
+                dropped += 1;
+            }
+        }
+    }
+    let l = applied.expect("a latency applied");
+    assert!(l >= 0.15, "latency applied {l} s");
+    assert_eq!(dropped, 0, "fixes at latency 0 after {l} s was applied");
+}
+
 /// A receiver 0.2 s late whose latency the user gives (`gnss_delay_s`), on the simulated
 /// circuit (engine vibration on the IMU, 45 m/s). The thesis filter predicted each fix
 /// forward with one IMU sample's acceleration, whose vibration the 10 Hz fixes met at a
