@@ -217,6 +217,10 @@ const PARAM_NAMES: &[&str] = &[
     "accel_bias_sd",
 ];
 
+/// Longest wait of the start for a fix with a velocity (one derived from the positions
+/// when the receiver reports none), µs.
+const NO_VEL_START_WAIT_US: u64 = 3_000_000;
+
 /// Time constant of the low-passed NED acceleration of the latency compensation, s (the
 /// `eskf`'s: a first-order low-pass lags by `τ`, the mean over a typical latency `2τ` by
 /// as much).
@@ -344,6 +348,9 @@ pub struct ThesisEkf {
     latency_applied_s: Option<f64>,
     /// Velocity from the positions for receivers that report none.
     vel_from_pos: VelocityFromPositions,
+    /// First fix seen while not running (the start's wait for a velocity from the
+    /// positions when the receiver reports none).
+    first_fix_no_vel_us: Option<u64>,
     /// Lag of the fix being fused's derived velocity, s (0: the receiver's own).
     gnss_vel_lag_s: f64,
     last_baro_us: Option<u64>,
@@ -420,6 +427,7 @@ impl ThesisEkf {
             latency_applied_s: None,
             vel_from_pos: Default::default(),
             gnss_vel_lag_s: 0.0,
+            first_fix_no_vel_us: None,
             last_baro_us: None,
             last_baro_pa: None,
             t_gnss_fused: None,
@@ -488,6 +496,7 @@ impl ThesisEkf {
         let was = self.running || self.last_imu_us.is_some();
         self.running = false;
         self.heading_aligned = false;
+        self.first_fix_no_vel_us = None;
         self.latency.restart();
         self.p0_valid = false;
         self.ned = None;
@@ -828,17 +837,31 @@ impl ThesisEkf {
         // 0 within `init_sigma_vel`): before, such a fix started the filter at zero
         // velocity and never at rest.
         let v_fix = fix_vel_ned(fix, 0.0);
-        let v_ned = v_fix.unwrap_or_else(Vector3::zeros);
+        let mut v_ned = v_fix.unwrap_or_else(Vector3::zeros);
         // At rest: GNSS speed near zero, |f̄| ≈ g and a mean rate a raw gyro's bias can
         // explain. Engine vibration is zero-mean, so the spread of |f| is reported but not
         // required to be small. The limits allow raw consumer MEMS (gyro biases to 5 °/s
         // per axis, accelerometer bias and scale to 0.7 m/s² on |f|): with 0.05 rad/s on
         // the rate's norm and 0.5 m/s² a unit with a +3 °/s bias (norm 0.09 rad/s) never
         // started at rest, its bias stayed unestimated and its tilt drifted.
-        let gnss_static = v_fix.is_some_and(|v| v.norm() < crate::estimator::rest::SPEED_MPS);
+        // A velocity from the positions (`gnss_vel_lag_s` > 0) is good to its `sacc` only
+        // (0.3–1 m/s per axis): at rest its norm reads up to 3σ (99 %; the consumer
+        // circuit's first one read 2.18 m/s at σ 0.71 m/s), and the IMU still has to
+        // show rest.
+        let derived_sd = if self.gnss_vel_lag_s > 0.0 {
+            fix.sacc_mps.unwrap_or(0.0)
+        } else {
+            0.0
+        };
+        let gnss_static =
+            v_fix.is_some_and(|v| v.norm() < crate::estimator::rest::SPEED_MPS + 3.0 * derived_sd);
         self.static_init = gnss_static
             && (fn_ - self.g).abs() < REST_SPECIFIC_FORCE_TOL
             && mw.amax() < REST_RATE_MAX_RAD_S;
+        // At rest the velocity is zero: a derived one only confirmed it within its noise.
+        if self.static_init && derived_sd > 0.0 {
+            v_ned = Vector3::zeros();
+        }
         self.level_f_std = f_std;
         self.level_f_err = if self.static_init {
             (fn_ - self.g).abs()
@@ -1536,7 +1559,17 @@ impl Estimator for ThesisEkf {
             return Ok(());
         }
         if !self.running {
-            if self.initialise(fix) {
+            // A receiver that reports no velocity gets one from its positions after a
+            // few fixes: the start waits for it (up to `NO_VEL_START_WAIT_US`), since
+            // only a fix with a velocity can start the filter at rest — gyro biases from
+            // the mean rate, the level measured. Started in motion instead, the consumer
+            // unit's 4 °/s biases were left to the filter: roll 10° off at rest and the
+            // heading aligned 15–25° off at σ 2°.
+            let no_vel = fix.vel_n_mps.zip(fix.vel_e_mps).is_none();
+            let since = *self.first_fix_no_vel_us.get_or_insert(fix.t_us);
+            if no_vel && fix.t_us.saturating_sub(since) < NO_VEL_START_WAIT_US {
+                self.gnss_report.refused.settling += 1;
+            } else if self.initialise(fix) {
                 self.gnss_report.used += 1;
             } else {
                 self.gnss_report.refused.before_alignment += 1;

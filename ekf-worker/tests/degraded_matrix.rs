@@ -69,16 +69,17 @@ const PENDING: &[(&str, &str, &str, &str)] = &[
     ("sitl-mission", "thesis", "no-vel", "horiz"),
     ("sitl-mission", "eskf", "no-vel", "horiz"),
     ("sitl-mission", "px4", "no-vel", "horiz"),
-    ("sitl-groundtruth", "thesis", "no-vel", "horiz"),
     ("fmu-v5", "thesis", "no-vel", "horiz"),
     ("fmu-v5", "px4", "no-vel", "gnss"),
     ("fmu-v5", "px4", "no-vel", "horiz"),
     ("sim circuit", "thesis", "no-vel", "horiz"),
-    ("sim circuit", "thesis", "no-vel", "att"),
-    ("sim circuit", "thesis", "no-vel", "3σ"),
     ("sim circuit", "px4", "no-vel", "horiz"),
     ("sim car", "thesis", "no-vel", "horiz"),
-    ("sim car", "thesis", "no-vel", "hdg"),
+    // The pull-away with the heading not yet known (held at its start, 100° off, until the
+    // course of the 1 Hz velocity from the positions passes 8 m/s) turns the tilt 10–12°
+    // (roll/pitch 4.2° RMS in 40 s); since the start at rest learns the gyro biases, the
+    // heading is right (3.00 → 1.27° over 120 s) and the pitch spike a little larger.
+    ("sim car", "thesis", "no-vel", "att"),
     ("sim car", "eskf", "no-vel", "horiz"),
     ("sim car", "px4", "no-vel", "horiz"),
     ("sim fixed-wing", "thesis", "no-vel", "horiz"),
@@ -87,8 +88,6 @@ const PENDING: &[(&str, &str, &str, &str)] = &[
     ("sim fixed-wing", "eskf", "no-vel", "hdg"),
     ("sim fixed-wing", "px4", "no-vel", "horiz"),
     ("sim circuit consumer", "thesis", "no-vel", "horiz"),
-    ("sim circuit consumer", "thesis", "no-vel", "att"),
-    ("sim circuit consumer", "thesis", "no-vel", "3σ"),
     ("sim circuit consumer", "eskf", "no-vel", "3σ"),
     ("sim circuit consumer", "px4", "no-vel", "horiz"),
     // The `px4` variant (built with `--features px4`; CI runs it in `px4_sim` only): EKF2
@@ -661,6 +660,32 @@ fn thesis_holds_a_fitted_latency_between_decisions() {
     let l = applied.expect("a latency applied");
     assert!(l >= 0.15, "latency applied {l} s");
     assert_eq!(dropped, 0, "fixes at latency 0 after {l} s was applied");
+}
+
+/// The `thesis` filter behind a receiver that reports no velocity at all, on the
+/// consumer circuit (raw gyro biases to 4 °/s, 120 s). The first fix has no velocity, so
+/// the filter started in motion: no gyro bias from the mean rate at rest, the heading
+/// drifting 3.7 °/s while it stood, then aligned and vouched for 15–25° off at σ 2°
+/// (12.7° RMS, 4 % inside 3σ). Now the start waits for the velocity from the positions
+/// and takes it for rest within 3σ of its noise: heading 1.1°, ≥ 90 % inside 3σ.
+#[test]
+fn thesis_starts_at_rest_behind_a_receiver_without_velocity() {
+    let rec = sim(
+        "circuit consumer",
+        ScenarioKind::Circuit,
+        SensorGrade::Consumer,
+        120.0,
+    );
+    let t: Transform = "strip=vel".parse().unwrap();
+    let (recs, _) = t.apply(&rec.records).unwrap();
+    let c = degraded_support::run("thesis", &recs);
+    println!(
+        "{}",
+        row("circuit consumer, no velocity", "thesis", "no-vel", &c, &[])
+    );
+    let hdg = c.heading_rms_deg.expect("heading");
+    assert!(hdg <= 3.0, "heading {hdg}° RMS");
+    assert_honest(&c, "thesis, no velocity");
 }
 
 /// A receiver 0.2 s late whose latency the user gives (`gnss_delay_s`), on the simulated
