@@ -309,21 +309,9 @@ impl LatencyFit {
                 }
                 self.dof = self.dof.saturating_add(w.len as u32 - 1);
                 let b = self.best();
-                match (b, self.last_best) {
-                    (Some(x), Some(y)) if (x - y).abs() <= 0.0101 => {
-                        self.streak = self.streak.saturating_add(1)
-                    }
-                    _ => self.streak = 0,
-                }
-                self.last_best = b;
+                track_agreement(&mut self.streak, &mut self.last_best, b);
                 let nz = self.nonzero();
-                match (nz, self.last_nonzero) {
-                    (Some(x), Some(y)) if (x - y).abs() <= 0.0101 => {
-                        self.streak_nonzero = self.streak_nonzero.saturating_add(1)
-                    }
-                    _ => self.streak_nonzero = 0,
-                }
-                self.last_nonzero = nz;
+                track_agreement(&mut self.streak_nonzero, &mut self.last_nonzero, nz);
             }
         }
     }
@@ -412,8 +400,9 @@ impl LatencyFit {
     /// variance: the least-squares variance of one parameter), and the error is
     /// `√((L̄ − applied)² + σ²)` of that combination. An estimator that fuses fixes
     /// `δL` late holds its position about `v δL` behind (`EQUATIONS-thesis.md` I-23).
-    /// On the simulated circuit 0.2 s late before anything was applied: 0.2 s; on
-    /// time-stamped fixes, whose minimum is at −0.03…−0.05 s, about 0.05 s.
+    /// On the simulated circuit 0.2 s late before anything was applied: about 0.2 s; on
+    /// its time-stamped fixes (the thesis filter, 120 s) the prior's 0.1 s for the first
+    /// 55 s, then 0.06–0.08 s.
     pub fn error_sd(&self, applied_s: f64, prior_s: f64, prior_sd_s: f64) -> f64 {
         let prior_var = prior_sd_s.max(1e-3).powi(2);
         let (mean, var) = match self.fit_normal() {
@@ -457,6 +446,16 @@ impl LatencyFit {
             .all(|k| (self.sse[k] - sb) >= SIGNIFICANCE * var);
         curved.then(|| self.latency(kb))
     }
+}
+
+/// Count the windows in a row whose figure agrees with the last one's within 10 ms (the
+/// streak [`LatencyFit::estimate`] and [`LatencyFit::estimate_nonzero`] want).
+fn track_agreement(streak: &mut u32, last: &mut Option<f64>, new: Option<f64>) {
+    *streak = match (new, *last) {
+        (Some(x), Some(y)) if (x - y).abs() <= 0.0101 => streak.saturating_add(1),
+        _ => 0,
+    };
+    *last = new;
 }
 
 #[cfg(test)]

@@ -815,28 +815,23 @@ impl Px4Ekf {
     fn update_latency(&mut self, t_us: u64, vel_ne: [f64; 2]) {
         self.latency.gnss(t_us, vel_ne);
         self.gnss.latency_fit_s = self.latency.nonzero();
-        if !self.params.gnss_delay_auto {
-            self.gnss.latency_s = Some(self.params.gnss_delay_s);
-            self.latency_err_sd_s = self.latency.error_sd(
-                self.params.gnss_delay_s,
-                self.params.gnss_delay_s,
-                self.params.gnss_delay_sd_s,
-            );
-            return;
-        }
-        if let Some(l) = self.latency.estimate_nonzero() {
-            // The fit measures the whole latency from the stamps: it replaces
-            // `gnss_delay_s` (added to it, a user's 0.2 s and a fitted 0.2 s made 0.4 s).
-            let l = l.clamp(0.0, crate::latency::MAX_APPLIED_S) - self.params.gnss_delay_s;
-            if (l - self.latency_applied_s).abs() >= 0.02 {
-                self.latency_applied_s = l;
-                if let Some(h) = self.ekf.as_mut() {
-                    h.0.params_mut()
-                        .set_gps_delay_ms(((self.params.gnss_delay_s + l) * 1000.0) as f32);
+        let applied = if self.params.gnss_delay_auto {
+            if let Some(l) = self.latency.estimate_nonzero() {
+                // The fit measures the whole latency from the stamps: it replaces
+                // `gnss_delay_s` (added to it, a user's 0.2 s and a fitted 0.2 s made 0.4 s).
+                let l = l.clamp(0.0, crate::latency::MAX_APPLIED_S) - self.params.gnss_delay_s;
+                if (l - self.latency_applied_s).abs() >= 0.02 {
+                    self.latency_applied_s = l;
+                    if let Some(h) = self.ekf.as_mut() {
+                        h.0.params_mut()
+                            .set_gps_delay_ms(((self.params.gnss_delay_s + l) * 1000.0) as f32);
+                    }
                 }
             }
-        }
-        let applied = self.params.gnss_delay_s + self.latency_applied_s;
+            self.params.gnss_delay_s + self.latency_applied_s
+        } else {
+            self.params.gnss_delay_s
+        };
         self.gnss.latency_s = Some(applied);
         self.latency_err_sd_s = self.latency.error_sd(
             applied,

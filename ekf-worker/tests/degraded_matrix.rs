@@ -305,8 +305,7 @@ fn consumer_car_without_magnetometer_levels_at_rest_and_finds_heading_in_motion(
 fn consumer_car_at_rest_then_driving(rec: &Recording, transform: &str, extra_dps: [f64; 3]) {
     use common::msg::NavFlags;
     use common::replay::ReplayRecord;
-    let t: Transform = transform.parse().unwrap();
-    let (recs, _) = t.apply(&rec.records).unwrap();
+    let recs = degraded_support::transformed(rec, transform);
     let mut e = ekf_worker::registry::create("eskf", "car").unwrap();
     let mut at_rest = None;
     for r in &recs {
@@ -386,10 +385,8 @@ fn consumer_car_starting_in_motion_levels_with_an_honest_tilt() {
         SensorGrade::Consumer,
         75.0,
     );
-    let t: Transform = "strip=acc,vd,nsv;drop=mag,baro;gnss_delay_s=0.2"
-        .parse()
-        .unwrap();
-    let (mut recs, _) = t.apply(&rec.records).unwrap();
+    let mut recs =
+        degraded_support::transformed(&rec, "strip=acc,vd,nsv;drop=mag,baro;gnss_delay_s=0.2");
     let t0 = recs[0].t_us() + 15_000_000;
     recs.retain(|r| r.t_us() >= t0);
     let mut e = ekf_worker::registry::create("eskf", "car").unwrap();
@@ -478,10 +475,10 @@ fn a_late_receiver_behind_a_telemetry_rate_imu_is_found_by_the_latency_state() {
 #[test]
 fn car_with_a_late_receiver_without_accuracies_or_magnetometer() {
     let rec = sim("car", ScenarioKind::Car, SensorGrade::Thesis, 120.0);
-    let t: Transform = "strip=acc,vd,nsv;drop=mag,baro;gyro_bias_dps=4,-3,2;gnss_delay_s=0.2"
-        .parse()
-        .unwrap();
-    let (recs, _) = t.apply(&rec.records).unwrap();
+    let recs = degraded_support::transformed(
+        &rec,
+        "strip=acc,vd,nsv;drop=mag,baro;gyro_bias_dps=4,-3,2;gnss_delay_s=0.2",
+    );
     let c = degraded_support::run("eskf", &recs);
     println!("{}", row("car, late receiver", "eskf", "held-out", &c, &[]));
     let fit = c.latency_fit_s.expect("latency fitted");
@@ -594,8 +591,7 @@ fn the_reference_is_taken_at_the_states_time() {
 #[test]
 fn a_receiver_without_velocity_gets_one_from_its_positions() {
     let rec = sim("car", ScenarioKind::Car, SensorGrade::Thesis, 120.0);
-    let t: Transform = "strip=vel,acc,nsv;drop=mag,baro".parse().unwrap();
-    let (recs, _) = t.apply(&rec.records).unwrap();
+    let recs = degraded_support::transformed(&rec, "strip=vel,acc,nsv;drop=mag,baro");
     let c = degraded_support::run("eskf", &recs);
     println!("{}", row("car, positions only", "eskf", "no-vel", &c, &[]));
     let (h, rx) = (c.h_rms_m.unwrap(), c.receiver_h_rms_m.unwrap());
@@ -614,8 +610,7 @@ fn a_receiver_without_velocity_gets_one_from_its_positions() {
 #[test]
 fn thesis_fits_a_late_receiver_once_its_heading_is_known() {
     let rec = sim("car", ScenarioKind::Car, SensorGrade::Thesis, 120.0);
-    let t: Transform = "gnss_delay_s=0.2".parse().unwrap();
-    let (recs, _) = t.apply(&rec.records).unwrap();
+    let recs = degraded_support::transformed(&rec, "gnss_delay_s=0.2");
     let c = degraded_support::run("thesis", &recs);
     println!(
         "{}",
@@ -642,8 +637,7 @@ fn thesis_holds_a_fitted_latency_between_decisions() {
         SensorGrade::Consumer,
         120.0,
     );
-    let t: Transform = "gnss_delay_s=0.2".parse().unwrap();
-    let (recs, _) = t.apply(&rec.records).unwrap();
+    let recs = degraded_support::transformed(&rec, "gnss_delay_s=0.2");
     let mut e = ekf_worker::registry::create("thesis", "late").unwrap();
     let (mut applied, mut dropped) = (None, 0);
     for r in &recs {
@@ -676,8 +670,7 @@ fn thesis_starts_at_rest_behind_a_receiver_without_velocity() {
         SensorGrade::Consumer,
         120.0,
     );
-    let t: Transform = "strip=vel".parse().unwrap();
-    let (recs, _) = t.apply(&rec.records).unwrap();
+    let recs = degraded_support::transformed(&rec, "strip=vel");
     let c = degraded_support::run("thesis", &recs);
     println!(
         "{}",
@@ -696,8 +689,7 @@ fn thesis_starts_at_rest_behind_a_receiver_without_velocity() {
 #[test]
 fn thesis_predicts_a_late_fix_forward_with_the_mean_acceleration() {
     let rec = sim("circuit", ScenarioKind::Circuit, SensorGrade::Thesis, 70.0);
-    let t: Transform = "gnss_delay_s=0.2".parse().unwrap();
-    let (recs, _) = t.apply(&rec.records).unwrap();
+    let recs = degraded_support::transformed(&rec, "gnss_delay_s=0.2");
     use ekf_worker::estimator::ParamValue;
     let mut est = ekf_worker::registry::create("thesis", "late").unwrap();
     est.set_param("gnss_delay_s", ParamValue::F64(0.2)).unwrap();
@@ -754,8 +746,7 @@ fn consumer_fixed_wing_telemetry_at_10_hz_without_magnetometer() {
 /// Run `variant` on `rec` under `transform`, print its row, and assert roll and pitch
 /// RMS ≤ `att_deg` and ≥ 90 % of every valid quantity inside 3σ.
 fn run_transformed(rec: &Recording, variant: &str, transform: &str, att_deg: f64) -> Cell {
-    let t: Transform = transform.parse().unwrap();
-    let (recs, _) = t.apply(&rec.records).unwrap();
+    let recs = degraded_support::transformed(rec, transform);
     let c = degraded_support::run(variant, &recs);
     println!("{}", row(&rec.name, variant, transform, &c, &[]));
     let (r, p) = (c.roll_rms_deg.unwrap(), c.pitch_rms_deg.unwrap());
@@ -785,8 +776,7 @@ fn a_1_hz_receiver_keeps_the_solution_valid() {
     use common::msg::{NavFlags, SolutionStatus};
     use common::replay::ReplayRecord;
     let rec = sim("car", ScenarioKind::Car, SensorGrade::Thesis, 60.0);
-    let t: Transform = "gnss_hz=1".parse().unwrap();
-    let (recs, _) = t.apply(&rec.records).unwrap();
+    let recs = degraded_support::transformed(&rec, "gnss_hz=1");
     let mut e = ekf_worker::registry::create("eskf", "car").unwrap();
     let (mut n, mut valid, mut dr) = (0u32, 0u32, 0u32);
     for r in &recs {
@@ -827,8 +817,7 @@ fn consumer_magnetometer_without_tilt_correction_keeps_an_honest_attitude() {
         120.0,
     );
     for transform in ["intact", "gnss_hz=1", "imu_hz=10"] {
-        let t: Transform = transform.parse().unwrap();
-        let (recs, _) = t.apply(&rec.records).unwrap();
+        let recs = degraded_support::transformed(&rec, transform);
         let mut est = ekf_worker::registry::create("eskf", "consumer").unwrap();
         est.set_param("mag_tilt", ParamValue::Bool(false)).unwrap();
         let c = degraded_support::run_estimator(est, &recs);
@@ -921,8 +910,7 @@ fn uncalibrated_magnetometer_waits_for_the_gnss_heading() {
 fn no_zero_velocity_against_a_receiver_reporting_motion() {
     use ekf_worker::estimator::ParamValue;
     let rec = sim("circuit", ScenarioKind::Circuit, SensorGrade::Thesis, 60.0);
-    let t: Transform = "imu_hz=50".parse().unwrap();
-    let (recs, _) = t.apply(&rec.records).unwrap();
+    let recs = degraded_support::transformed(&rec, "imu_hz=50");
     let mut est = ekf_worker::registry::create("eskf", "pull-away").unwrap();
     est.set_param("mag_wait_dev_ut", ParamValue::F64(5.0))
         .unwrap();
@@ -997,8 +985,7 @@ fn eskf_holds_a_standing_vehicle_between_slow_fixes() {
         "sitl-mission",
         None,
     );
-    let t: Transform = "gnss_hz=1".parse().unwrap();
-    let (recs, _) = t.apply(&rec.records).unwrap();
+    let recs = degraded_support::transformed(&rec, "gnss_hz=1");
     let c = degraded_support::run("eskf", &recs);
     println!("{}", row(&rec.name, "eskf", "gnss_hz=1", &c, &[]));
     let h = c.h_rms_m.expect("position valid");
@@ -1017,13 +1004,12 @@ fn eskf_holds_a_standing_vehicle_between_slow_fixes() {
 #[test]
 fn eskf_levels_without_a_magnetometer_while_the_heading_is_unknown() {
     let dir = degraded_support::shared_data().expect("../shared/data");
-    let t: Transform = "drop=mag".parse().unwrap();
     for (f, lim) in [
         ("px4-sitl-mission-events.ulg", 0.6),
         ("px4-auav-x21-2016.ulg", 0.3),
     ] {
         let rec = degraded_support::ulog(&dir.join(f), f, None);
-        let (recs, _) = t.apply(&rec.records).unwrap();
+        let recs = degraded_support::transformed(&rec, "drop=mag");
         let c = degraded_support::run("eskf", &recs);
         println!("{}", row(f, "eskf", "drop=mag", &c, &[]));
         let (r, p) = (c.roll_rms_deg.unwrap(), c.pitch_rms_deg.unwrap());

@@ -647,8 +647,7 @@ fn px4_fitted_latency_replaces_the_users_not_adds_to_it() {
         7,
         120.0,
     );
-    let t: sensor_publisher::transform::Transform = "gnss_delay_s=0.2".parse().unwrap();
-    let (recs, _) = t.apply(&rec.records).unwrap();
+    let recs = degraded_support::transformed(&rec, "gnss_delay_s=0.2");
     let mut est = ekf_worker::registry::create("px4", "late").unwrap();
     est.set_param("gnss_delay_s", ParamValue::F64(0.2)).unwrap();
     let c = degraded_support::run_estimator(est, &recs);
@@ -700,8 +699,7 @@ fn px4_fits_a_late_receivers_latency() {
         7,
         120.0,
     );
-    let t: sensor_publisher::transform::Transform = "gnss_delay_s=0.2".parse().unwrap();
-    let (recs, _) = t.apply(&rec.records).unwrap();
+    let recs = degraded_support::transformed(&rec, "gnss_delay_s=0.2");
     let cell = degraded_support::run("px4", &recs);
     let lat = cell.latency_s.expect("latency reported");
     assert!((0.17..=0.25).contains(&lat), "latency used {lat} s");

@@ -110,6 +110,13 @@ pub fn ulog(path: &Path, name: &str, len_s: Option<f64>) -> Recording {
     }
 }
 
+/// `rec`'s records under the transform `spec` (`sensor_publisher::transform` syntax, as
+/// `replay --transform` takes it).
+pub fn transformed(rec: &Recording, spec: &str) -> Vec<ReplayRecord> {
+    let t: Transform = spec.parse().expect("transform");
+    t.apply(&rec.records).expect("transform").0
+}
+
 /// A simulator run as records (the order `write_replay` gives: by time of validity).
 pub fn simulated(
     name: &str,
