@@ -298,6 +298,13 @@ impl VelocityFromPositions {
     /// its own (the others pass their `gnss_max_sacc`), m/s.
     pub(crate) const MAX_SD_MPS: f64 = 1.0;
 
+    /// Whether the receiver reported a horizontal velocity with the fix (as N/E or ground
+    /// speed and course): then nothing is derived for it.
+    pub fn reported(fix: &GnssFix) -> bool {
+        fix.vel_n_mps.zip(fix.vel_e_mps).is_some()
+            || fix.ground_speed_mps.zip(fix.course_deg).is_some()
+    }
+
     /// The fix as fed when it has a horizontal velocity (as N/E or ground speed and
     /// course); without one, a copy with the derived velocity when the window allows, and
     /// how long before the fix that velocity is valid, s (0 for the fix as fed).
@@ -332,9 +339,7 @@ impl VelocityFromPositions {
         }
         self.ring[self.len] = (fix.t_us, ned[0], ned[1]);
         self.len += 1;
-        let has_vel = fix.vel_n_mps.zip(fix.vel_e_mps).is_some()
-            || fix.ground_speed_mps.zip(fix.course_deg).is_some();
-        if has_vel || self.len < 3 {
+        if Self::reported(fix) || self.len < 3 {
             return (out, 0.0);
         }
         // One velocity per window: two from overlapping windows share their fixes and

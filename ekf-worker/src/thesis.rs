@@ -1565,7 +1565,7 @@ impl Estimator for ThesisEkf {
             // the mean rate, the level measured. Started in motion instead, the consumer
             // unit's 4 °/s biases were left to the filter: roll 10° off at rest and the
             // heading aligned 15–25° off at σ 2°.
-            let no_vel = fix.vel_n_mps.zip(fix.vel_e_mps).is_none();
+            let no_vel = !VelocityFromPositions::reported(fix);
             let since = *self.first_fix_no_vel_us.get_or_insert(fix.t_us);
             if no_vel && fix.t_us.saturating_sub(since) < NO_VEL_START_WAIT_US {
                 self.gnss_report.refused.settling += 1;

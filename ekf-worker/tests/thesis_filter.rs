@@ -478,3 +478,30 @@ fn the_reported_attitude_sigma_keeps_the_unmodelled_imu_errors() {
     eprintln!("largest turn term: {:.3}°", turn_extra.to_degrees());
     assert!(turn_extra.to_degrees() > 0.05, "{turn_extra}");
 }
+
+/// A receiver that reports its velocity as ground speed and course (no N/E components)
+/// starts the filter at its first fix: the start waits for a velocity from the positions
+/// only when the receiver reports none (it had waited 3 s for one that never comes,
+/// `VelocityFromPositions` deriving nothing for such a receiver).
+#[test]
+fn a_receiver_reporting_speed_and_course_starts_at_once() {
+    let mut ekf = ThesisEkf::new("t");
+    let mut t = 0;
+    while t <= 2_000_000 {
+        ekf.feed_imu(&imu(t, [0.0; 3], [0.0, 0.0, -9.81])).unwrap();
+        t += 10_000;
+    }
+    let fix = GnssFix {
+        t_us: t,
+        fix: common::msg::FixType::Fix3D,
+        lat_deg: 50.0,
+        lon_deg: 14.0,
+        height_ellipsoid_m: 300.0,
+        ground_speed_mps: Some(0.0),
+        course_deg: Some(0.0),
+        ..Default::default()
+    };
+    ekf.feed_gnss(&fix).unwrap();
+    assert!(ekf.state_vector().is_some(), "not started at the first fix");
+    assert_eq!(ekf.gnss_report().refused.settling, 0);
+}
